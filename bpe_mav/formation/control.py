@@ -1,0 +1,83 @@
+"""The bearing-only control law (paper, eq. ui) and speed saturation.
+
+    v_i = -k_p * sum_{j in N_i} pi_{g_ij} p*_ij + v*_i
+
+The law is given unit vectors g_ij, never positions or distances: both functions
+reject bearings whose norm is not 1, so no range information can reach it.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from bpe_mav.formation.bearing import project
+from bpe_mav.formation.graph import edges_to_agents
+
+UNIT_TOLERANCE = 1e-6
+
+
+def _require_unit(g: np.ndarray) -> None:
+    sq = np.einsum("...i,...i->...", g, g)
+    if g.size and np.max(np.abs(sq - 1.0)) > 2 * UNIT_TOLERANCE:
+        worst = float(np.sqrt(sq.flat[np.argmax(np.abs(sq - 1.0))]))
+        raise ValueError(f"the control law takes unit bearings only; got a vector of norm {worst:.6g}")
+
+
+def agent_velocity(
+    bearings: np.ndarray,
+    desired_relative: np.ndarray,
+    desired_velocity: np.ndarray,
+    *,
+    kp: float,
+) -> np.ndarray:
+    """Velocity command of one agent (eq. ui).
+
+    bearings: (k, d) unit vectors g_ij to the agent's k neighbours used this step.
+    desired_relative: (k, d) p*_ij = p*_j - p*_i for the same neighbours (m), each
+        evaluated at the time its bearing was measured.
+    desired_velocity: (d,) feedforward v*_i (m/s).
+    kp: gain k_p > 0 (1/s).
+    Returns (d,) velocity command (m/s).
+    """
+    g = np.asarray(bearings, dtype=float)
+    _require_unit(g)
+    return desired_velocity - kp * project(g, desired_relative).sum(axis=0)
+
+
+def formation_velocity(
+    n: int,
+    tails: np.ndarray,
+    heads: np.ndarray,
+    bearings: np.ndarray,
+    desired_edges: np.ndarray,
+    desired_velocities: np.ndarray,
+    *,
+    kp: float,
+) -> np.ndarray:
+    """Velocity commands of all agents at once (eq. ui stacked: v = k_p Hbar^T Pi e* + v*).
+
+    bearings: (m, d) unit g_k of each edge tail -> head.
+    desired_edges: (m, d) e*_k = p*_head - p*_tail (m).
+    desired_velocities: (n, d) v*_i (m/s).
+    Returns (n, d) commands (m/s).
+
+    For edge k = (i, j): agent i adds -k_p pi_gk e*_k and agent j adds +k_p pi_gk e*_k
+    (pi_{-g} = pi_g and p*_ji = -p*_ij): the edge term scattered with Hbar^T.
+    """
+    _require_unit(bearings)
+    return desired_velocities + kp * edges_to_agents(n, tails, heads, project(bearings, desired_edges))
+
+
+def saturate(velocities: np.ndarray, max_speed_m_s: float | None) -> tuple[np.ndarray, np.ndarray]:
+    """Scale each row down to at most ``max_speed_m_s`` keeping its direction.
+
+    Returns (saturated velocities (n, d), mask (n,) of the rows that were scaled).
+    """
+    if max_speed_m_s is None:
+        return velocities, np.zeros(velocities.shape[0], dtype=bool)
+    speed = np.sqrt(np.einsum("ij,ij->i", velocities, velocities))
+    over = speed > max_speed_m_s
+    if not over.any():
+        return velocities, over
+    scale = np.where(over, max_speed_m_s / np.maximum(speed, 1e-300), 1.0)
+    return velocities * scale[:, None], over

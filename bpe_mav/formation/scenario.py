@@ -1,0 +1,298 @@
+"""Scenarios as data: the graph, the desired similarity motion, initial positions, gains.
+
+A scenario is parsed from TOML text (``parse_scenario``) into frozen dataclasses;
+every value is checked and a bad one raises ConfigError naming the file and key.
+Agents are 1-based in files and 0-based in the core. Coordinates are metres in
+the scenario frame (x east, y north, z up for 3-D; see the README).
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass
+from typing import Any, Callable
+
+import numpy as np
+
+from bpe_mav.errors import ConfigError
+from bpe_mav.formation.graph import Graph, is_connected
+from bpe_mav.formation.trajectory import SimilarityMotion
+
+Vector = tuple[float, ...]
+
+_REQUIRED = object()
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class DesiredMotion:
+    """[desired]: p*_i(t) = c + u t + exp(lambda t) R(omega t) (q_i - c)."""
+
+    positions_m: tuple[Vector, ...]
+    center_m: Vector
+    velocity_m_s: Vector
+    rotation_rate_rad_s: float
+    rotation_axis: Vector
+    scale_rate_per_s: float
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class Control:
+    """[control]: gain k_p (1/s), control rate (Hz), optional speed limit (m/s)."""
+
+    kp: float
+    rate_hz: float
+    max_speed_m_s: float | None
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class Scenario:
+    """A whole scenario file, validated."""
+
+    name: str
+    description: str
+    dimension: int
+    duration_s: float
+    edges: tuple[tuple[int, int], ...]  # 0-based (tail, head)
+    desired: DesiredMotion
+    initial_positions_m: tuple[Vector, ...]
+    control: Control
+    source: str
+
+    @property
+    def n(self) -> int:
+        return len(self.initial_positions_m)
+
+    def graph(self) -> Graph:
+        return Graph(self.n, self.edges)
+
+    def motion(self) -> SimilarityMotion:
+        dm = self.desired
+        return SimilarityMotion(
+            shape_m=np.array(dm.positions_m, dtype=float),
+            center_m=np.array(dm.center_m, dtype=float),
+            velocity_m_s=np.array(dm.velocity_m_s, dtype=float),
+            rotation_rate_rad_s=dm.rotation_rate_rad_s,
+            axis=np.array(dm.rotation_axis, dtype=float),
+            scale_rate_per_s=dm.scale_rate_per_s,
+        )
+
+    def initial_positions(self) -> np.ndarray:
+        return np.array(self.initial_positions_m, dtype=float)
+
+    def to_dict(self) -> dict[str, Any]:
+        """The resolved scenario as plain data (1-based edges), for recordings and reports."""
+        dm, c = self.desired, self.control
+        return {
+            "name": self.name,
+            "description": self.description,
+            "dimension": self.dimension,
+            "duration_s": self.duration_s,
+            "graph": {"edges": [[i + 1, j + 1] for i, j in self.edges]},
+            "desired": {
+                "positions_m": [list(p) for p in dm.positions_m],
+                "center_m": list(dm.center_m),
+                "velocity_m_s": list(dm.velocity_m_s),
+                "rotation_rate_rad_s": dm.rotation_rate_rad_s,
+                "rotation_axis": list(dm.rotation_axis),
+                "scale_rate_per_s": dm.scale_rate_per_s,
+            },
+            "initial": {"positions_m": [list(p) for p in self.initial_positions_m]},
+            "control": {"kp": c.kp, "rate_hz": c.rate_hz, "max_speed_m_s": c.max_speed_m_s},
+            "source": self.source,
+        }
+
+
+class _Table:
+    """One TOML table being read: every key taken is checked, leftovers are errors."""
+
+    def __init__(self, data: Any, where: str, source: str) -> None:
+        self.where, self.source = where, source
+        if not isinstance(data, dict):
+            self.fail(where or "top level", f"must be a table, got {type(data).__name__}")
+        self.data = data
+        self.taken: set[str] = set()
+
+    def key(self, name: str) -> str:
+        return f"{self.where}.{name}" if self.where else name
+
+    def fail(self, key: str, problem: str) -> None:
+        raise ConfigError(f"{self.source}: {key}: {problem}")
+
+    def get(self, name: str, convert: Callable[[Any, str], Any], default: Any = _REQUIRED) -> Any:
+        self.taken.add(name)
+        if name not in self.data:
+            if default is _REQUIRED:
+                self.fail(self.key(name), "missing (required)")
+            return default
+        try:
+            return convert(self.data[name], self.key(name))
+        except _Bad as bad:
+            self.fail(bad.key, bad.problem)
+
+    def table(self, name: str, required: bool = True) -> _Table:
+        self.taken.add(name)
+        if name not in self.data and not required:
+            return _Table({}, self.key(name), self.source)
+        if name not in self.data:
+            self.fail(self.key(name), "missing table (required)")
+        return _Table(self.data[name], self.key(name), self.source)
+
+    def done(self) -> None:
+        unknown = sorted(set(self.data) - self.taken)
+        if unknown:
+            self.fail(self.key(unknown[0]), f"unknown key (allowed here: {', '.join(sorted(self.taken))})")
+
+
+class _Bad(Exception):
+    def __init__(self, key: str, problem: str) -> None:
+        super().__init__(problem)
+        self.key, self.problem = key, problem
+
+
+def _number(value: Any, key: str) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise _Bad(key, f"must be a number, got {value!r}")
+    if not math.isfinite(value):
+        raise _Bad(key, f"must be finite, got {value!r}")
+    return float(value)
+
+
+def _positive(value: Any, key: str) -> float:
+    x = _number(value, key)
+    if x <= 0:
+        raise _Bad(key, f"must be > 0, got {value!r}")
+    return x
+
+
+def _text(value: Any, key: str) -> str:
+    if not isinstance(value, str):
+        raise _Bad(key, f"must be a string, got {value!r}")
+    return value
+
+
+def _dimension(value: Any, key: str) -> int:
+    if value not in (2, 3) or isinstance(value, bool):
+        raise _Bad(key, f"must be 2 or 3, got {value!r}")
+    return int(value)
+
+
+def _vector(d: int) -> Callable[[Any, str], Vector]:
+    def convert(value: Any, key: str) -> Vector:
+        if not isinstance(value, list) or len(value) != d:
+            raise _Bad(key, f"must be a list of {d} numbers (dimension = {d}), got {value!r}")
+        return tuple(_number(x, f"{key}[{i}]") for i, x in enumerate(value))
+
+    return convert
+
+
+def _points(d: int) -> Callable[[Any, str], tuple[Vector, ...]]:
+    def convert(value: Any, key: str) -> tuple[Vector, ...]:
+        if not isinstance(value, list) or len(value) < 2:
+            raise _Bad(key, f"must be a list of at least 2 points, got {value!r}")
+        return tuple(_vector(d)(p, f"{key}[{i}]") for i, p in enumerate(value))
+
+    return convert
+
+
+def _edges(value: Any, key: str) -> tuple[tuple[int, int], ...]:
+    if not isinstance(value, list) or not value:
+        raise _Bad(key, f"must be a non-empty list of [tail, head] pairs, got {value!r}")
+    out = []
+    for k, e in enumerate(value):
+        if not (isinstance(e, list) and len(e) == 2 and all(isinstance(a, int) and not isinstance(a, bool) for a in e)):
+            raise _Bad(f"{key}[{k}]", f"must be a pair of agent numbers [i, j], got {e!r}")
+        out.append((e[0], e[1]))
+    return tuple(out)
+
+
+def _check_distinct(points: tuple[Vector, ...], key: str, source: str, pairs: list[tuple[int, int]] | None = None) -> None:
+    p = np.array(points)
+    n = len(points)
+    check = pairs if pairs is not None else [(i, j) for i in range(n) for j in range(i + 1, n)]
+    for i, j in check:
+        if np.linalg.norm(p[i] - p[j]) < 1e-6:
+            raise ConfigError(f"{source}: {key}: agents {i + 1} and {j + 1} coincide at {list(points[i])}")
+
+
+def parse_scenario(text: str, source: str = "<scenario>") -> Scenario:
+    """Parse and validate a scenario from TOML text; ``source`` names it in errors."""
+    try:
+        raw = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{source}: not valid TOML: {exc}") from None
+    top = _Table(raw, "", source)
+    name = top.get("name", _text)
+    description = top.get("description", _text, "")
+    d = top.get("dimension", _dimension)
+    duration = top.get("duration_s", _positive, 100.0)
+
+    gt = top.table("graph")
+    edges_1 = gt.get("edges", _edges)
+    gt.done()
+
+    it = top.table("initial")
+    initial = it.get("positions_m", _points(d))
+    it.done()
+    n = len(initial)
+
+    dt = top.table("desired")
+    shape = dt.get("positions_m", _points(d))
+    if len(shape) != n:
+        dt.fail(dt.key("positions_m"), f"has {len(shape)} agents but initial.positions_m has {n}")
+    center = dt.get("center_m", _vector(d), (0.0,) * d)
+    velocity = dt.get("velocity_m_s", _vector(d), (0.0,) * d)
+    rate = dt.get("rotation_rate_rad_s", _number, 0.0)
+    axis = dt.get("rotation_axis", _vector(3), (0.0, 0.0, 1.0))
+    if d == 2 and "rotation_axis" in dt.data:
+        dt.fail(dt.key("rotation_axis"), "only for dimension = 3 (2-D scenarios rotate in their plane)")
+    norm = float(np.linalg.norm(axis))
+    if norm < 1e-9:
+        dt.fail(dt.key("rotation_axis"), f"must be a non-zero vector, got {list(axis)}")
+    axis = tuple(float(a) / norm for a in axis)
+    scale_rate = dt.get("scale_rate_per_s", _number, 0.0)
+    dt.done()
+
+    ct = top.table("control")
+    control = Control(
+        kp=ct.get("kp", _positive),
+        rate_hz=ct.get("rate_hz", _positive, 50.0),
+        max_speed_m_s=ct.get("max_speed_m_s", _positive, None),
+    )
+    ct.done()
+    top.done()
+
+    edges = []
+    for k, (i, j) in enumerate(edges_1):
+        for a in (i, j):
+            if not 1 <= a <= n:
+                raise ConfigError(f"{source}: graph.edges[{k}]: agent {a} does not exist (agents are 1..{n})")
+        if i == j:
+            raise ConfigError(f"{source}: graph.edges[{k}]: [{i}, {j}] joins an agent to itself")
+        if (i - 1, j - 1) in edges or (j - 1, i - 1) in edges:
+            raise ConfigError(f"{source}: graph.edges[{k}]: [{i}, {j}] repeats an earlier edge")
+        edges.append((i - 1, j - 1))
+    graph = Graph(n, tuple(edges))
+    if not is_connected(graph):
+        raise ConfigError(f"{source}: graph.edges: the graph is not connected (it needs a spanning tree, Assumption 1)")
+    _check_distinct(initial, "initial.positions_m", source)
+    _check_distinct(shape, "desired.positions_m", source, edges)
+
+    return Scenario(
+        name=name,
+        description=description,
+        dimension=d,
+        duration_s=duration,
+        edges=tuple(edges),
+        desired=DesiredMotion(
+            positions_m=shape,
+            center_m=center,
+            velocity_m_s=velocity,
+            rotation_rate_rad_s=rate,
+            rotation_axis=axis,
+            scale_rate_per_s=scale_rate,
+        ),
+        initial_positions_m=initial,
+        control=control,
+        source=source,
+    )

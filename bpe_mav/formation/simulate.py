@@ -1,0 +1,139 @@
+"""Offline closed-loop simulation of the bearing-only law (paper, eq. ui with p_i' = v_i).
+
+Two loops, both vectorized over edges:
+
+- ``simulate_continuous``: the continuous law, integrated with fixed-step RK4.
+- ``simulate_sampled``: the law sampled at a control rate with a zero-order hold, as a
+  controller flies it. The feedforward is the exact desired increment
+  ``(p*_i(t+dt) - p*_i(t)) / dt`` (DESIGN.md, "Discrete time and delay"). An optional
+  bearing delay is modelled exactly: under a zero-order hold positions are piecewise
+  linear in time, so the delayed position is a linear interpolation of the stored
+  samples. With ``stamp_bearings`` (the default) each bearing is paired with p*_ij
+  evaluated at its measurement time; without it, with the current p*_ij (the naive
+  use of stale bearings).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from bpe_mav.formation.bearing import bearings, edge_vectors
+from bpe_mav.formation.control import formation_velocity, saturate
+from bpe_mav.formation.graph import Graph
+from bpe_mav.formation.trajectory import SimilarityMotion
+
+
+@dataclass(frozen=True, slots=True, eq=False)
+class Run:
+    """A closed-loop trajectory.
+
+    t_s: (N,) sample times (s). positions_m: (N, n, d) actual p. desired_m: (N, n, d) p*.
+    commands_m_s: (N, n, d) velocity applied from each sample on. saturated: (N, n) mask.
+    bearing_series: (N, m, d) bearings used from each sample on (for the observer).
+    """
+
+    t_s: np.ndarray
+    positions_m: np.ndarray
+    desired_m: np.ndarray
+    commands_m_s: np.ndarray
+    saturated: np.ndarray
+    bearing_series: np.ndarray
+
+
+def simulate_sampled(
+    graph: Graph,
+    motion: SimilarityMotion,
+    initial_positions_m: np.ndarray,
+    *,
+    kp: float,
+    rate_hz: float,
+    duration_s: float,
+    delay_s: float = 0.0,
+    stamp_bearings: bool = True,
+    max_speed_m_s: float | None = None,
+) -> Run:
+    """The law at ``rate_hz`` with a zero-order hold; one sample per control step."""
+    dt = 1.0 / rate_hz
+    steps = int(round(duration_s * rate_hz))
+    n, d = initial_positions_m.shape
+    tails, heads = graph.tails, graph.heads
+    t = np.arange(steps + 1) * dt
+    desired = motion.positions(t)  # (N+1, n, d)
+    feedforward = (desired[1:] - desired[:-1]) / dt  # exact increment over each step
+    t_meas = np.maximum(t[:-1] - delay_s, 0.0)
+    desired_edges = edge_vectors(motion.positions(t_meas if stamp_bearings else t[:-1]), tails, heads)
+
+    positions = np.empty((steps + 1, n, d))
+    positions[0] = initial_positions_m
+    commands = np.zeros((steps + 1, n, d))
+    saturated = np.zeros((steps + 1, n), dtype=bool)
+    used = np.empty((steps + 1, graph.m, d))
+    lag = delay_s * rate_hz  # delay in steps, possibly fractional
+    for k in range(steps):
+        if lag == 0.0:
+            p_meas = positions[k]
+        else:
+            x = max(k - lag, 0.0)
+            i0 = int(x)
+            frac = x - i0
+            p_meas = positions[i0] if frac == 0.0 else (1 - frac) * positions[i0] + frac * positions[i0 + 1]
+        g = bearings(p_meas, tails, heads)
+        u = formation_velocity(n, tails, heads, g, desired_edges[k], feedforward[k], kp=kp)
+        u, saturated[k] = saturate(u, max_speed_m_s)
+        commands[k] = u
+        used[k] = g
+        positions[k + 1] = positions[k] + dt * u
+    used[steps] = bearings(positions[steps], tails, heads)
+    return Run(t, positions, desired, commands, saturated, used)
+
+
+def simulate_continuous(
+    graph: Graph,
+    motion: SimilarityMotion,
+    initial_positions_m: np.ndarray,
+    *,
+    kp: float,
+    duration_s: float,
+    step_s: float = 0.005,
+    sample_s: float = 0.02,
+    max_speed_m_s: float | None = None,
+) -> Run:
+    """The continuous law integrated with RK4 at ``step_s``; samples kept every ``sample_s``."""
+    steps = int(round(duration_s / step_s))
+    keep = max(1, int(round(sample_s / step_s)))
+    n, d = initial_positions_m.shape
+    tails, heads = graph.tails, graph.heads
+    half = np.arange(2 * steps + 1) * (0.5 * step_s)
+    desired_half = motion.positions(half)
+    edges_half = edge_vectors(desired_half, tails, heads)
+    velocity_half = motion.velocities(half)
+
+    def field(p: np.ndarray, j: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        g = bearings(p, tails, heads)
+        u = formation_velocity(n, tails, heads, g, edges_half[j], velocity_half[j], kp=kp)
+        u, sat = saturate(u, max_speed_m_s)
+        return u, sat, g
+
+    n_keep = steps // keep + 1
+    positions = np.empty((n_keep, n, d))
+    commands = np.empty((n_keep, n, d))
+    saturated = np.empty((n_keep, n), dtype=bool)
+    used = np.empty((n_keep, graph.m, d))
+    p = np.array(initial_positions_m, dtype=float)
+    h = step_s
+    for s in range(steps + 1):
+        j = 2 * s
+        k1, sat, g = field(p, j)
+        if s % keep == 0:
+            r = s // keep
+            positions[r], commands[r], saturated[r], used[r] = p, k1, sat, g
+        if s == steps:
+            break
+        k2 = field(p + 0.5 * h * k1, j + 1)[0]
+        k3 = field(p + 0.5 * h * k2, j + 1)[0]
+        k4 = field(p + h * k3, j + 2)[0]
+        p = p + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+    t = np.arange(n_keep) * (keep * step_s)
+    return Run(t, positions, desired_half[:: 2 * keep][:n_keep], commands, saturated, used)

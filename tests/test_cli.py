@@ -1,0 +1,82 @@
+"""The check and simulate commands: verdicts, JSON keys, series and plots."""
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+from bpe_mav.cli import main
+
+
+def test_check_paper_2d_is_bpe(configs, tmp_path, capsys):
+    out = tmp_path / "check.json"
+    assert main(["check", str(configs / "paper_2d_square.toml"), "--window", "10", "--json", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "BPE: yes" in text and "Lemma 4" in text
+    data = json.loads(out.read_text())
+    assert data["bpe"] is True and data["window_s"] == 10.0
+    assert data["mu"] == pytest.approx(4.173, abs=1e-3)  # T/2 - |sin(wT)|/(2w), w = pi/6
+    assert [e["edge"] for e in data["edges"]] == [[1, 2], [2, 3], [3, 4]]
+    assert all(e["pe_margin"] == pytest.approx(4.173, abs=1e-3) for e in data["edges"])
+    assert data["bearing_laplacian_rank"] == 3
+
+
+def test_check_static_square_is_not_bpe(configs, tmp_path, capsys):
+    out = tmp_path / "check.json"
+    assert main(["check", str(configs / "static_square_tree.toml"), "--json", str(out)]) == 0
+    assert "BPE: NO" in capsys.readouterr().out
+    data = json.loads(out.read_text())
+    assert data["bpe"] is False and data["mu"] < 1e-9
+    assert not any(e["pe"] for e in data["edges"])
+
+
+def test_check_3d_pyramid_is_rigid(configs, tmp_path):
+    out = tmp_path / "c.json"
+    assert main(["check", str(configs / "paper_3d_pyramid.toml"), "--json", str(out)]) == 0
+    data = json.loads(out.read_text())
+    assert data["bpe"] and data["bearing_laplacian_rank"] == 8 == data["rigid_rank"] and "Lemma 3" in data["lemma"]
+
+
+def test_simulate_writes_json_series_and_plots(configs, tmp_path, capsys):
+    js, plots = tmp_path / "sim.json", tmp_path / "plots"
+    assert main(["simulate", str(configs / "paper_2d_square.toml"), "--json", str(js), "--plots", str(plots)]) == 0
+    assert "time to |delta| < 1e-2" in capsys.readouterr().out
+    data = json.loads(js.read_text())
+    for key in ("t_s", "p_tilde_norm", "delta_norm", "centroid", "min_distance_m", "time_to_delta_1e-2_s", "decay_rate_per_s"):
+        assert key in data
+    t = data["t_s"]
+    assert t[0] == 0.0 and t[-1] == pytest.approx(100.0)
+    assert max(b - a for a, b in zip(t, t[1:])) <= 0.1 + 1e-9
+    assert len(t) == len(data["delta_norm"]) == len(data["p_tilde_norm"])
+    assert data["delta_norm"][-1] < 1e-2 and 80 < data["time_to_delta_1e-2_s"] < 95
+    assert data["decay_rate_per_s"] == pytest.approx(data["linearised_rate_per_s"], rel=0.05)
+    for name in ("formation.png", "errors.png"):
+        png = (plots / name).read_bytes()
+        assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 10_000
+
+
+def test_simulate_continuous_and_delay_flags(configs, tmp_path):
+    js = tmp_path / "c.json"
+    assert main(["simulate", str(configs / "paper_2d_square.toml"), "--continuous", "--duration", "20", "--json", str(js)]) == 0
+    assert json.loads(js.read_text())["mode"] == "continuous"
+    assert main(["simulate", str(configs / "paper_2d_square.toml"), "--rate", "10", "--delay", "0.2", "--naive-delay", "--duration", "20", "--json", str(js)]) == 0
+    assert "naive" in json.loads(js.read_text())["mode"]
+
+
+def test_simulate_static_square_does_not_reach_threshold(configs, tmp_path):
+    js = tmp_path / "s.json"
+    assert main(["simulate", str(configs / "static_square_tree.toml"), "--json", str(js)]) == 0
+    data = json.loads(js.read_text())
+    assert data["time_to_delta_1e-2_s"] is None and data["delta_norm"][-1] > 2.0
+
+
+def test_bad_flag_values_are_rejected_by_argparse(configs):
+    proc = subprocess.run([sys.executable, "-m", "bpe_mav.cli", "simulate", str(configs / "paper_2d_square.toml"), "--rate", "-3"], capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2 and "must be a positive number" in proc.stderr and "Traceback" not in proc.stderr
+
+
+@pytest.mark.parametrize("argv", [["--help"], ["check", "--help"], ["simulate", "--help"]])
+def test_every_entry_point_answers_help(argv):
+    proc = subprocess.run([sys.executable, "-m", "bpe_mav.cli", *argv], capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 0 and "usage: bpe-mav" in proc.stdout

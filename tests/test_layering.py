@@ -1,0 +1,26 @@
+"""The numpy core does no I/O: no import of clocks, sockets, MAVLink, MCAP or processes."""
+
+import ast
+from pathlib import Path
+
+import bpe_mav.formation
+
+FORBIDDEN = {"socket", "time", "pymavlink", "mcap", "subprocess", "os", "threading", "asyncio", "matplotlib", "logging"}
+
+
+def test_formation_core_imports_no_io():
+    root = Path(bpe_mav.formation.__file__).parent
+    files = sorted(root.glob("*.py"))
+    assert len(files) >= 8
+    for f in files:
+        tree = ast.parse(f.read_text(), filename=str(f))
+        for node in ast.walk(tree):
+            names = []
+            if isinstance(node, ast.Import):
+                names = [a.name for a in node.names]
+            elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+                names = [node.module]
+            for name in names:
+                assert name.split(".")[0] not in FORBIDDEN, f"{f.name} imports {name}"
+            if isinstance(node, ast.Call) and isinstance(node.func, ast.Name):
+                assert node.func.id not in ("open", "print"), f"{f.name} calls {node.func.id}()"
