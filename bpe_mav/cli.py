@@ -175,6 +175,148 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     return 0
 
 
+# ---------------------------------------------------------------- sim
+
+
+def _port(text: str) -> int:
+    try:
+        p = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a port number: {text!r}") from None
+    if not 0 <= p <= 65535:
+        raise argparse.ArgumentTypeError(f"port out of range: {p}")
+    return p
+
+
+def cmd_sim(args: argparse.Namespace) -> int:
+    import time
+
+    from sim.server import SimConfig, Simulator, install_signal_handlers
+
+    scenario = load_scenario(args.config)
+    epoch = args.epoch_us if args.epoch_us is not None else int(time.time()) * 1_000_000
+    cfg = SimConfig(
+        flavour=args.flavour, start=args.start, lockstep=args.lockstep, speedup=args.speedup or 1.0,
+        rate_hz=args.rate, duration_s=args.duration, base_port=args.base_port,
+        controller_host=args.controller_host, gcs_host=args.gcs_host, gcs_port=args.gcs_port or None,
+        epoch_unix_us=epoch, ready_s=args.ready_s, velocity_tau_s=args.tau,
+        progress_every_s=args.progress,
+    )
+    sim = Simulator(scenario, cfg, record=args.record)
+    install_signal_handlers(sim)
+    mode = "lockstep" if cfg.lockstep else f"real time x{cfg.speedup:g}"
+    log.info("sim: %d %s vehicles (%s start), %s, frames at %g Hz, streaming to %s:%d+i, GCS %s",
+             scenario.n, cfg.flavour, cfg.start, mode, 1.0 / sim.dt, cfg.controller_host, cfg.base_port,
+             f"{cfg.gcs_host}:{cfg.gcs_port}" if cfg.gcs_port else "off")
+    frames = sim.run()
+    log.info("sim: stopped after %d frames (%.2f s simulated)", frames, frames * sim.dt)
+    return 0
+
+
+# ---------------------------------------------------------------- controller
+
+
+def cmd_controller(args: argparse.Namespace) -> int:
+    import signal
+    import time
+
+    from bpe_mav.controller.loop import Controller, ControllerConfig
+
+    scenario = load_scenario(args.config)
+    start = args.mission_start_us
+    if start is None:
+        if args.mission_start is None:
+            raise ConfigError("give the shared mission start: --mission-start UNIX_SECONDS (the same on every vehicle)")
+        start = int(round(args.mission_start * 1e6))
+    cfg = ControllerConfig(
+        vehicle=args.vehicle - 1, link=args.link or f"udpin:0.0.0.0:{14540 + args.vehicle - 1}",
+        mission_start_unix_us=start, autopilot=args.autopilot, lockstep=args.lockstep,
+        swarm_hosts=tuple(args.swarm_hosts.split(",")) if args.swarm_hosts else (),
+        swarm_base_port=args.swarm_base_port, connect_timeout_s=args.connect_timeout,
+        takeoff=not args.no_takeoff,
+    )
+    ctl = Controller(scenario, cfg, record=args.record)
+    signal.signal(signal.SIGTERM, ctl.request_stop)
+    signal.signal(signal.SIGINT, ctl.request_stop)
+    t0 = time.monotonic()
+    code = ctl.run()
+    st = ctl.stats()
+    log.info("controller %d: %d commands in %.1f s, latency p50 %.2f ms p99 %.2f ms", ctl.sysid,
+             st["commands_sent"], time.monotonic() - t0, st["latency_p50_ms"], st["latency_p99_ms"])
+    return code
+
+
+# ---------------------------------------------------------------- run
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    import time
+
+    from bpe_mav.analysis import load_truth, truth_summary, write_json
+    from bpe_mav.launcher import RunOptions, launch
+
+    scenario = load_scenario(args.config)
+    duration = args.duration if args.duration is not None else scenario.duration_s
+    bringup = args.bringup if args.bringup is not None else (0.0 if args.start == "paper" else (60.0 if args.flavour == "ardupilot" else 20.0))
+    out = args.out or Path("runs") / scenario.name
+    opts = RunOptions(
+        config=args.config, out=out, lockstep=not args.speedup, speedup=args.speedup or 1.0,
+        duration_s=duration, flavour=args.flavour, start=args.start, bringup_s=bringup,
+        base_port=args.base_port, swarm_base_port=args.swarm_base_port, gcs_port=args.gcs_port or None,
+    )
+    mode = "lockstep" if opts.lockstep else f"real time x{opts.speedup:g}"
+    print(f"{scenario.name}: {scenario.n} {args.flavour} vehicles, {mode}, {duration:g} s"
+          + (f" after {bringup:g} s of bring-up" if bringup else "") + f" -> {out}/")
+    epoch = int(time.time()) * 1_000_000
+    facts = launch(scenario.n, opts, epoch_unix_us=epoch)
+    truth = load_truth(out / "sim.mcap", scenario)
+    if truth.frames == 0:
+        raise ConfigError(f"{out / 'sim.mcap'}: no ground truth was recorded")
+    summary = truth_summary(truth, scenario)
+    rate = scenario.control.rate_hz
+    offline = simulate_sampled(scenario.graph(), scenario.motion(), scenario.initial_positions(), kp=scenario.control.kp,
+                               rate_hz=rate, duration_s=duration, max_speed_m_s=scenario.control.max_speed_m_s)
+    predicted = summarize(offline.t_s, offline.positions_m, offline.desired_m, offline.saturated)
+    speed = truth.t_s[-1] - truth.t_s[0]
+    print(f"MAVLink run ({facts['wall_s']:.1f} s wall, {speed / facts['wall_s']:.1f}x real time):")
+    print_summary(summary, linearised_rate(scenario.graph(), scenario.motion(), scenario.control.kp))
+    print(f"offline sampled law at {rate:g} Hz: |delta| {predicted.delta_norm[-1]:.4g} m, |p~| {predicted.p_tilde_norm[-1]:.4g} m, "
+          f"time to 1e-2 {predicted.time_to_delta if predicted.time_to_delta is not None else 'not reached'}")
+    data = summary_json(scenario, summary, mode=f"mavlink {mode}", extra={
+        "flavour": args.flavour, "start": args.start, "wall_s": facts["wall_s"],
+        "offline_final_delta_norm": float(predicted.delta_norm[-1]),
+        "offline_final_p_tilde_norm": float(predicted.p_tilde_norm[-1]),
+    })
+    data.update(_process_stats(out, scenario.n))
+    write_json(out / "summary.json", data)
+    from bpe_mav.plots import plot_errors, plot_formation
+
+    title = f"{scenario.name} (MAVLink, {mode})"
+    keep = truth.t_s >= -1e-9
+    plot_formation(out / "formation.png", truth.t_s[keep], truth.positions_m[keep], scenario.motion().positions(truth.t_s[keep]), scenario.edges, title=title)
+    plot_errors(out / "errors.png", summary.t_s, summary.p_tilde_norm, summary.delta_norm, title=title,
+                reference=(predicted.t_s, predicted.delta_norm, f"|delta| offline {rate:g} Hz"))
+    print(f"wrote {out}/summary.json, formation.png, errors.png and the MCAP files")
+    return 0
+
+
+def _process_stats(out: Path, n: int) -> dict:
+    """Per-vehicle command counts (controllers) and link statistics (simulator)."""
+    from bpe_mav.record.reader import read_messages, read_metadata
+
+    stats = None
+    for rec in read_messages(out / "sim.mcap", ["/sim/stats"]):
+        stats = rec.data
+    vehicles = []
+    for i in range(n):
+        ctl = read_metadata(out / f"controller_{i + 1}.mcap").get("stats", {})
+        sim_v = stats["vehicles"][i] if stats else {}
+        vehicles.append({"vehicle": i + 1, "commands_sent": int(ctl.get("commands_sent", 0)),
+                         "latency_p50_ms": float(ctl.get("latency_p50_ms", "nan")),
+                         "latency_p99_ms": float(ctl.get("latency_p99_ms", "nan")), **{f"sim_{k}": v for k, v in sim_v.items() if k != "sysid"}})
+    return {"vehicles": vehicles, "lockstep_timeouts": stats.get("lockstep_timeouts") if stats else None}
+
+
 # ---------------------------------------------------------------- main
 
 
@@ -205,6 +347,57 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", type=Path, metavar="PATH", help="write the summary and series as JSON")
     p.add_argument("--plots", type=Path, metavar="DIR", help="write formation.png and errors.png here")
     p.set_defaults(func=cmd_simulate)
+
+    p = sub.add_parser("sim", help="the multi-vehicle MAVLink simulator (PX4 or ArduPilot flavour)")
+    p.add_argument("config", type=Path, help="scenario TOML file")
+    p.add_argument("--flavour", choices=("px4", "ardupilot"), default="px4")
+    p.add_argument("--start", choices=("paper", "ground"), default="paper", help="paper: armed, airborne, in offboard mode at the initial positions; ground: disarmed at home")
+    clock = p.add_mutually_exclusive_group()
+    clock.add_argument("--lockstep", action="store_true", help="advance a frame only when every participating vehicle answered")
+    clock.add_argument("--speedup", type=_positive, metavar="K", help="real time times K (default 1)")
+    p.add_argument("--rate", type=_positive, metavar="HZ", help="frame rate (default: the scenario's control rate)")
+    p.add_argument("--duration", type=_positive, metavar="S", help="stop after S simulated seconds (default: run until Ctrl-C)")
+    p.add_argument("--base-port", type=_port, default=14540, metavar="P", help="vehicle i streams to P+i (default 14540)")
+    p.add_argument("--controller-host", default="127.0.0.1", metavar="HOST", help="where the controllers listen (default 127.0.0.1)")
+    p.add_argument("--gcs-host", default="127.0.0.1", metavar="HOST")
+    p.add_argument("--gcs-port", type=_port, default=14550, metavar="P", help="ground-station stream of every vehicle (0: off; default 14550)")
+    p.add_argument("--epoch-us", type=int, metavar="US", help="Unix time of frame 0 in microseconds (default: now)")
+    p.add_argument("--ready-s", type=_non_negative, metavar="S", help="seconds until arming is allowed (default: ArduPilot 40, PX4 5)")
+    p.add_argument("--tau", type=_non_negative, default=0.0, metavar="S", help="first-order velocity response time constant (default 0: single integrator)")
+    p.add_argument("--record", type=Path, metavar="PATH", help="write ground truth to this MCAP file")
+    p.add_argument("--progress", type=_positive, metavar="S", help="print a progress line every S simulated seconds")
+    p.set_defaults(func=cmd_sim)
+
+    p = sub.add_parser("controller", help="fly one vehicle with the bearing-only law")
+    p.add_argument("config", type=Path, help="scenario TOML file")
+    p.add_argument("--vehicle", type=int, required=True, metavar="I", help="vehicle number, 1-based (MAVLink sysid I)")
+    p.add_argument("--link", metavar="URL", help="connection string: udpin:0.0.0.0:14540 (PX4 SITL), tcp:127.0.0.1:5760 (ArduPilot SITL), udpout:, serial: (default udpin:0.0.0.0:14540+I-1)")
+    p.add_argument("--autopilot", choices=("px4", "ardupilot"), help="default: detect from HEARTBEAT")
+    start = p.add_mutually_exclusive_group()
+    start.add_argument("--mission-start", type=float, metavar="UNIX_S", help="Unix time of mission t = 0, the same on every vehicle")
+    start.add_argument("--mission-start-us", type=int, metavar="UNIX_US", help=argparse.SUPPRESS)
+    p.add_argument("--lockstep", action="store_true", help="wait (bounded) for the neighbours' positions of the same instant")
+    p.add_argument("--swarm-hosts", metavar="H1,H2,...", help="host of each vehicle's controller (default: all 127.0.0.1)")
+    p.add_argument("--swarm-base-port", type=_port, default=15540, metavar="P", help="controller j hears neighbours on P+j-1 (default 15540)")
+    p.add_argument("--connect-timeout", type=_positive, default=30.0, metavar="S", help="give up without a HEARTBEAT after S seconds (default 30)")
+    p.add_argument("--no-takeoff", action="store_true", help="never arm or take off; only fly a vehicle already in GUIDED/OFFBOARD")
+    p.add_argument("--record", type=Path, metavar="PATH", help="write this controller's MCAP file")
+    p.set_defaults(func=cmd_controller)
+
+    p = sub.add_parser("run", help="fly a scenario through MAVLink: simulator + one controller per vehicle")
+    p.add_argument("config", type=Path, help="scenario TOML file")
+    clock = p.add_mutually_exclusive_group()
+    clock.add_argument("--lockstep", action="store_true", help="deterministic, as fast as the processes answer (the default)")
+    clock.add_argument("--speedup", type=_positive, metavar="K", help="real time times K instead of lockstep")
+    p.add_argument("--duration", type=_positive, metavar="S", help="mission seconds (default: the scenario's)")
+    p.add_argument("--flavour", choices=("px4", "ardupilot"), default="px4")
+    p.add_argument("--start", choices=("paper", "ground"), default="paper", help="paper: vehicles start flying at the initial positions; ground: arm and take off first")
+    p.add_argument("--bringup", type=_non_negative, metavar="S", help="seconds between the simulator's start and mission start (ground start default: ArduPilot 60, PX4 20)")
+    p.add_argument("--out", type=Path, metavar="DIR", help="output directory (default runs/SCENARIO)")
+    p.add_argument("--base-port", type=_port, default=14540, metavar="P")
+    p.add_argument("--swarm-base-port", type=_port, default=15540, metavar="P")
+    p.add_argument("--gcs-port", type=_port, default=14550, metavar="P", help="0: no ground-station stream")
+    p.set_defaults(func=cmd_run)
     return parser
 
 

@@ -46,6 +46,21 @@ class Control:
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
+class Site:
+    """[site]: where the scenario frame sits on Earth and how high 2-D formations fly.
+
+    origin_lat_deg, origin_lon_deg, origin_alt_m: the shared frame origin (WGS-84, alt
+    AMSL). altitude_m: height of the formation plane above the origin (2-D), or offset
+    added to every z (3-D), so scenario z = 0 flies at altitude_m.
+    """
+
+    origin_lat_deg: float
+    origin_lon_deg: float
+    origin_alt_m: float
+    altitude_m: float
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
 class Scenario:
     """A whole scenario file, validated."""
 
@@ -57,6 +72,7 @@ class Scenario:
     desired: DesiredMotion
     initial_positions_m: tuple[Vector, ...]
     control: Control
+    site: Site
     source: str
 
     @property
@@ -80,6 +96,23 @@ class Scenario:
     def initial_positions(self) -> np.ndarray:
         return np.array(self.initial_positions_m, dtype=float)
 
+    def to_enu(self, p: np.ndarray) -> np.ndarray:
+        """Scenario coordinates (..., d) -> ENU metres about the site origin (..., 3)."""
+        p = np.asarray(p, dtype=float)
+        out = np.zeros(p.shape[:-1] + (3,))
+        out[..., : self.dimension] = p
+        out[..., 2] += self.site.altitude_m
+        return out
+
+    def from_enu(self, enu: np.ndarray) -> np.ndarray:
+        """ENU metres (..., 3) -> scenario coordinates (..., d) (drops altitude in 2-D)."""
+        enu = np.asarray(enu, dtype=float)
+        if self.dimension == 2:
+            return enu[..., :2].copy()
+        out = enu.copy()
+        out[..., 2] -= self.site.altitude_m
+        return out
+
     def to_dict(self) -> dict[str, Any]:
         """The resolved scenario as plain data (1-based edges), for recordings and reports."""
         dm, c = self.desired, self.control
@@ -99,6 +132,12 @@ class Scenario:
             },
             "initial": {"positions_m": [list(p) for p in self.initial_positions_m]},
             "control": {"kp": c.kp, "rate_hz": c.rate_hz, "max_speed_m_s": c.max_speed_m_s},
+            "site": {
+                "origin_lat_deg": self.site.origin_lat_deg,
+                "origin_lon_deg": self.site.origin_lon_deg,
+                "origin_alt_m": self.site.origin_alt_m,
+                "altitude_m": self.site.altitude_m,
+            },
             "source": self.source,
         }
 
@@ -162,6 +201,20 @@ def _positive(value: Any, key: str) -> float:
     x = _number(value, key)
     if x <= 0:
         raise _Bad(key, f"must be > 0, got {value!r}")
+    return x
+
+
+def _latitude(value: Any, key: str) -> float:
+    x = _number(value, key)
+    if not -90.0 <= x <= 90.0:
+        raise _Bad(key, f"must be a latitude in [-90, 90] degrees, got {value!r}")
+    return x
+
+
+def _longitude(value: Any, key: str) -> float:
+    x = _number(value, key)
+    if not -180.0 <= x <= 180.0:
+        raise _Bad(key, f"must be a longitude in [-180, 180] degrees, got {value!r}")
     return x
 
 
@@ -260,6 +313,15 @@ def parse_scenario(text: str, source: str = "<scenario>") -> Scenario:
         max_speed_m_s=ct.get("max_speed_m_s", _positive, None),
     )
     ct.done()
+
+    st = top.table("site", required=False)
+    site = Site(
+        origin_lat_deg=st.get("origin_lat_deg", _latitude, 47.397742),
+        origin_lon_deg=st.get("origin_lon_deg", _longitude, 8.545594),
+        origin_alt_m=st.get("origin_alt_m", _number, 488.0),
+        altitude_m=st.get("altitude_m", _positive, 10.0),
+    )
+    st.done()
     top.done()
 
     edges = []
@@ -294,5 +356,6 @@ def parse_scenario(text: str, source: str = "<scenario>") -> Scenario:
         ),
         initial_positions_m=initial,
         control=control,
+        site=site,
         source=source,
     )

@@ -1,0 +1,1 @@
+"""Per-vehicle controller processes: neighbour relay, bring-up, the control step."""

@@ -1,0 +1,509 @@
+"""The per-vehicle controller process: bring-up, neighbour relay and the control step.
+
+One controller flies one vehicle over any link (udpin, udpout, tcp, serial), speaking
+as the onboard computer (compid 191) of the vehicle's system with its own 1 Hz
+HEARTBEAT. It
+
+1. waits for the autopilot's HEARTBEAT (bounded), detects PX4 or ArduPilot;
+2. asks for GLOBAL_POSITION_INT at the control rate and SYSTEM_TIME at 1 Hz
+   (ArduPilot sends nothing until asked);
+3. unless the vehicle already flies in GUIDED / OFFBOARD, takes it up: ArduPilot:
+   GUIDED, arm (retried until the position estimate is ready), NAV_TAKEOFF; PX4:
+   setpoints first, then OFFBOARD, arm, climb;
+4. on every own GLOBAL_POSITION_INT: relays it (and SYSTEM_TIME) to the controllers of
+   its neighbours, makes bearings from the latest neighbour positions, runs the law
+   (eq. ui) with p*_ij at the bearings' measurement times and the exact desired
+   increment as feedforward, saturates, and sends one SET_POSITION_TARGET_LOCAL_NED
+   whose time_boot_ms echoes the position it answers (the simulator's lockstep).
+
+A pilot who takes the vehicle out of GUIDED / OFFBOARD ends the commanding: the
+controller keeps listening and recording but sends no more setpoints.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import select
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from bpe_mav.controller.neighbours import NeighbourTable
+from bpe_mav.errors import BpeMavError
+from bpe_mav.formation.control import agent_velocity, saturate
+from bpe_mav.formation.scenario import Scenario
+from bpe_mav.mavlink.autopilot import PROFILES, AutopilotProfile, profile_for
+from bpe_mav.mavlink.clock import MissionClock
+from bpe_mav.mavlink.codec import MAV_COMP_ID_AUTOPILOT1, MAV_COMP_ID_ONBOARD_COMPUTER, Codec, mavlink
+from bpe_mav.mavlink.frames import GeodeticOrigin
+from bpe_mav.mavlink.transport import UdpLink, open_link
+from bpe_mav.mavlink.translate import command_long, position_fix, velocity_target
+from bpe_mav.record.writer import Recorder
+
+log = logging.getLogger("bpe_mav.controller")
+
+MAV_CMD_NAV_TAKEOFF, MAV_CMD_DO_SET_MODE, MAV_CMD_COMPONENT_ARM_DISARM = 22, 176, 400
+MAV_CMD_SET_MESSAGE_INTERVAL = 511
+GLOBAL_POSITION_INT_ID, SYSTEM_TIME_ID = 33, 2
+ALTITUDE_GAIN = 1.0  # 1/s, vertical hold of 2-D formations
+
+
+class LinkTimeout(BpeMavError, TimeoutError):
+    """The vehicle did not answer in time."""
+
+
+class BringUpError(BpeMavError, RuntimeError):
+    """The autopilot refused to be taken up (arming, mode, takeoff)."""
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class ControllerConfig:
+    """One controller's settings.
+
+    vehicle: 0-based agent index (sysid = vehicle + 1). link: connection string.
+    autopilot: "px4", "ardupilot" or None (detect from HEARTBEAT).
+    mission_start_unix_us: Unix time of mission t = 0, the same on every vehicle.
+    lockstep: wait (bounded) for the neighbours' positions of the same instant.
+    swarm_hosts: host of each agent's controller; swarm_base_port: agent j listens for
+    neighbour positions on swarm_base_port + j.
+    """
+
+    vehicle: int
+    link: str
+    mission_start_unix_us: int
+    autopilot: str | None = None
+    lockstep: bool = False
+    swarm_hosts: tuple[str, ...] = ()
+    swarm_base_port: int = 15540
+    connect_timeout_s: float = 30.0
+    link_lost_s: float = 3.0
+    neighbour_timeout_s: float = 0.5
+    lockstep_wait_s: float = 0.25
+    arm_timeout_s: float = 120.0
+    takeoff: bool = True
+
+
+class Controller:
+    def __init__(self, scenario: Scenario, config: ControllerConfig, *, record: Path | None = None) -> None:
+        if not 0 <= config.vehicle < scenario.n:
+            raise BpeMavError(f"--vehicle {config.vehicle + 1}: the scenario has vehicles 1..{scenario.n}")
+        self.scenario = scenario
+        self.cfg = config
+        self.index = config.vehicle
+        self.sysid = config.vehicle + 1
+        self.motion = scenario.motion()
+        self.kp = scenario.control.kp
+        self.dt = 1.0 / scenario.control.rate_hz
+        self.origin = GeodeticOrigin(scenario.site.origin_lat_deg, scenario.site.origin_lon_deg, scenario.site.origin_alt_m)
+        self.graph = scenario.graph()
+        self.neighbours = self.graph.neighbours(self.index)
+        self.clock = MissionClock(config.mission_start_unix_us)
+        self.table = NeighbourTable(self.neighbours, self.clock)
+        self.positions: dict[int, np.ndarray] = {}  # neighbour index -> scenario coordinates
+        self.codec = Codec(self.sysid, MAV_COMP_ID_ONBOARD_COMPUTER)
+        self.swarm_codec = Codec(self.sysid, MAV_COMP_ID_ONBOARD_COMPUTER)
+        self.link = open_link(config.link)
+        hosts = config.swarm_hosts or ("127.0.0.1",) * scenario.n
+        self.swarm = UdpLink("swarm", bind=("0.0.0.0", config.swarm_base_port + self.index), peer=None)
+        self.peers = [(hosts[j], config.swarm_base_port + j) for j in self.neighbours]
+        self.profile: AutopilotProfile | None = PROFILES[config.autopilot] if config.autopilot else None
+        # vehicle state from its messages
+        self.heartbeat_wall: float | None = None
+        self.armed = False
+        self.custom_mode: int | None = None
+        self.own_fix = None
+        self.own_time_s: float | None = None
+        self.relative_alt_m = 0.0
+        self.acks: dict[int, int] = {}
+        # controller state
+        self.phase = "connect"
+        self.phase_wall = 0.0  # autopilot seconds when the phase began
+        self.commanding = False
+        self.pending: tuple[int, float, float] | None = None  # (time_boot_ms, wall deadline, wall received) of a step waiting for neighbours
+        self.expected: set[int] = set(self.neighbours)
+        self.stop_requested = False
+        self.link_lost = False
+        self.last_heartbeat_sent = 0.0
+        self.last_request = -1e9  # autopilot seconds of the last bring-up command
+        self.last_stream_request = -1e9  # wall seconds
+        self.streams_ok = False
+        self.stale_reported: set[int] = set()
+        self.commands_sent = 0
+        self.steps = 0
+        self.saturated_steps = 0
+        self.latencies: list[float] = []
+        self.recorder = self._open_recorder(record) if record else None
+
+    # ------------------------------------------------------------ recording
+
+    def _open_recorder(self, path: Path) -> Recorder:
+        rec = Recorder(path, metadata={
+            "scenario": {"json": json.dumps(self.scenario.to_dict())},
+            "run": {"process": "controller", "vehicle": self.sysid, "link": self.cfg.link,
+                    "mission_start_unix_us": self.cfg.mission_start_unix_us, "lockstep": self.cfg.lockstep},
+        })
+        rec.channel("/controller/step", "bpe_mav.ControlStep", STEP_SCHEMA)
+        rec.channel("/controller/events", "bpe_mav.Event", {"type": "object"})
+        rec.channel("/controller/neighbour_fix", "bpe_mav.NeighbourFix", {"type": "object"})
+        return rec
+
+    def _log_ns(self) -> int:
+        if self.own_fix is not None and self.clock.knows(self.sysid):
+            t = self.clock.mission_time_s(self.sysid, self.own_fix.time_boot_ms)
+            return int(self.cfg.mission_start_unix_us * 1000 + t * 1e9)
+        return time.time_ns()
+
+    def event(self, text: str, level: int = logging.INFO) -> None:
+        log.log(level, "vehicle %d: %s", self.sysid, text)
+        if self.recorder:
+            self.recorder.write("/controller/events", self._log_ns(), {"t_s": self.own_time_s, "vehicle": self.sysid, "phase": self.phase, "text": text})
+
+    # ------------------------------------------------------------ sending
+
+    def _send(self, msg) -> None:
+        self.link.send(self.codec.encode(msg))
+
+    def _heartbeat(self, now: float) -> None:
+        if now - self.last_heartbeat_sent >= 1.0:
+            self.last_heartbeat_sent = now
+            self._send(mavlink.MAVLink_heartbeat_message(18, 8, 0, 0, 4, 3))  # onboard controller, no autopilot
+
+    def _command(self, command: int, *params: float) -> None:
+        self._send(command_long(self.sysid, command, *params))
+
+    def _set_phase(self, phase: str) -> None:
+        if phase != self.phase:
+            self.phase = phase
+            self.phase_wall = self._autopilot_now()
+            self.event(f"phase {phase}")
+
+    # ------------------------------------------------------------ receiving
+
+    def _on_vehicle(self, msg) -> None:
+        if msg.get_srcSystem() != self.sysid or msg.get_srcComponent() != MAV_COMP_ID_AUTOPILOT1:
+            return
+        kind = msg.get_type()
+        if kind == "GLOBAL_POSITION_INT":
+            raw = msg.get_msgbuf()
+            for peer in self.peers:
+                self.swarm.send_to(raw, peer)
+            self.own_fix = position_fix(msg, self.origin)
+            self.relative_alt_m = self.own_fix.relative_alt_m
+            self.own_time_s = self.clock.mission_time_s(self.sysid, msg.time_boot_ms)
+            self._start_step(msg.time_boot_ms)
+        elif kind == "SYSTEM_TIME":
+            self.clock.observe(self.sysid, msg.time_unix_usec, msg.time_boot_ms)
+            raw = msg.get_msgbuf()
+            for peer in self.peers:
+                self.swarm.send_to(raw, peer)
+        elif kind == "HEARTBEAT":
+            self._on_heartbeat(msg)
+        elif kind == "COMMAND_ACK":
+            self.acks[msg.command] = msg.result
+            if msg.result not in (0, 5):
+                self.event(f"command {msg.command} refused (MAV_RESULT {msg.result})", logging.DEBUG)
+        elif kind == "STATUSTEXT":
+            text = msg.text if isinstance(msg.text, str) else bytes(msg.text).decode("ascii", "replace")
+            self.event(f"autopilot says: {text.rstrip(chr(0))}")
+
+    def _on_heartbeat(self, msg) -> None:
+        if self.profile is None:
+            self.profile = profile_for(msg.autopilot)
+            if self.profile is None:
+                raise BringUpError(f"system {self.sysid} reports autopilot {msg.autopilot}, neither PX4 (12) nor ArduPilot (3); pass --autopilot")
+            self.event(f"autopilot detected: {self.profile.name}")
+        if self.link_lost:
+            self.link_lost = False
+            self.event("link back")
+        self.heartbeat_wall = time.monotonic()
+        armed = bool(msg.base_mode & 128)
+        mode = msg.custom_mode
+        if self.custom_mode is not None and mode != self.custom_mode:
+            self.event(f"mode {self.profile.mode_name(self.custom_mode)} -> {self.profile.mode_name(mode)}")
+            if self.commanding and not self.profile.is_offboard(mode):
+                self.commanding = False
+                self._set_phase("passive")
+                self.event(f"taken out of {self.profile.offboard} by someone else: no more commands", logging.WARNING)
+        if armed != self.armed and self.custom_mode is not None:
+            self.event("armed" if armed else "disarmed")
+            if self.commanding and not armed:
+                self.commanding = False
+                self._set_phase("passive")
+        self.armed, self.custom_mode = armed, mode
+
+    def _on_swarm(self, msg) -> None:
+        src = msg.get_srcSystem() - 1
+        if src not in self.neighbours or msg.get_srcComponent() != MAV_COMP_ID_AUTOPILOT1:
+            return
+        kind = msg.get_type()
+        if kind == "SYSTEM_TIME":
+            self.clock.observe(src + 1, msg.time_unix_usec, msg.time_boot_ms)
+        elif kind == "GLOBAL_POSITION_INT":
+            fix = position_fix(msg, self.origin)
+            if self.table.update(src, fix):
+                self.positions[src] = self.scenario.from_enu(fix.enu_m)
+                if self.recorder:
+                    self.recorder.write("/controller/neighbour_fix", self._log_ns(), {
+                        "vehicle": src + 1, "time_boot_ms": fix.time_boot_ms,
+                        "t_s": self.table.mission_time_s(src), "position_m": self.positions[src].tolist()})
+
+    # ------------------------------------------------------------ control
+
+    def _start_step(self, time_boot_ms: int) -> None:
+        now = time.monotonic()
+        if self.pending is not None:
+            if self.pending[0] == time_boot_ms:
+                return  # the same instant again (lockstep start-up): keep waiting for it
+            self._finish_step()  # a newer own position: answer the old one now
+        wait = 0.0
+        if self.cfg.lockstep:
+            # the first step waits for every neighbour, so that no vehicle starts on partial data
+            wait = self.cfg.lockstep_wait_s if self.steps else max(self.cfg.lockstep_wait_s, self.cfg.connect_timeout_s)
+        self.pending = (time_boot_ms, now + wait, now)
+        self._maybe_finish()
+
+    def _caught_up(self) -> set[int]:
+        """Neighbours whose latest position is at least as recent as our own."""
+        t = self.own_time_s
+        out = set()
+        for j in self.neighbours:
+            t_j = self.table.mission_time_s(j)
+            if t is not None and t_j is not None and t_j >= t - 1e-6:
+                out.add(j)
+        return out
+
+    def _maybe_finish(self) -> None:
+        if self.pending is None:
+            return
+        if self.cfg.lockstep and time.monotonic() < self.pending[1] and self.phase == "fly" and self.own_time_s is not None:
+            if not self.expected <= self._caught_up():
+                return
+        self._finish_step()
+
+    def _finish_step(self) -> None:
+        boot_ms, _, received_wall = self.pending
+        self.pending = None
+        if self.cfg.lockstep and self.phase == "fly":
+            # wait next time only for the neighbours that kept up this time
+            self.expected = self._caught_up()
+        velocity = self._command_velocity()
+        if velocity is not None:
+            self._send(velocity_target(velocity, boot_ms, self.sysid))
+            self.commands_sent += 1
+            self.latencies.append(time.monotonic() - received_wall)
+
+    def _command_velocity(self) -> np.ndarray | None:
+        """ENU velocity to send for the latest own position, or None to send nothing."""
+        fix, t = self.own_fix, self.own_time_s
+        if self.phase in ("connect", "passive") or fix is None:
+            return None
+        if t is None:
+            return np.zeros(3) if self.phase != "fly" else None
+        if self.phase != "fly":
+            return self._bring_up_velocity(fix)
+        p_i = self.scenario.from_enu(fix.enu_m)
+        if t < 0.0:
+            return self._hold(fix)  # before the mission starts, hold
+        bearings, stale = self.table.bearings(p_i, t, self.positions, self.cfg.neighbour_timeout_s)
+        fresh = {b.index for b in bearings}
+        for j in stale:
+            if j not in self.stale_reported:
+                self.stale_reported.add(j)
+                self.event(f"neighbour {j + 1} stale or unheard: left out", logging.WARNING)
+        for j in list(self.stale_reported):
+            if j in fresh:
+                self.stale_reported.discard(j)
+                self.event(f"neighbour {j + 1} back")
+        p_star_i = self.motion.positions(t)[self.index]
+        feedforward = (self.motion.positions(t + self.dt)[self.index] - p_star_i) / self.dt
+        if bearings:
+            g = np.array([b.g for b in bearings])
+            rel = np.array([self.motion.positions(b.t_neighbour_s)[b.index] - p_star_i for b in bearings])
+            v = agent_velocity(g, rel, feedforward, kp=self.kp)
+        else:
+            v = np.zeros(self.scenario.dimension)  # no fresh neighbour: hold
+        v_sat, sat = saturate(v[None, :], self.scenario.control.max_speed_m_s)
+        v = v_sat[0]
+        self.steps += 1
+        self.saturated_steps += int(sat[0])
+        command = self._to_enu_velocity(v, fix)
+        if self.recorder:
+            self.recorder.write("/controller/step", self._log_ns(), {
+                "t_s": t, "time_boot_ms": fix.time_boot_ms, "position_m": p_i.tolist(),
+                "desired_position_m": p_star_i.tolist(), "feedforward_m_s": feedforward.tolist(),
+                "command_enu_m_s": command.tolist(), "saturated": bool(sat[0]),
+                "bearings": [{"vehicle": b.index + 1, "g": b.g.tolist(), "age_s": b.age_s} for b in bearings],
+                "stale": [j + 1 for j in stale],
+            })
+        return command
+
+    def _to_enu_velocity(self, v: np.ndarray, fix) -> np.ndarray:
+        if self.scenario.dimension == 3:
+            return np.asarray(v, dtype=float)
+        return np.array([v[0], v[1], ALTITUDE_GAIN * (self.scenario.site.altitude_m - fix.enu_m[2])])
+
+    def _hold(self, fix) -> np.ndarray:
+        out = np.zeros(3)
+        if self.scenario.dimension == 2:
+            out[2] = ALTITUDE_GAIN * (self.scenario.site.altitude_m - fix.enu_m[2])
+        return out
+
+    # ------------------------------------------------------------ bring-up
+
+    def _target_altitude_enu(self) -> float:
+        return float(self.scenario.to_enu(self.scenario.initial_positions())[self.index, 2])
+
+    def _bring_up_velocity(self, fix) -> np.ndarray:
+        if self.phase == "climb":
+            return np.array([0.0, 0.0, float(np.clip(self._target_altitude_enu() - fix.enu_m[2], 0.3, 1.5))])
+        return np.zeros(3)
+
+    def _autopilot_now(self) -> float:
+        """Seconds on the vehicle's own clock (time_boot_ms) once positions flow, else wall time.
+
+        Bring-up waits are timed on it, so they last as long in simulated time at any
+        speed-up or in lockstep as they do on a real vehicle.
+        """
+        if self.own_fix is not None:
+            return self.own_fix.time_boot_ms / 1000.0
+        return time.monotonic()
+
+    def _bring_up(self, now: float) -> None:
+        """Advance the bring-up state machine (called every loop iteration; ``now`` in autopilot seconds)."""
+        prof = self.profile
+        if prof is None or self.custom_mode is None:
+            return
+        if not self.streams_ok:
+            if self.own_fix is not None and self.clock.knows(self.sysid):
+                self.streams_ok = True
+                self.event("position and time streams flowing")
+                self.phase_wall = self._autopilot_now()
+            elif time.monotonic() - self.last_stream_request >= 1.0:
+                self.last_stream_request = time.monotonic()
+                self._command(MAV_CMD_SET_MESSAGE_INTERVAL, GLOBAL_POSITION_INT_ID, 1e6 * self.dt)
+                self._command(MAV_CMD_SET_MESSAGE_INTERVAL, SYSTEM_TIME_ID, 1e6)
+            return
+        offboard = prof.is_offboard(self.custom_mode)
+        airborne = self.relative_alt_m > 0.5
+        if self.phase == "connect":
+            if self.armed and offboard and airborne:
+                self._fly()
+            elif not self.cfg.takeoff:
+                self._set_phase("passive")
+                self.event("vehicle not flying in offboard mode and --no-takeoff given: not commanding", logging.WARNING)
+            else:
+                self._set_phase("engage")
+            return
+        if self.phase == "engage":
+            if now - self.phase_wall > self.cfg.arm_timeout_s:
+                raise BringUpError(f"vehicle {self.sysid}: could not switch to {prof.offboard} and arm within {self.cfg.arm_timeout_s:.0f} s (last ACK results {self.acks})")
+            if prof.name == "px4" and now - self.phase_wall < 0.6:
+                return  # setpoints flow first (we answer every position with zero velocity)
+            if now - self.last_request < 1.0:
+                return
+            self.last_request = now
+            if not offboard:
+                self._command(MAV_CMD_DO_SET_MODE, *prof.set_mode_params(prof.offboard, armed=self.armed))
+            elif not self.armed:
+                self._command(MAV_CMD_COMPONENT_ARM_DISARM, 1.0)
+            elif airborne:
+                self._fly()
+            elif prof.needs_takeoff:
+                self._command(MAV_CMD_NAV_TAKEOFF, 0, 0, 0, float("nan"), 0, 0, self._target_altitude_enu())
+                self._set_phase("takeoff")
+            else:
+                self._set_phase("climb")
+            return
+        if self.phase in ("takeoff", "climb"):
+            own_z = self.own_fix.enu_m[2]
+            if own_z >= self._target_altitude_enu() - 0.3:
+                self._fly()
+            elif not self.armed:
+                self._set_phase("engage")
+            elif self.phase == "takeoff" and now - self.last_request > 3.0 and self.relative_alt_m < 0.2:
+                self.last_request = now
+                self._command(MAV_CMD_NAV_TAKEOFF, 0, 0, 0, float("nan"), 0, 0, self._target_altitude_enu())
+
+    def _fly(self) -> None:
+        self.commanding = True
+        self._set_phase("fly")
+
+    # ------------------------------------------------------------ loop
+
+    def request_stop(self, *_: object) -> None:
+        self.stop_requested = True
+
+    def run(self) -> int:
+        """Fly until stopped; returns 0. Raises LinkTimeout if no HEARTBEAT arrives in time."""
+        start = time.monotonic()
+        self.event(f"waiting for the HEARTBEAT of system {self.sysid} on {self.cfg.link}")
+        try:
+            while not self.stop_requested:
+                now = time.monotonic()
+                self._heartbeat(now)
+                if self.heartbeat_wall is None and now - start > self.cfg.connect_timeout_s:
+                    raise LinkTimeout(f"no HEARTBEAT from system {self.sysid} on {self.cfg.link} within {self.cfg.connect_timeout_s:.0f} s")
+                if self.heartbeat_wall is not None and not self.link_lost and now - self.heartbeat_wall > self.cfg.link_lost_s:
+                    self.link_lost = True
+                    self.event(f"link lost: no HEARTBEAT for {self.cfg.link_lost_s:.0f} s", logging.WARNING)
+                timeout = 0.2
+                if self.pending is not None:
+                    timeout = max(0.0, min(timeout, self.pending[1] - now))
+                fds = [s for s in (self.link, self.swarm) if s.fileno() >= 0]
+                try:
+                    ready, _, _ = select.select(fds, [], [], timeout)
+                except InterruptedError:
+                    ready = []
+                for s in ready:
+                    if s is self.swarm:
+                        for datagram in s.recv():
+                            for msg in self.swarm_codec.decode(datagram):
+                                self._on_swarm(msg)
+                    else:
+                        for data in s.recv():
+                            for msg in self.codec.decode(data, stream=s.stream):
+                                self._on_vehicle(msg)
+                self._maybe_finish()
+                self._bring_up(self._autopilot_now())
+        finally:
+            self.close()
+        return 0
+
+    def close(self) -> None:
+        if self.commanding and self.own_fix is not None:
+            # hold at once rather than coasting on the last velocity until the autopilot's timeout
+            self._send(velocity_target(np.zeros(3), self.own_fix.time_boot_ms, self.sysid))
+            self.event("stopping: hold")
+        if self.recorder is not None and not self.recorder.closed:
+            self.recorder.metadata("stats", self.stats())
+            self.recorder.close()
+        self.link.close()
+        self.swarm.close()
+
+    def stats(self) -> dict:
+        lat = np.array(self.latencies) if self.latencies else np.zeros(1)
+        return {
+            "commands_sent": self.commands_sent, "steps": self.steps, "saturated_steps": self.saturated_steps,
+            "neighbour_fixes": self.table.fixes_in, "malformed": self.codec.stats.malformed + self.swarm_codec.stats.malformed,
+            "latency_p50_ms": float(np.percentile(lat, 50) * 1e3), "latency_p99_ms": float(np.percentile(lat, 99) * 1e3),
+        }
+
+
+STEP_SCHEMA = {
+    "type": "object",
+    "description": "One control step: own position, bearings used (unit vectors, with ages), desired state and the command sent",
+    "properties": {
+        "t_s": {"type": "number", "description": "mission time of the own position (s)"},
+        "time_boot_ms": {"type": "integer"},
+        "position_m": {"type": "array", "items": {"type": "number"}},
+        "desired_position_m": {"type": "array", "items": {"type": "number"}},
+        "feedforward_m_s": {"type": "array", "items": {"type": "number"}},
+        "command_enu_m_s": {"type": "array", "items": {"type": "number"}},
+        "saturated": {"type": "boolean"},
+        "bearings": {"type": "array", "items": {"type": "object"}},
+        "stale": {"type": "array", "items": {"type": "integer"}},
+    },
+}

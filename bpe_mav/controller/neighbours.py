@@ -1,0 +1,80 @@
+"""Neighbour positions as they arrive over MAVLink, and the bearings made from them.
+
+A controller hears its neighbours' GLOBAL_POSITION_INT (relayed by their controllers,
+sysid kept) and their SYSTEM_TIME (to put each position on the mission clock). The
+bearing to a neighbour is the unit vector between the two latest positions; its
+distance is dropped here, before the control law sees anything.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from bpe_mav.mavlink.clock import MissionClock
+from bpe_mav.mavlink.translate import PositionFix
+
+
+@dataclass(frozen=True, slots=True)
+class Bearing:
+    """A measured bearing to neighbour ``index`` (0-based agent).
+
+    g: (d,) unit vector. t_neighbour_s, t_own_s: mission times of the two positions it
+    was made from. age_s: own time minus the neighbour's.
+    """
+
+    index: int
+    g: np.ndarray
+    t_neighbour_s: float
+    t_own_s: float
+
+    @property
+    def age_s(self) -> float:
+        return self.t_own_s - self.t_neighbour_s
+
+
+class NeighbourTable:
+    """Latest fix of each neighbour (by agent index), with staleness in mission time."""
+
+    def __init__(self, neighbours: tuple[int, ...], clock: MissionClock) -> None:
+        self.neighbours = neighbours
+        self.clock = clock
+        self.latest: dict[int, PositionFix] = {}
+        self.fixes_in = 0
+
+    def update(self, index: int, fix: PositionFix) -> bool:
+        """Keep ``fix`` if it is newer than what we have; True when kept."""
+        old = self.latest.get(index)
+        if old is not None and fix.time_boot_ms <= old.time_boot_ms and fix.time_boot_ms + 10_000 > old.time_boot_ms:
+            return False  # older or duplicate (a large step back means the vehicle rebooted)
+        self.latest[index] = fix
+        self.fixes_in += 1
+        return True
+
+    def mission_time_s(self, index: int) -> float | None:
+        fix = self.latest.get(index)
+        if fix is None:
+            return None
+        return self.clock.mission_time_s(fix.sysid, fix.time_boot_ms)
+
+    def bearings(
+        self, own_position: np.ndarray, t_own_s: float, positions_of: dict[int, np.ndarray], timeout_s: float
+    ) -> tuple[list[Bearing], list[int]]:
+        """Bearings to every neighbour fresher than ``timeout_s``; returns (bearings, stale indices).
+
+        positions_of: neighbour index -> its position in scenario coordinates (d,).
+        """
+        out, stale = [], []
+        for j in self.neighbours:
+            t_j = self.mission_time_s(j)
+            if t_j is None or j not in positions_of or t_own_s - t_j > timeout_s:
+                stale.append(j)
+                continue
+            rel = positions_of[j] - own_position
+            dist = float(np.sqrt(rel @ rel))
+            if dist < 1e-6:
+                stale.append(j)
+                continue
+            out.append(Bearing(j, rel / dist, t_j, t_own_s))
+        return out, stale

@@ -1,0 +1,128 @@
+"""``bpe-mav run``: the simulator and one controller process per vehicle, end to end.
+
+Starts the controllers (they wait for their vehicle's HEARTBEAT), then the simulator;
+relays the simulator's progress; when the simulator ends, stops every controller
+(SIGTERM, then SIGKILL after a grace period). A child that dies early, or Ctrl-C,
+stops everything; children also die with the launcher (PR_SET_PDEATHSIG), so no
+process is orphaned. Leaves in the output directory every process's MCAP file and log,
+``summary.json`` and the plots.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import logging
+import os
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+from bpe_mav.errors import BpeMavError
+
+log = logging.getLogger("bpe_mav.run")
+
+
+class RunError(BpeMavError, RuntimeError):
+    """A process of the run failed."""
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class RunOptions:
+    config: Path
+    out: Path
+    lockstep: bool = True
+    speedup: float = 1.0
+    duration_s: float
+    flavour: str = "px4"
+    start: str = "paper"
+    bringup_s: float = 0.0
+    base_port: int = 14540
+    swarm_base_port: int = 15540
+    gcs_port: int | None = 14550
+    sim_args: tuple[str, ...] = ()
+    controller_args: tuple[str, ...] = ()
+
+
+def _die_with_parent() -> None:  # runs in the child before exec
+    try:
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+    except OSError:
+        pass
+
+
+def _spawn(args: list[str], log_path: Path, *, stdout_pipe: bool = False) -> subprocess.Popen:
+    logf = open(log_path, "wb")
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    return subprocess.Popen(
+        args, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE if stdout_pipe else logf, stderr=logf,
+        preexec_fn=_die_with_parent, env=env,
+    )
+
+
+def _stop(procs: list[subprocess.Popen], grace_s: float = 5.0) -> None:
+    for p in procs:
+        if p.poll() is None:
+            p.send_signal(signal.SIGTERM)
+    deadline = time.monotonic() + grace_s
+    for p in procs:
+        try:
+            p.wait(timeout=max(0.1, deadline - time.monotonic()))
+        except subprocess.TimeoutExpired:
+            p.kill()
+            p.wait()
+
+
+def launch(n: int, opts: RunOptions, *, epoch_unix_us: int, progress=print) -> dict:
+    """Run the swarm; returns process facts (exit codes, wall time). Raises RunError on failure."""
+    out = opts.out
+    out.mkdir(parents=True, exist_ok=True)
+    py = [sys.executable, "-m", "bpe_mav.cli"]
+    mission_start = epoch_unix_us + int(round(opts.bringup_s * 1e6))
+    controllers = []
+    for i in range(n):
+        args = py + ["controller", str(opts.config), "--vehicle", str(i + 1),
+                     "--link", f"udpin:127.0.0.1:{opts.base_port + i}", "--mission-start-us", str(mission_start),
+                     "--swarm-base-port", str(opts.swarm_base_port), "--record", str(out / f"controller_{i + 1}.mcap"),
+                     *opts.controller_args]
+        if opts.lockstep:
+            args.append("--lockstep")
+        controllers.append(_spawn(args, out / f"controller_{i + 1}.log"))
+    sim_args = py + ["sim", str(opts.config), "--flavour", opts.flavour, "--start", opts.start,
+                     "--duration", str(opts.duration_s + opts.bringup_s), "--base-port", str(opts.base_port),
+                     "--epoch-us", str(epoch_unix_us), "--record", str(out / "sim.mcap"), "--progress", "10",
+                     "--gcs-port", str(opts.gcs_port or 0), *opts.sim_args]
+    sim_args += ["--lockstep"] if opts.lockstep else ["--speedup", str(opts.speedup)]
+    time.sleep(0.3)  # let the controllers bind their ports before the vehicles stream
+    wall0 = time.monotonic()
+    sim = _spawn(sim_args, out / "sim.log", stdout_pipe=True)
+    os.set_blocking(sim.stdout.fileno(), False)
+    everything = [sim, *controllers]
+    try:
+        buffer = b""
+        while sim.poll() is None:
+            chunk = sim.stdout.read() or b""
+            buffer += chunk
+            while b"\n" in buffer:
+                line, buffer = buffer.split(b"\n", 1)
+                text = line.decode(errors="replace").strip()
+                if text.startswith("sim t="):
+                    progress(f"  {text.removeprefix('sim ')}")
+            for i, c in enumerate(controllers):
+                code = c.poll()
+                if code is not None:
+                    raise RunError(f"controller {i + 1} exited with code {code} during the run (see {out / f'controller_{i + 1}.log'})")
+            time.sleep(0.05)
+        if sim.returncode != 0:
+            raise RunError(f"the simulator exited with code {sim.returncode} (see {out / 'sim.log'})")
+        wall = time.monotonic() - wall0
+    except KeyboardInterrupt:
+        _stop(everything)
+        raise
+    except BaseException:
+        _stop(everything)
+        raise
+    _stop(controllers)
+    return {"wall_s": wall, "controller_exit_codes": [c.returncode for c in controllers]}

@@ -1,0 +1,114 @@
+"""MAVLink 2 encoding and decoding through pymavlink's generated ardupilotmega dialect.
+
+Only the generated codec is used (``MAVLink.pack`` / ``parse_buffer``), never mavutil's
+connection object, so nothing depends on environment variables. Malformed input is
+counted and dropped, never raised.
+"""
+
+from __future__ import annotations
+
+import struct
+from dataclasses import dataclass, field
+
+from pymavlink.dialects.v20 import ardupilotmega as dialect
+
+mavlink = dialect  # message classes and constants: mavlink.MAVLink_heartbeat_message, ...
+
+MAV_COMP_ID_AUTOPILOT1 = dialect.MAV_COMP_ID_AUTOPILOT1  # 1
+MAV_COMP_ID_ONBOARD_COMPUTER = dialect.MAV_COMP_ID_ONBOARD_COMPUTER  # 191
+
+
+@dataclass(slots=True)
+class CodecStats:
+    """Counters of what a codec has seen (all since start)."""
+
+    packets_in: int = 0
+    messages_in: int = 0
+    malformed: int = 0  # bad CRC, bad prefix, truncated, undecodable
+    bad_signature: int = 0
+    unsigned_rejected: int = 0
+    messages_out: int = 0
+    by_reason: dict[str, int] = field(default_factory=dict)
+
+    def count(self, reason: str) -> None:
+        self.by_reason[reason] = self.by_reason.get(reason, 0) + 1
+
+
+class Codec:
+    """One MAVLink 2 identity (sysid, compid): packs outgoing messages, parses incoming ones.
+
+    signing_key: 32-byte secret; when set, outgoing messages are signed and incoming
+    ones must carry a valid signature (unsigned and badly signed ones are counted and
+    dropped, as is a replay with an old timestamp).
+    """
+
+    def __init__(self, sysid: int, compid: int, *, signing_key: bytes | None = None, link_id: int = 0) -> None:
+        self.mav = dialect.MAVLink(None, srcSystem=sysid, srcComponent=compid)
+        self.mav.robust_parsing = True
+        self.stats = CodecStats()
+        if signing_key is not None:
+            if len(signing_key) != 32:
+                raise ValueError(f"a MAVLink 2 signing key has 32 bytes, got {len(signing_key)}")
+            s = self.mav.signing
+            s.secret_key = bytes(signing_key)
+            s.link_id = link_id
+            s.sign_outgoing = True
+            s.allow_unsigned_callback = None
+            # 10 us units since 2015-01-01, as the MAVLink spec asks; kept increasing by pack()
+            s.timestamp = 1
+
+    @property
+    def sysid(self) -> int:
+        return self.mav.srcSystem
+
+    def set_signing_timestamp(self, timestamp_10us: int) -> None:
+        """Start outgoing signature timestamps here (10 us since 2015-01-01 UTC)."""
+        self.mav.signing.timestamp = max(self.mav.signing.timestamp, int(timestamp_10us))
+
+    def encode(self, msg: dialect.MAVLink_message) -> bytes:
+        """Pack one message as MAVLink 2 from this identity; advances the sequence number."""
+        buf = msg.pack(self.mav)
+        self.mav.seq = (self.mav.seq + 1) % 256
+        self.stats.messages_out += 1
+        return buf
+
+    def decode(self, data: bytes, *, stream: bool = False) -> list[dialect.MAVLink_message]:
+        """Every valid message in ``data``.
+
+        For datagrams (``stream=False``) a frame cut short at the end is counted as
+        malformed and discarded, so one bad datagram cannot spoil the next. For byte
+        streams (TCP, serial) a partial frame is kept for the next call.
+        """
+        self.stats.packets_in += 1
+        out: list[dialect.MAVLink_message] = []
+        mav = self.mav
+        try:
+            msgs = mav.parse_buffer(data) or []
+        except (dialect.MAVError, struct.error, IndexError, ValueError, TypeError, KeyError) as exc:
+            self.stats.malformed += 1
+            self.stats.count(type(exc).__name__)
+            msgs = []
+            self._reset()
+        for m in msgs:
+            if isinstance(m, dialect.MAVLink_bad_data):
+                reason = getattr(m, "reason", "bad data")
+                if "signature" in reason.lower():
+                    self.stats.bad_signature += 1
+                else:
+                    self.stats.malformed += 1
+                self.stats.count(reason.split(":")[0][:40])
+                continue
+            out.append(m)
+        if not stream and mav.buf_len() > 0:
+            self.stats.malformed += 1
+            self.stats.count("truncated")
+            self._reset()
+        self.stats.messages_in += len(out)
+        return out
+
+    def _reset(self) -> None:
+        mav = self.mav
+        mav.buf = bytearray()
+        mav.buf_index = 0
+        mav.expected_length = dialect.HEADER_LEN_V1 + 2
+        mav.have_prefix_error = False

@@ -1,0 +1,79 @@
+"""Frames: WGS-84 geodetic <-> a local east-north-up (ENU) frame about a shared origin.
+
+Real autopilots keep one local NED origin per vehicle (their own home), so geometry
+across vehicles is built from GLOBAL_POSITION_INT (lat/lon in 1e-7 deg, alt in mm)
+converted about the scenario's geodetic origin, common to every vehicle. Scenario
+coordinates are ENU (x east, y north, z up); MAVLink local frames are NED.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+WGS84_A = 6378137.0
+WGS84_F = 1.0 / 298.257223563
+WGS84_E2 = WGS84_F * (2.0 - WGS84_F)
+
+
+@dataclass(frozen=True, slots=True)
+class GeodeticOrigin:
+    """The shared frame origin: latitude, longitude (deg), altitude AMSL (m)."""
+
+    lat_deg: float
+    lon_deg: float
+    alt_m: float
+
+
+def _ecef(lat_rad: np.ndarray, lon_rad: np.ndarray, alt_m: np.ndarray) -> np.ndarray:
+    s, c = np.sin(lat_rad), np.cos(lat_rad)
+    n = WGS84_A / np.sqrt(1.0 - WGS84_E2 * s * s)
+    return np.stack([(n + alt_m) * c * np.cos(lon_rad), (n + alt_m) * c * np.sin(lon_rad), (n * (1 - WGS84_E2) + alt_m) * s], axis=-1)
+
+
+def _enu_basis(origin: GeodeticOrigin) -> np.ndarray:
+    lat, lon = np.radians(origin.lat_deg), np.radians(origin.lon_deg)
+    sl, cl, so, co = np.sin(lat), np.cos(lat), np.sin(lon), np.cos(lon)
+    return np.array([[-so, co, 0.0], [-sl * co, -sl * so, cl], [cl * co, cl * so, sl]])  # rows: e, n, u
+
+
+def geodetic_to_enu(lat_deg, lon_deg, alt_m, origin: GeodeticOrigin) -> np.ndarray:
+    """ENU metres (..., 3) of geodetic points about ``origin`` (exact WGS-84)."""
+    p = _ecef(np.radians(np.asarray(lat_deg, float)), np.radians(np.asarray(lon_deg, float)), np.asarray(alt_m, float))
+    o = _ecef(np.radians(origin.lat_deg), np.radians(origin.lon_deg), np.asarray(origin.alt_m, float))
+    return (p - o) @ _enu_basis(origin).T
+
+
+def enu_to_geodetic(enu_m: np.ndarray, origin: GeodeticOrigin) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(lat_deg, lon_deg, alt_m) of ENU points about ``origin``; inverse of geodetic_to_enu.
+
+    ECEF to geodetic by fixed-point iteration on latitude (converges to 1e-12 rad in
+    a few steps at any altitude a drone flies).
+    """
+    o = _ecef(np.radians(origin.lat_deg), np.radians(origin.lon_deg), np.asarray(origin.alt_m, float))
+    x, y, z = np.moveaxis(o + np.asarray(enu_m, float) @ _enu_basis(origin), -1, 0)
+    lon = np.arctan2(y, x)
+    r = np.hypot(x, y)
+    lat = np.arctan2(z, r * (1 - WGS84_E2))
+    for _ in range(6):
+        s = np.sin(lat)
+        n = WGS84_A / np.sqrt(1 - WGS84_E2 * s * s)
+        alt = r / np.cos(lat) - n
+        lat = np.arctan2(z, r * (1 - WGS84_E2 * n / (n + alt)))
+    s = np.sin(lat)
+    n = WGS84_A / np.sqrt(1 - WGS84_E2 * s * s)
+    alt = r / np.cos(lat) - n
+    return np.degrees(lat), np.degrees(lon), alt
+
+
+def enu_to_ned(v: np.ndarray) -> np.ndarray:
+    """(e, n, u) -> (n, e, d) for vectors (..., 3)."""
+    v = np.asarray(v, float)
+    return np.stack([v[..., 1], v[..., 0], -v[..., 2]], axis=-1)
+
+
+def ned_to_enu(v: np.ndarray) -> np.ndarray:
+    """(n, e, d) -> (e, n, u) for vectors (..., 3)."""
+    v = np.asarray(v, float)
+    return np.stack([v[..., 1], v[..., 0], -v[..., 2]], axis=-1)

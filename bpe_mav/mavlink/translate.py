@@ -1,0 +1,62 @@
+"""MAVLink messages <-> the small types the rest of bpe-mav uses (MAVSDK's translate pattern).
+
+Only this module and the simulator's vehicle model read or build message fields.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from bpe_mav.mavlink.autopilot import MAV_FRAME_LOCAL_NED, VELOCITY_ONLY_TYPE_MASK
+from bpe_mav.mavlink.codec import MAV_COMP_ID_AUTOPILOT1, mavlink
+from bpe_mav.mavlink.frames import GeodeticOrigin, geodetic_to_enu, ned_to_enu, enu_to_ned
+
+
+@dataclass(frozen=True, slots=True)
+class PositionFix:
+    """One GLOBAL_POSITION_INT in the shared frame.
+
+    sysid: the vehicle. time_boot_ms: its autopilot time. enu_m: (3,) position about the
+    shared origin. velocity_enu_m_s: (3,). relative_alt_m: height above its home.
+    """
+
+    sysid: int
+    time_boot_ms: int
+    enu_m: np.ndarray
+    velocity_enu_m_s: np.ndarray
+    relative_alt_m: float
+
+
+def position_fix(msg: mavlink.MAVLink_global_position_int_message, origin: GeodeticOrigin) -> PositionFix:
+    """GLOBAL_POSITION_INT (lat/lon 1e-7 deg, alt mm AMSL, v cm/s NED) -> PositionFix."""
+    enu = geodetic_to_enu(msg.lat * 1e-7, msg.lon * 1e-7, msg.alt * 1e-3, origin)
+    vel = ned_to_enu(np.array([msg.vx, msg.vy, msg.vz], dtype=float) * 0.01)
+    return PositionFix(msg.get_srcSystem(), int(msg.time_boot_ms), enu, vel, msg.relative_alt * 1e-3)
+
+
+def velocity_target(
+    velocity_enu_m_s: np.ndarray, time_boot_ms: int, target_system: int
+) -> mavlink.MAVLink_set_position_target_local_ned_message:
+    """SET_POSITION_TARGET_LOCAL_NED, frame LOCAL_NED, velocity only (type_mask 0x0DC7).
+
+    time_boot_ms carries the vehicle time of the state this command answers, which is
+    what the simulator's lockstep waits for.
+    """
+    n, e, d = (float(x) for x in enu_to_ned(velocity_enu_m_s))
+    return mavlink.MAVLink_set_position_target_local_ned_message(
+        int(time_boot_ms) & 0xFFFFFFFF, target_system, MAV_COMP_ID_AUTOPILOT1, MAV_FRAME_LOCAL_NED,
+        VELOCITY_ONLY_TYPE_MASK, 0.0, 0.0, 0.0, n, e, d, 0.0, 0.0, 0.0, 0.0, 0.0,
+    )
+
+
+def command_long(target_system: int, command: int, *params: float, confirmation: int = 0) -> mavlink.MAVLink_command_long_message:
+    """COMMAND_LONG to the autopilot (compid 1); missing params are 0."""
+    p = [float(x) for x in params] + [0.0] * (7 - len(params))
+    return mavlink.MAVLink_command_long_message(target_system, MAV_COMP_ID_AUTOPILOT1, command, confirmation, *p)
+
+
+def is_finite(*values: float) -> bool:
+    return all(math.isfinite(v) for v in values)

@@ -1,0 +1,1 @@
+"""The multi-vehicle MAVLink simulator (point-mass SITL stand-in)."""

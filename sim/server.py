@@ -1,0 +1,341 @@
+"""The simulator process: many vehicles, one UDP socket each, real time or lockstep.
+
+Vehicle i is MAVLink system i+1, component 1. Like a PX4 SITL instance it streams to
+``controller_host:base_port + i`` from a port of its own and answers whoever talks to
+it on that socket; a ground-station stream of every vehicle goes to ``gcs_port``.
+
+Clocks (sim/clock.py): in real time, frames are paced by the wall clock times a
+speed-up; in lockstep, frame k+1 starts only once every participating vehicle has
+answered frame k, i.e. sent a SET_POSITION_TARGET_LOCAL_NED whose time_boot_ms echoes
+the GLOBAL_POSITION_INT of frame k (bounded wait; a vehicle that stops answering is
+dropped from the wait until it answers again).
+"""
+
+from __future__ import annotations
+
+import logging
+import select
+import signal
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from bpe_mav.formation.scenario import Scenario
+from bpe_mav.mavlink.autopilot import PROFILES
+from bpe_mav.mavlink.codec import MAV_COMP_ID_AUTOPILOT1, Codec
+from bpe_mav.mavlink.frames import GeodeticOrigin, enu_to_geodetic
+from bpe_mav.mavlink.transport import UdpLink
+from bpe_mav.record.writer import Recorder
+from sim.vehicle import GLOBAL_POSITION_INT, HEARTBEAT, SYSTEM_TIME, Vehicle, VehicleSpec
+
+log = logging.getLogger("bpe_mav.sim")
+
+OFFBOARD_LINK, GCS_LINK = 0, 1
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class SimConfig:
+    """How the simulator runs (the scenario says what it flies).
+
+    flavour: "px4" or "ardupilot". start: "paper" (armed, airborne, in offboard mode at
+    the scenario's initial positions) or "ground" (disarmed at home). lockstep: wait
+    for every participating vehicle each frame; else real time times ``speedup``.
+    rate_hz: frame rate (default: the scenario's control rate). duration_s: stop after
+    this simulated time (None: run until stopped). epoch_unix_us: Unix time of frame 0
+    (SYSTEM_TIME). ready_s: time until arming is allowed. lockstep_timeout_s: wall
+    seconds to wait for a frame's answers; startup_timeout_s: for the first answers.
+    """
+
+    flavour: str = "px4"
+    start: str = "paper"
+    lockstep: bool = False
+    speedup: float = 1.0
+    rate_hz: float | None = None
+    duration_s: float | None = None
+    base_port: int = 14540
+    controller_host: str = "127.0.0.1"
+    gcs_host: str = "127.0.0.1"
+    gcs_port: int | None = 14550
+    epoch_unix_us: int = 0
+    ready_s: float | None = None
+    velocity_tau_s: float = 0.0
+    max_speed_m_s: float | None = None
+    max_accel_m_s2: float | None = None
+    lockstep_timeout_s: float = 1.0
+    startup_timeout_s: float = 30.0
+    progress_every_s: float | None = None
+
+
+class Simulator:
+    def __init__(self, scenario: Scenario, config: SimConfig, *, record: Path | None = None) -> None:
+        self.scenario = scenario
+        self.config = config
+        self.profile = PROFILES[config.flavour]
+        self.dt = 1.0 / (config.rate_hz or scenario.control.rate_hz)
+        self.origin = GeodeticOrigin(scenario.site.origin_lat_deg, scenario.site.origin_lon_deg, scenario.site.origin_alt_m)
+        airborne = config.start == "paper"
+        ready = config.ready_s if config.ready_s is not None else (40.0 if config.flavour == "ardupilot" else 5.0)
+        spawn = scenario.to_enu(scenario.initial_positions())
+        self.vehicles: list[Vehicle] = []
+        for i in range(scenario.n):
+            home = (float(spawn[i, 0]), float(spawn[i, 1]), 0.0)
+            spec = VehicleSpec(
+                home_enu_m=home, spawn_enu_m=tuple(float(x) for x in spawn[i]) if airborne else home,
+                airborne=airborne, ready_s=ready, velocity_tau_s=config.velocity_tau_s,
+                max_speed_m_s=config.max_speed_m_s, max_accel_m_s2=config.max_accel_m_s2,
+            )
+            self.vehicles.append(Vehicle(i, self.profile, spec, links=2, gcs_link=GCS_LINK, epoch_unix_us=config.epoch_unix_us))
+        homes = np.array([v.home for v in self.vehicles])
+        lat, lon, alt = enu_to_geodetic(homes, self.origin)
+        for v, a, b, c in zip(self.vehicles, lat, lon, alt):
+            v.home_geo = (float(a), float(b), float(c))
+        self.codecs = [[Codec(v.sysid, MAV_COMP_ID_AUTOPILOT1) for _ in range(2)] for v in self.vehicles]
+        self.links = [UdpLink(f"sim vehicle {v.sysid}", bind=None, peer=(config.controller_host, config.base_port + v.index)) for v in self.vehicles]
+        self.gcs = None
+        if config.gcs_port:
+            self.gcs = UdpLink("sim gcs", bind=None, peer=(config.gcs_host, config.gcs_port))
+        self.gcs_decoder = Codec(0, 0)
+        self._by_fd = {link.fileno(): v for link, v in zip(self.links, self.vehicles)}
+        self.participating: set[int] = set()
+        self.gpi_sent: set[int] = set()
+        self.lockstep_timeouts = 0
+        self.stop_requested = False
+        self.frame = 0
+        self.recorder = self._open_recorder(record) if record else None
+
+    # ------------------------------------------------------------ recording
+
+    def _open_recorder(self, path: Path) -> Recorder:
+        import json
+
+        rec = Recorder(path, metadata={
+            "scenario": {"json": json.dumps(self.scenario.to_dict())},
+            "run": {"process": "sim", "flavour": self.config.flavour, "start": self.config.start,
+                    "lockstep": self.config.lockstep, "rate_hz": 1.0 / self.dt,
+                    "epoch_unix_us": self.config.epoch_unix_us, "mission_start_unix_us": self.config.epoch_unix_us},
+        })
+        rec.channel("/truth/swarm", "bpe_mav.SwarmState", SWARM_STATE_SCHEMA)
+        rec.channel("/sim/events", "bpe_mav.Event", EVENT_SCHEMA)
+        rec.channel("/sim/stats", "bpe_mav.SimStats", {"type": "object"})
+        return rec
+
+    def _record(self, t: float) -> None:
+        rec = self.recorder
+        ns = self._log_ns(t)
+        for v in self.vehicles:
+            while v.events:
+                text = v.events.pop(0)
+                log.info("vehicle %d: %s (t=%.2f s)", v.sysid, text, t)
+                if rec:
+                    rec.write("/sim/events", ns, {"t_s": t, "vehicle": v.sysid, "text": text})
+        if rec is None:
+            return
+        rec.write("/truth/swarm", ns, {
+            "t_s": t,
+            "time_boot_ms": int(round(t * 1000)),
+            "positions_m": [[round(float(x), 6) for x in v.pos] for v in self.vehicles],
+            "velocities_m_s": [[round(float(x), 6) for x in v.vel] for v in self.vehicles],
+            "commands_m_s": [None if v.sp_velocity is None else [float(x) for x in v.sp_velocity] for v in self.vehicles],
+            "armed": [v.armed for v in self.vehicles],
+            "modes": [v.mode_name for v in self.vehicles],
+        })
+        if self.frame % max(1, int(round(1.0 / self.dt))) == 0:
+            rec.write("/sim/stats", ns, self.stats())
+
+    def _log_ns(self, t: float) -> int:
+        return self.config.epoch_unix_us * 1000 + int(round(t * 1e9))
+
+    def stats(self) -> dict:
+        return {
+            "frame": self.frame,
+            "lockstep_timeouts": self.lockstep_timeouts,
+            "vehicles": [
+                {"sysid": v.sysid, "setpoints_applied": v.counters.setpoints_applied,
+                 "setpoints_ignored": v.counters.setpoints_ignored, "setpoints_rejected": v.counters.setpoints_rejected,
+                 "wrong_target": v.counters.wrong_target, "commands": v.counters.commands,
+                 "failsafes": v.counters.failsafes,
+                 "malformed": self.codecs[v.index][0].stats.malformed + self.codecs[v.index][1].stats.malformed,
+                 "bad_signature": self.codecs[v.index][0].stats.bad_signature,
+                 "messages_in": self.codecs[v.index][0].stats.messages_in,
+                 "messages_out": self.codecs[v.index][0].stats.messages_out}
+                for v in self.vehicles
+            ],
+            "gcs_malformed": self.gcs_decoder.stats.malformed,
+        }
+
+    # ------------------------------------------------------------ I/O
+
+    def _refresh_geo(self) -> None:
+        lat, lon, alt = enu_to_geodetic(np.array([v.pos for v in self.vehicles]), self.origin)
+        for v, a, b, c in zip(self.vehicles, lat, lon, alt):
+            v.geo = (float(a), float(b), float(c))
+
+    def _publish(self, t: float) -> None:
+        self.gpi_sent.clear()
+        for v in self.vehicles:
+            for link_index in (OFFBOARD_LINK, GCS_LINK):
+                if link_index == GCS_LINK and self.gcs is None:
+                    continue
+                msgs = v.due(t, link_index)
+                self._send(v, link_index, msgs)
+                if link_index == OFFBOARD_LINK and any(msg.get_msgId() == GLOBAL_POSITION_INT for msg in msgs):
+                    self.gpi_sent.add(v.index)
+            v.heartbeat_now = False
+
+    def _republish(self, t: float) -> None:
+        """Send the current frame's time and position again (lockstep start-up gate)."""
+        for v in self.vehicles:
+            ids = [HEARTBEAT, SYSTEM_TIME] + ([GLOBAL_POSITION_INT] if GLOBAL_POSITION_INT in v.streams[OFFBOARD_LINK].interval_s else [])
+            self._send(v, OFFBOARD_LINK, [v.build(i, t) for i in ids])
+            if GLOBAL_POSITION_INT in ids:
+                self.gpi_sent.add(v.index)
+
+    def _send(self, v: Vehicle, link_index: int, msgs: list) -> None:
+        codec = self.codecs[v.index][link_index]
+        link = self.links[v.index] if link_index == OFFBOARD_LINK else self.gcs
+        for msg in msgs:
+            link.send(codec.encode(msg))
+
+    def _poll(self, timeout_s: float, t: float) -> None:
+        """Wait up to ``timeout_s`` for input and handle everything that arrived."""
+        socks = self.links + ([self.gcs] if self.gcs else [])
+        try:
+            ready, _, _ = select.select(socks, [], [], max(0.0, timeout_s))
+        except InterruptedError:
+            return
+        for link in ready:
+            if link is self.gcs:
+                self._handle_gcs(link, t)
+                continue
+            v = self._by_fd[link.fileno()]
+            codec = self.codecs[v.index][OFFBOARD_LINK]
+            for datagram in link.recv():
+                for msg in codec.decode(datagram):
+                    replies = v.handle(msg, t, OFFBOARD_LINK)
+                    if v.answered_ms is not None and self.config.lockstep:
+                        self.participating.add(v.index)
+                    self._send(v, OFFBOARD_LINK, replies)
+
+    def _handle_gcs(self, link: UdpLink, t: float) -> None:
+        for datagram in link.recv():
+            for msg in self.gcs_decoder.decode(datagram):
+                target = getattr(msg, "target_system", None)
+                if target is None:
+                    continue
+                for v in self.vehicles:
+                    if target in (0, v.sysid):
+                        self._send(v, GCS_LINK, v.handle(msg, t, GCS_LINK))
+
+    # ------------------------------------------------------------ clock
+
+    def _answered(self, t: float) -> set[int]:
+        ms = int(round(t * 1000)) & 0xFFFFFFFF
+        return {v.index for v in self.vehicles if v.answered_ms == ms}
+
+    def _await_answers(self, t: float, first: bool) -> None:
+        """Lockstep: block until every participating vehicle sent this frame's answer."""
+        start = time.monotonic()
+        if first:
+            deadline = start + self.config.startup_timeout_s
+            next_republish = start + 0.25
+            while not self.stop_requested:
+                if len(self._answered(t)) == len(self.vehicles):
+                    return
+                now = time.monotonic()
+                if now >= deadline:
+                    missing = sorted(v.sysid for v in self.vehicles if v.index not in self._answered(t))
+                    log.warning("lockstep start: no answer from vehicles %s after %.0f s; going on without them", missing, self.config.startup_timeout_s)
+                    return
+                if now >= next_republish:
+                    self._republish(t)
+                    next_republish = now + 0.25
+                self._poll(min(0.05, deadline - now), t)
+            return
+        deadline = start + self.config.lockstep_timeout_s
+        while not self.stop_requested:
+            waiting = (self.participating & self.gpi_sent) - self._answered(t)
+            if not waiting:
+                return
+            now = time.monotonic()
+            if now >= deadline:
+                self.lockstep_timeouts += 1
+                for i in waiting:
+                    self.participating.discard(i)
+                    self.vehicles[i].events.append("stopped answering: left out of lockstep until it answers again")
+                return
+            self._poll(deadline - now, t)
+
+    def _serve_until(self, wall_deadline: float, t: float) -> None:
+        while not self.stop_requested:
+            remaining = wall_deadline - time.monotonic()
+            if remaining <= 0:
+                return
+            self._poll(remaining, t)
+
+    # ------------------------------------------------------------ run
+
+    def request_stop(self, *_: object) -> None:
+        self.stop_requested = True
+
+    def run(self) -> int:
+        """Fly until the duration ends or a stop is requested; returns frames simulated."""
+        cfg = self.config
+        dt = self.dt
+        wall0 = time.monotonic()
+        next_progress = cfg.progress_every_s
+        try:
+            while not self.stop_requested:
+                t = self.frame * dt
+                self._refresh_geo()
+                self._publish(t)
+                if cfg.lockstep:
+                    self._await_answers(t, first=self.frame == 0)
+                else:
+                    self._serve_until(wall0 + (self.frame + 1) * dt / cfg.speedup, t)
+                self._record(t)
+                if next_progress is not None and t + 1e-9 >= next_progress:
+                    print(f"sim t={t:.1f}s wall={time.monotonic() - wall0:.2f}s", flush=True)
+                    next_progress += cfg.progress_every_s
+                if cfg.duration_s is not None and t + 1e-9 >= cfg.duration_s:
+                    break
+                for v in self.vehicles:
+                    v.step(dt, t)
+                self.frame += 1
+        finally:
+            self.close()
+        return self.frame
+
+    def close(self) -> None:
+        if self.recorder is not None and not self.recorder.closed:
+            self.recorder.write("/sim/stats", self._log_ns(self.frame * self.dt), self.stats())
+            self.recorder.close()
+        for link in self.links:
+            link.close()
+        if self.gcs:
+            self.gcs.close()
+
+
+def install_signal_handlers(sim: Simulator) -> None:
+    signal.signal(signal.SIGINT, sim.request_stop)
+    signal.signal(signal.SIGTERM, sim.request_stop)
+
+
+SWARM_STATE_SCHEMA = {
+    "type": "object",
+    "description": "Ground truth of every vehicle at one frame, shared ENU frame (x east, y north, z up) about the scenario origin",
+    "properties": {
+        "t_s": {"type": "number", "description": "simulation time (s); equals mission time in a paper start"},
+        "time_boot_ms": {"type": "integer"},
+        "positions_m": {"type": "array", "items": {"type": "array", "items": {"type": "number"}}},
+        "velocities_m_s": {"type": "array", "items": {"type": "array", "items": {"type": "number"}}},
+        "commands_m_s": {"type": "array", "items": {"type": ["array", "null"], "items": {"type": "number"}}},
+        "armed": {"type": "array", "items": {"type": "boolean"}},
+        "modes": {"type": "array", "items": {"type": "string"}},
+    },
+}
+EVENT_SCHEMA = {
+    "type": "object",
+    "properties": {"t_s": {"type": "number"}, "vehicle": {"type": "integer"}, "text": {"type": "string"}},
+}

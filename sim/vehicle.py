@@ -1,0 +1,582 @@
+"""One simulated vehicle: point-mass dynamics and an autopilot-like state machine.
+
+Behaves like the autopilot of its profile (AUTOPILOTS.md, CLIENTS.md): HEARTBEAT with
+the profile's mode encoding, per-link message streams (on by default for PX4, off
+for ArduPilot until requested), COMMAND_LONG / COMMAND_INT with exactly one
+COMMAND_ACK each, arming refused until the position estimate is ready, velocity
+targets honoured only in OFFBOARD / GUIDED (ArduPilot: only once airborne), and the
+setpoint-loss failsafe (PX4: Hold after 1 s; ArduPilot: brake after 3 s, staying in
+GUIDED). Everything is in simulation time; the vehicle does no I/O: ``handle`` and
+``due`` return messages for the server to send.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from bpe_mav.mavlink.autopilot import (
+    MAV_FRAME_BODY_NED,
+    MAV_FRAME_LOCAL_NED,
+    MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+    MAV_MODE_FLAG_SAFETY_ARMED,
+    AutopilotProfile,
+)
+from bpe_mav.mavlink.codec import mavlink as m
+from bpe_mav.mavlink.frames import enu_to_ned, ned_to_enu
+
+# MAVLink ids of the streams a vehicle can send.
+HEARTBEAT, SYS_STATUS, SYSTEM_TIME = 0, 1, 2
+GPS_RAW_INT, ATTITUDE, LOCAL_POSITION_NED, GLOBAL_POSITION_INT = 24, 30, 32, 33
+VFR_HUD, AUTOPILOT_VERSION, HOME_POSITION, EXTENDED_SYS_STATE = 74, 148, 242, 245
+STREAMABLE = (HEARTBEAT, SYS_STATUS, SYSTEM_TIME, GPS_RAW_INT, ATTITUDE, LOCAL_POSITION_NED,
+              GLOBAL_POSITION_INT, VFR_HUD, HOME_POSITION, EXTENDED_SYS_STATE)
+REQUESTABLE = STREAMABLE + (AUTOPILOT_VERSION,)
+
+# Default stream rates (Hz) on an onboard/offboard link.
+PX4_DEFAULT_HZ = {HEARTBEAT: 1.0, GLOBAL_POSITION_INT: 50.0, LOCAL_POSITION_NED: 50.0, SYSTEM_TIME: 1.0,
+                  SYS_STATUS: 5.0, EXTENDED_SYS_STATE: 5.0, ATTITUDE: 10.0, HOME_POSITION: 0.5,
+                  GPS_RAW_INT: 5.0, VFR_HUD: 4.0}
+ARDUPILOT_DEFAULT_HZ = {HEARTBEAT: 1.0}
+# What a ground-station link gets by default (PX4's normal mode; ArduPilot still waits to be asked).
+GCS_DEFAULT_HZ = {HEARTBEAT: 1.0, GLOBAL_POSITION_INT: 10.0, LOCAL_POSITION_NED: 10.0, SYSTEM_TIME: 1.0,
+                  SYS_STATUS: 1.0, EXTENDED_SYS_STATE: 1.0, ATTITUDE: 4.0, HOME_POSITION: 0.5,
+                  GPS_RAW_INT: 1.0, VFR_HUD: 2.0}
+
+# REQUEST_DATA_STREAM groups (ArduPilot-style), id -> messages
+DATA_STREAMS = {0: (SYS_STATUS, GPS_RAW_INT, GLOBAL_POSITION_INT, LOCAL_POSITION_NED, ATTITUDE, VFR_HUD, SYSTEM_TIME, EXTENDED_SYS_STATE),
+                1: (ATTITUDE,), 2: (SYS_STATUS, GPS_RAW_INT, EXTENDED_SYS_STATE), 6: (GLOBAL_POSITION_INT, LOCAL_POSITION_NED),
+                10: (ATTITUDE,), 11: (VFR_HUD,), 12: (SYSTEM_TIME,)}
+
+ACCEPTED, TEMPORARILY_REJECTED, DENIED, UNSUPPORTED, FAILED = 0, 1, 2, 3, 4
+MAV_CMD_NAV_LAND, MAV_CMD_NAV_TAKEOFF, MAV_CMD_DO_SET_MODE = 21, 22, 176
+MAV_CMD_COMPONENT_ARM_DISARM, MAV_CMD_GET_HOME_POSITION = 400, 410
+MAV_CMD_SET_MESSAGE_INTERVAL, MAV_CMD_REQUEST_MESSAGE, MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES = 511, 512, 520
+FORCE_MAGIC = 21196
+ON_GROUND, IN_AIR, TAKEOFF, LANDING = 1, 2, 3, 4
+# SYS_STATUS sensor bits (CLIENTS.md): gyro, accel, mag, baro, GPS, RC, pre-arm check; geofence in health
+SENSORS = 0x1 | 0x2 | 0x4 | 0x8 | 0x20 | 0x10000 | 0x10000000
+PREARM_BIT, GEOFENCE_BIT = 0x10000000, 0x100000
+MAX_ABS_SETPOINT = 1000.0  # ArduPilot rejects NaN or components over 1000 m/s
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class VehicleSpec:
+    """How a vehicle starts and moves.
+
+    home_enu_m: (3,) its home (local NED origin) in the shared frame.
+    spawn_enu_m: (3,) where it starts. airborne: start armed, flying, in offboard mode.
+    ready_s: simulation time after which it may arm (position estimate ready).
+    velocity_tau_s: first-order velocity response (0 = the paper's single integrator).
+    max_speed_m_s, max_accel_m_s2: limits (None = none).
+    takeoff_speed_m_s, land_speed_m_s: vertical speeds of takeoff and landing.
+    disarm_on_ground_s: armed on the ground this long without a takeoff -> disarm.
+    """
+
+    home_enu_m: tuple[float, float, float]
+    spawn_enu_m: tuple[float, float, float]
+    airborne: bool
+    ready_s: float = 0.0
+    velocity_tau_s: float = 0.0
+    max_speed_m_s: float | None = None
+    max_accel_m_s2: float | None = None
+    takeoff_speed_m_s: float = 1.5
+    land_speed_m_s: float = 1.0
+    disarm_on_ground_s: float = 10.0
+
+
+class StreamSchedule:
+    """Per-link message intervals, quantised to the simulator's frames."""
+
+    def __init__(self, rates_hz: dict[int, float]) -> None:
+        self.defaults = dict(rates_hz)
+        self.interval_s: dict[int, float] = {k: 1.0 / v for k, v in rates_hz.items()}
+        self.next_s: dict[int, float] = {k: 0.0 for k in rates_hz}
+
+    def set_interval(self, msg_id: int, interval_us: float, now_s: float) -> None:
+        """MAV_CMD_SET_MESSAGE_INTERVAL semantics: -1 disables, 0 restores the default."""
+        if interval_us < 0:
+            self.interval_s.pop(msg_id, None)
+            self.next_s.pop(msg_id, None)
+            return
+        if interval_us == 0:
+            if msg_id not in self.defaults:
+                self.interval_s.pop(msg_id, None)
+                self.next_s.pop(msg_id, None)
+                return
+            self.interval_s[msg_id] = 1.0 / self.defaults[msg_id]
+        else:
+            self.interval_s[msg_id] = interval_us * 1e-6
+        self.next_s[msg_id] = now_s
+
+    def due(self, now_s: float) -> list[int]:
+        out = []
+        for msg_id, nxt in self.next_s.items():
+            if now_s + 1e-9 >= nxt:
+                out.append(msg_id)
+                step = self.interval_s[msg_id]
+                nxt += step
+                self.next_s[msg_id] = nxt if nxt > now_s + 1e-9 else now_s + step
+        return out
+
+
+@dataclass(slots=True)
+class VehicleCounters:
+    setpoints_applied: int = 0
+    setpoints_ignored: int = 0  # valid but not honoured now (wrong mode, on the ground)
+    setpoints_rejected: int = 0  # NaN, absurd, unsupported frame
+    wrong_target: int = 0
+    commands: int = 0
+    unsupported: int = 0
+    failsafes: int = 0
+    by_type: dict[str, int] = field(default_factory=dict)
+
+
+class Vehicle:
+    """Truth and autopilot state of one vehicle (sysid = index + 1, compid 1)."""
+
+    def __init__(self, index: int, profile: AutopilotProfile, spec: VehicleSpec, *, links: int, gcs_link: int | None, epoch_unix_us: int) -> None:
+        self.index = index
+        self.sysid = index + 1
+        self.profile = profile
+        self.spec = spec
+        self.epoch_unix_us = epoch_unix_us
+        self.home = np.array(spec.home_enu_m, dtype=float)
+        self.pos = np.array(spec.spawn_enu_m, dtype=float)
+        self.vel = np.zeros(3)
+        self.geo = (0.0, 0.0, 0.0)  # lat_deg, lon_deg, alt_m, refreshed by the server each frame
+        self.home_geo = (0.0, 0.0, 0.0)
+        self.armed = spec.airborne
+        self.custom_mode = profile.modes[profile.offboard if spec.airborne else profile.boot]
+        self.airborne = spec.airborne
+        self.takeoff_alt: float | None = None  # ENU z target
+        self.armed_on_ground_since: float | None = None
+        self.sp_velocity: np.ndarray | None = None  # ENU m/s
+        self.sp_position: np.ndarray | None = None  # ENU m
+        self.sp_time_s: float | None = 0.0 if spec.airborne else None
+        self.sp_stale = False
+        self.answered_ms: int | None = None  # time_boot_ms echoed by the last setpoint
+        self.heartbeat_now = False
+        defaults = PX4_DEFAULT_HZ if profile.streams_by_default else ARDUPILOT_DEFAULT_HZ
+        gcs_defaults = GCS_DEFAULT_HZ if profile.streams_by_default else ARDUPILOT_DEFAULT_HZ
+        self.streams = [StreamSchedule(gcs_defaults if k == gcs_link else defaults) for k in range(links)]
+        self.params = self._default_params()
+        self.counters = VehicleCounters()
+        self.events: list[str] = []
+
+    # ------------------------------------------------------------ state
+
+    @property
+    def offboard(self) -> bool:
+        return self.profile.is_offboard(self.custom_mode)
+
+    @property
+    def mode_name(self) -> str:
+        return self.profile.mode_name(self.custom_mode)
+
+    def ready(self, t_s: float) -> bool:
+        return t_s >= self.spec.ready_s
+
+    def _event(self, text: str) -> None:
+        self.events.append(text)
+
+    def _set_mode(self, custom_mode: int) -> None:
+        if custom_mode != self.custom_mode:
+            self.custom_mode = custom_mode
+            self.heartbeat_now = True
+            self._event(f"mode {self.mode_name}")
+
+    def _default_params(self) -> dict[str, float]:
+        if self.profile.name == "ardupilot":
+            return {"SYSID_THISMAV": float(self.sysid), "MAV_SYSID": float(self.sysid), "ARMING_CHECK": 1.0,
+                    "GUID_TIMEOUT": self.profile.setpoint_timeout_s, "WPNAV_SPEED": 500.0}
+        return {"MAV_SYS_ID": float(self.sysid), "COM_OF_LOSS_T": self.profile.setpoint_timeout_s,
+                "COM_DISARM_PRFLT": self.spec.disarm_on_ground_s, "MPC_XY_VEL_MAX": 12.0}
+
+    # ------------------------------------------------------------ input
+
+    def addressed(self, target_system: int, target_component: int) -> bool:
+        return target_system in (0, self.sysid) and target_component in (0, 1)
+
+    def handle(self, msg: m.MAVLink_message, t_s: float, link: int) -> list[m.MAVLink_message]:
+        """React to one message that arrived on ``link``; returns the replies for that link."""
+        kind = msg.get_type()
+        self.counters.by_type[kind] = self.counters.by_type.get(kind, 0) + 1
+        handler = _HANDLERS.get(kind)
+        if handler is None:
+            return []
+        return handler(self, msg, t_s, link)
+
+    def _ack(self, msg: m.MAVLink_message, command: int, result: int) -> m.MAVLink_command_ack_message:
+        # addressed to the sender (CLIENTS.md: MAVSDK drops ACKs not targeted at 245/190)
+        return m.MAVLink_command_ack_message(command, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent())
+
+    def _on_command(self, msg, t_s: float, link: int) -> list:
+        if not self.addressed(msg.target_system, msg.target_component):
+            self.counters.wrong_target += 1
+            return []
+        self.counters.commands += 1
+        cmd = msg.command
+        p = [msg.param1, msg.param2, msg.param3, msg.param4]
+        p5, p6, p7 = (msg.param5, msg.param6, msg.param7) if msg.get_type() == "COMMAND_LONG" else (msg.x, msg.y, msg.z)
+        extra: list = []
+        if cmd == MAV_CMD_COMPONENT_ARM_DISARM:
+            result, extra = self._arm(p[0], p[1], t_s)
+        elif cmd == MAV_CMD_DO_SET_MODE:
+            result = self._request_mode(self.profile.decode_set_mode(p[1], p[2]), t_s)
+        elif cmd == MAV_CMD_NAV_TAKEOFF:
+            result = self._takeoff(p7)
+        elif cmd == MAV_CMD_NAV_LAND:
+            result = self._land()
+        elif cmd == MAV_CMD_SET_MESSAGE_INTERVAL:
+            result = self._set_interval(p[0], p[1], t_s, link)
+        elif cmd == MAV_CMD_REQUEST_MESSAGE:
+            mid = _as_int(p[0])
+            if mid in REQUESTABLE:
+                result, extra = ACCEPTED, [self.build(mid, t_s)]
+            else:
+                result = DENIED
+        elif cmd == MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
+            result, extra = ACCEPTED, [self.build(AUTOPILOT_VERSION, t_s)]
+        elif cmd == MAV_CMD_GET_HOME_POSITION:
+            result, extra = ACCEPTED, [self.build(HOME_POSITION, t_s)]
+        else:
+            self.counters.unsupported += 1
+            result = UNSUPPORTED
+        return [self._ack(msg, cmd, result), *extra]
+
+    def _arm(self, p1: float, p2: float, t_s: float) -> tuple[int, list]:
+        force = _as_int(p2) in (FORCE_MAGIC, 2989)
+        if p1 != p1:  # NaN
+            return DENIED, []
+        if p1 >= 0.5:
+            if self.armed:
+                return ACCEPTED, []
+            if not self.ready(t_s) and not force:
+                text = "PreArm: Need Position Estimate" if self.profile.name == "ardupilot" else "Preflight Fail: position estimate not ready"
+                return FAILED, [m.MAVLink_statustext_message(4, text.encode(), 0, 0)]
+            self.armed = True
+            self.armed_on_ground_since = t_s if not self.airborne else None
+            self.heartbeat_now = True
+            self._event("armed")
+            return ACCEPTED, []
+        if not self.armed:
+            return ACCEPTED, []
+        if self.airborne and not force:
+            return DENIED, []
+        self._disarm("disarmed by command")
+        return ACCEPTED, []
+
+    def _disarm(self, why: str) -> None:
+        self.armed = False
+        self.takeoff_alt = None
+        self.armed_on_ground_since = None
+        self.heartbeat_now = True
+        self._event(why)
+
+    def _request_mode(self, custom_mode: int | None, t_s: float) -> int:
+        if custom_mode is None:
+            return DENIED
+        if self.profile.is_offboard(custom_mode) and self.profile.name == "px4":
+            # PX4 needs a setpoint in the last ~0.5 s before it accepts OFFBOARD
+            if self.sp_time_s is None or t_s - self.sp_time_s > 0.5:
+                return TEMPORARILY_REJECTED
+        if custom_mode == self.profile.modes[self.profile.land]:
+            return self._land()
+        self._set_mode(custom_mode)
+        self.sp_stale = False
+        return ACCEPTED
+
+    def _takeoff(self, alt_param: float) -> int:
+        if not self.armed:
+            return DENIED
+        if self.profile.name == "ardupilot":
+            if not self.offboard:
+                return FAILED
+            if not math.isfinite(alt_param) or alt_param <= 0:
+                return DENIED
+            target = self.home[2] + alt_param  # relative to home
+        else:
+            target = self.home[2] + 2.5 if not math.isfinite(alt_param) else alt_param - self.home_geo[2] + self.home[2]
+            if target <= self.home[2]:
+                return DENIED
+            self._set_mode(self.profile.modes["AUTO.TAKEOFF"])
+        self.takeoff_alt = float(target)
+        self.airborne = True
+        self.armed_on_ground_since = None
+        self._event(f"takeoff to {target - self.home[2]:.1f} m")
+        return ACCEPTED
+
+    def _land(self) -> int:
+        self._set_mode(self.profile.modes[self.profile.land])
+        self.takeoff_alt = None
+        return ACCEPTED
+
+    def _set_interval(self, p1: float, p2: float, t_s: float, link: int) -> int:
+        mid = _as_int(p1)
+        if mid not in STREAMABLE or p2 != p2:
+            return DENIED
+        self.streams[link].set_interval(mid, p2, t_s)
+        return ACCEPTED
+
+    def _on_set_mode(self, msg, t_s: float, link: int) -> list:
+        if msg.target_system not in (0, self.sysid):
+            self.counters.wrong_target += 1
+            return []
+        value = msg.custom_mode if msg.custom_mode in self.profile.modes.values() else None
+        result = self._request_mode(value, t_s)
+        return [self._ack(msg, 11, result)]
+
+    def _on_setpoint(self, msg, t_s: float, link: int) -> list:
+        if not self.addressed(msg.target_system, msg.target_component):
+            self.counters.wrong_target += 1
+            return []
+        mask = msg.type_mask
+        use_pos = (mask & 0x7) != 0x7
+        use_vel = (mask & 0x38) != 0x38
+        values = (msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz)
+        if msg.coordinate_frame not in (MAV_FRAME_LOCAL_NED, MAV_FRAME_BODY_NED) or not (use_pos or use_vel) \
+                or not all(math.isfinite(v) and abs(v) <= MAX_ABS_SETPOINT for v in values):
+            self.counters.setpoints_rejected += 1
+            return []
+        self.answered_ms = msg.time_boot_ms
+        self.sp_time_s = t_s
+        self.sp_stale = False
+        # BODY_NED: this point mass keeps yaw 0, so body axes are the local NED axes
+        self.sp_velocity = ned_to_enu(np.array([msg.vx, msg.vy, msg.vz])) if use_vel else None
+        self.sp_position = self.home + ned_to_enu(np.array([msg.x, msg.y, msg.z])) if use_pos else None
+        if self.armed and self.offboard and (self.airborne or not self.profile.needs_takeoff):
+            self.counters.setpoints_applied += 1
+        else:
+            self.counters.setpoints_ignored += 1
+        return []
+
+    def _on_param_request_list(self, msg, t_s: float, link: int) -> list:
+        if msg.target_system not in (0, self.sysid):
+            return []
+        return [self._param_value(k) for k in range(len(self.params))]
+
+    def _on_param_request_read(self, msg, t_s: float, link: int) -> list:
+        if msg.target_system not in (0, self.sysid):
+            return []
+        names = list(self.params)
+        name = _param_name(msg.param_id)
+        if msg.param_index >= 0:
+            return [self._param_value(msg.param_index)] if msg.param_index < len(names) else []
+        return [self._param_value(names.index(name))] if name in self.params else []
+
+    def _on_param_set(self, msg, t_s: float, link: int) -> list:
+        if msg.target_system not in (0, self.sysid):
+            return []
+        name = _param_name(msg.param_id)
+        if name not in self.params or not math.isfinite(msg.param_value):
+            return []
+        self.params[name] = float(msg.param_value)
+        return [self._param_value(list(self.params).index(name))]
+
+    def _param_value(self, index: int) -> m.MAVLink_param_value_message:
+        name = list(self.params)[index]
+        return m.MAVLink_param_value_message(name.encode(), self.params[name], 9, len(self.params), index)
+
+    def _on_ftp(self, msg, t_s: float, link: int) -> list:
+        if msg.target_system not in (0, self.sysid):
+            return []
+        req = bytes(msg.payload)
+        seq = int.from_bytes(req[0:2], "little")
+        payload = bytearray(251)
+        payload[0:2] = ((seq + 1) & 0xFFFF).to_bytes(2, "little")
+        payload[2] = req[2]  # session
+        payload[3] = 129  # NAK
+        payload[4] = 1  # size
+        payload[5] = req[3]  # request opcode
+        payload[12] = 10  # FileNotFound
+        return [m.MAVLink_file_transfer_protocol_message(0, msg.get_srcSystem(), msg.get_srcComponent(), list(payload))]
+
+    def _on_mission_request_list(self, msg, t_s: float, link: int) -> list:
+        if msg.target_system not in (0, self.sysid):
+            return []
+        return [m.MAVLink_mission_count_message(msg.get_srcSystem(), msg.get_srcComponent(), 0, msg.mission_type)]
+
+    def _on_request_data_stream(self, msg, t_s: float, link: int) -> list:
+        if msg.target_system not in (0, self.sysid):
+            return []
+        for mid in DATA_STREAMS.get(msg.req_stream_id, ()):
+            rate = msg.req_message_rate
+            self.streams[link].set_interval(mid, 1e6 / rate if msg.start_stop and rate > 0 else -1, t_s)
+        return []
+
+    def _on_ping(self, msg, t_s: float, link: int) -> list:
+        if msg.target_system != 0:
+            return []  # a reply to someone
+        return [m.MAVLink_ping_message(msg.time_usec, msg.seq, msg.get_srcSystem(), msg.get_srcComponent())]
+
+    def _on_timesync(self, msg, t_s: float, link: int) -> list:
+        if msg.tc1 != 0:
+            return []
+        return [m.MAVLink_timesync_message(int(self.unix_us(t_s) * 1000), msg.ts1)]
+
+    # ------------------------------------------------------------ physics
+
+    def step(self, dt_s: float, t_s: float) -> None:
+        """Advance by ``dt_s`` from time ``t_s`` (single integrator unless a time constant is set)."""
+        spec = self.spec
+        ground = self.home[2]
+        target = np.zeros(3)
+        timeout = self.profile.setpoint_timeout_s
+        fresh = self.sp_time_s is not None and t_s - self.sp_time_s <= timeout + 1e-9
+        if self.armed and self.offboard and not fresh and not self.sp_stale:
+            self.sp_stale = True
+            self.counters.failsafes += 1
+            if self.profile.name == "px4":
+                self._set_mode(self.profile.modes[self.profile.hold])
+                self._event("offboard setpoints lost: Hold")
+            else:
+                self._event("guided setpoints lost: brake")
+        if not self.armed:
+            pass
+        elif self.mode_name in ("LAND", "AUTO.LAND"):
+            target[2] = -spec.land_speed_m_s
+        elif self.takeoff_alt is not None:
+            if self.pos[2] < self.takeoff_alt - 0.05:
+                target[2] = min(spec.takeoff_speed_m_s, max(0.2, self.takeoff_alt - self.pos[2]))
+            else:
+                self.takeoff_alt = None
+                self._event("takeoff complete")
+                if self.mode_name == "AUTO.TAKEOFF":
+                    self._set_mode(self.profile.modes["AUTO.LOITER"])
+        elif self.offboard and fresh and (self.airborne or not self.profile.needs_takeoff):
+            if self.sp_position is not None:
+                target = self.sp_position - self.pos
+                if self.sp_velocity is not None:
+                    target = target + self.sp_velocity
+            elif self.sp_velocity is not None:
+                target = self.sp_velocity
+        if spec.max_speed_m_s is not None:
+            speed = float(np.linalg.norm(target))
+            if speed > spec.max_speed_m_s:
+                target = target * (spec.max_speed_m_s / speed)
+        if spec.velocity_tau_s > 0:
+            new = self.vel + (target - self.vel) * (1.0 - math.exp(-dt_s / spec.velocity_tau_s))
+        else:
+            new = target
+        if spec.max_accel_m_s2 is not None:
+            dv = new - self.vel
+            mag = float(np.linalg.norm(dv))
+            if mag > spec.max_accel_m_s2 * dt_s:
+                new = self.vel + dv * (spec.max_accel_m_s2 * dt_s / mag)
+        self.vel = new
+        self.pos = self.pos + dt_s * self.vel
+        if self.pos[2] <= ground:
+            self.pos[2] = ground
+            self.vel[2] = max(self.vel[2], 0.0)
+            if self.airborne and self.takeoff_alt is None and self.vel[2] <= 0.0:
+                self.airborne = False
+                self._event("landed")
+                if self.mode_name in ("LAND", "AUTO.LAND"):
+                    self._disarm("disarmed after landing")
+        elif self.pos[2] > ground + 0.1:
+            self.airborne = True
+        if self.armed and not self.airborne and self.takeoff_alt is None:
+            if self.armed_on_ground_since is None:
+                self.armed_on_ground_since = t_s
+            elif t_s - self.armed_on_ground_since >= spec.disarm_on_ground_s:
+                self._disarm("disarmed: no takeoff")
+        else:
+            self.armed_on_ground_since = None
+
+    # ------------------------------------------------------------ output
+
+    def unix_us(self, t_s: float) -> int:
+        return self.epoch_unix_us + int(round(t_s * 1e6))
+
+    def due(self, t_s: float, link: int) -> list[m.MAVLink_message]:
+        ids = self.streams[link].due(t_s)
+        if self.heartbeat_now and HEARTBEAT not in ids:
+            ids.insert(0, HEARTBEAT)
+        # SYSTEM_TIME before positions, so a fresh client can time them at once
+        ids.sort(key=lambda i: (i != HEARTBEAT, i != SYSTEM_TIME, i))
+        return [self.build(i, t_s) for i in ids]
+
+    def build(self, msg_id: int, t_s: float) -> m.MAVLink_message:
+        """The message ``msg_id`` describing the state at time ``t_s``."""
+        boot_ms = int(round(t_s * 1000)) & 0xFFFFFFFF
+        lat, lon, alt = self.geo
+        n, e, d = (float(x) for x in enu_to_ned(self.vel))
+        rel = self.pos - self.home
+        if msg_id == HEARTBEAT:
+            base = MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (MAV_MODE_FLAG_SAFETY_ARMED if self.armed else 0)
+            if self.profile.name == "ardupilot":
+                base |= 80 | (8 if self.offboard else 0)  # stabilize + manual input flags, guided
+            return m.MAVLink_heartbeat_message(2, self.profile.autopilot, base, self.custom_mode, 4 if self.armed else 3, 3)
+        if msg_id == GLOBAL_POSITION_INT:
+            return m.MAVLink_global_position_int_message(
+                boot_ms, int(round(lat * 1e7)), int(round(lon * 1e7)), int(round(alt * 1000)), int(round(rel[2] * 1000)),
+                _cm(n), _cm(e), _cm(d), 0)
+        if msg_id == LOCAL_POSITION_NED:
+            x, y, z = (float(v) for v in enu_to_ned(rel))
+            return m.MAVLink_local_position_ned_message(boot_ms, x, y, z, n, e, d)
+        if msg_id == SYSTEM_TIME:
+            return m.MAVLink_system_time_message(self.unix_us(t_s), boot_ms)
+        if msg_id == SYS_STATUS:
+            health = SENSORS | GEOFENCE_BIT
+            if not self.ready(t_s):
+                health &= ~PREARM_BIT
+            return m.MAVLink_sys_status_message(SENSORS, SENSORS, health, 100, 12600, -1, 100, 0, 0, 0, 0, 0, 0)
+        if msg_id == EXTENDED_SYS_STATE:
+            landed = (TAKEOFF if self.takeoff_alt is not None else LANDING if self.mode_name in ("LAND", "AUTO.LAND") and self.airborne
+                      else IN_AIR if self.airborne else ON_GROUND)
+            return m.MAVLink_extended_sys_state_message(0, landed)
+        if msg_id == ATTITUDE:
+            return m.MAVLink_attitude_message(boot_ms, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+        if msg_id == GPS_RAW_INT:
+            speed = math.hypot(n, e)
+            return m.MAVLink_gps_raw_int_message(
+                self.unix_us(t_s), 3, int(round(lat * 1e7)), int(round(lon * 1e7)), int(round(alt * 1000)),
+                80, 120, int(round(speed * 100)), 0, 12)
+        if msg_id == VFR_HUD:
+            return m.MAVLink_vfr_hud_message(0.0, math.hypot(n, e), 0, 50 if self.armed else 0, alt, -d)
+        if msg_id == HOME_POSITION:
+            hlat, hlon, halt = self.home_geo
+            return m.MAVLink_home_position_message(
+                int(round(hlat * 1e7)), int(round(hlon * 1e7)), int(round(halt * 1000)), 0.0, 0.0, 0.0,
+                [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, self.unix_us(t_s))
+        if msg_id == AUTOPILOT_VERSION:
+            caps = 4 | 8 | 128 | 8192 | 2  # MISSION_INT, COMMAND_INT, SET_POSITION_TARGET_LOCAL_NED, MAVLINK2, PARAM_FLOAT
+            version = (1 << 24) | (14 << 16) | 255 if self.profile.name == "px4" else (4 << 24) | (5 << 16) | 255
+            return m.MAVLink_autopilot_version_message(caps, version, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0, self.sysid)
+        raise KeyError(msg_id)
+
+
+def _as_int(x: float) -> int | None:
+    try:
+        return int(x)
+    except (ValueError, OverflowError, TypeError):
+        return None
+
+
+def _cm(v_m_s: float) -> int:
+    return max(-32768, min(32767, int(round(v_m_s * 100))))
+
+
+def _param_name(raw) -> str:
+    if isinstance(raw, bytes):
+        raw = raw.decode("ascii", "replace")
+    return raw.split("\x00")[0]
+
+
+_HANDLERS = {
+    "COMMAND_LONG": Vehicle._on_command,
+    "COMMAND_INT": Vehicle._on_command,
+    "SET_MODE": Vehicle._on_set_mode,
+    "SET_POSITION_TARGET_LOCAL_NED": Vehicle._on_setpoint,
+    "PARAM_REQUEST_LIST": Vehicle._on_param_request_list,
+    "PARAM_REQUEST_READ": Vehicle._on_param_request_read,
+    "PARAM_SET": Vehicle._on_param_set,
+    "FILE_TRANSFER_PROTOCOL": Vehicle._on_ftp,
+    "MISSION_REQUEST_LIST": Vehicle._on_mission_request_list,
+    "REQUEST_DATA_STREAM": Vehicle._on_request_data_stream,
+    "PING": Vehicle._on_ping,
+    "TIMESYNC": Vehicle._on_timesync,
+}
