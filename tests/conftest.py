@@ -9,3 +9,43 @@ CONFIGS = ROOT / "configs"
 @pytest.fixture(scope="session")
 def configs() -> Path:
     return CONFIGS
+
+
+import itertools
+import os
+import socket
+import subprocess
+import sys
+
+_next_block = itertools.count()
+
+
+def free_port_block(size: int = 40) -> int:
+    """A base port with ``size`` consecutive free UDP ports (tests never share ports)."""
+    for _ in range(200):
+        base = 20000 + ((os.getpid() * 7 + next(_next_block) * 97) % 300) * 100
+        socks = []
+        try:
+            for p in range(base, base + size):
+                s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+                s.bind(("127.0.0.1", p))
+                socks.append(s)
+            return base
+        except OSError:
+            continue
+        finally:
+            for s in socks:
+                s.close()
+    raise RuntimeError("no free port block")
+
+
+def bpe_mav(*args: str, timeout: float = 300.0, check: bool = True) -> subprocess.CompletedProcess:
+    """Run the real command line in a child process."""
+    proc = subprocess.run([sys.executable, "-m", "bpe_mav.cli", *args], capture_output=True, text=True, timeout=timeout)
+    if check and proc.returncode != 0:
+        raise AssertionError(f"bpe-mav {' '.join(args)} exited {proc.returncode}\nstdout:\n{proc.stdout}\nstderr:\n{proc.stderr}")
+    return proc
+
+
+def run_args(base: int) -> list[str]:
+    return ["--base-port", str(base), "--swarm-base-port", str(base + 20), "--gcs-port", "0"]

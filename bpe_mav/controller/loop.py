@@ -26,7 +26,7 @@ import json
 import logging
 import select
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -39,6 +39,7 @@ from bpe_mav.mavlink.autopilot import PROFILES, AutopilotProfile, profile_for
 from bpe_mav.mavlink.clock import MissionClock
 from bpe_mav.mavlink.codec import MAV_COMP_ID_AUTOPILOT1, MAV_COMP_ID_ONBOARD_COMPUTER, Codec, mavlink
 from bpe_mav.mavlink.frames import GeodeticOrigin
+from bpe_mav.mavlink.position import SharedPosition
 from bpe_mav.mavlink.transport import UdpLink, open_link
 from bpe_mav.mavlink.translate import command_long, position_fix, velocity_target
 from bpe_mav.record.writer import Recorder
@@ -47,7 +48,7 @@ log = logging.getLogger("bpe_mav.controller")
 
 MAV_CMD_NAV_TAKEOFF, MAV_CMD_DO_SET_MODE, MAV_CMD_COMPONENT_ARM_DISARM = 22, 176, 400
 MAV_CMD_SET_MESSAGE_INTERVAL = 511
-GLOBAL_POSITION_INT_ID, SYSTEM_TIME_ID = 33, 2
+GLOBAL_POSITION_INT_ID, LOCAL_POSITION_NED_ID, SYSTEM_TIME_ID = 33, 32, 2
 ALTITUDE_GAIN = 1.0  # 1/s, vertical hold of 2-D formations
 
 
@@ -103,6 +104,7 @@ class Controller:
         self.clock = MissionClock(config.mission_start_unix_us)
         self.table = NeighbourTable(self.neighbours, self.clock)
         self.positions: dict[int, np.ndarray] = {}  # neighbour index -> scenario coordinates
+        self.fused = {j: SharedPosition() for j in (self.index, *self.neighbours)}
         self.codec = Codec(self.sysid, MAV_COMP_ID_ONBOARD_COMPUTER)
         self.swarm_codec = Codec(self.sysid, MAV_COMP_ID_ONBOARD_COMPUTER)
         self.link = open_link(config.link)
@@ -190,10 +192,16 @@ class Controller:
             raw = msg.get_msgbuf()
             for peer in self.peers:
                 self.swarm.send_to(raw, peer)
-            self.own_fix = position_fix(msg, self.origin)
+            fix = position_fix(msg, self.origin)
+            self.own_fix = replace(fix, enu_m=self.fused[self.index].on_global(fix.time_boot_ms, fix.enu_m, (msg.lat, msg.lon, msg.alt)))
             self.relative_alt_m = self.own_fix.relative_alt_m
             self.own_time_s = self.clock.mission_time_s(self.sysid, msg.time_boot_ms)
             self._start_step(msg.time_boot_ms)
+        elif kind == "LOCAL_POSITION_NED":
+            self.fused[self.index].on_local(msg.time_boot_ms, (msg.x, msg.y, msg.z), (msg.vx, msg.vy, msg.vz))
+            raw = msg.get_msgbuf()
+            for peer in self.peers:
+                self.swarm.send_to(raw, peer)
         elif kind == "SYSTEM_TIME":
             self.clock.observe(self.sysid, msg.time_unix_usec, msg.time_boot_ms)
             raw = msg.get_msgbuf()
@@ -241,8 +249,11 @@ class Controller:
         kind = msg.get_type()
         if kind == "SYSTEM_TIME":
             self.clock.observe(src + 1, msg.time_unix_usec, msg.time_boot_ms)
+        elif kind == "LOCAL_POSITION_NED":
+            self.fused[src].on_local(msg.time_boot_ms, (msg.x, msg.y, msg.z), (msg.vx, msg.vy, msg.vz))
         elif kind == "GLOBAL_POSITION_INT":
             fix = position_fix(msg, self.origin)
+            fix = replace(fix, enu_m=self.fused[src].on_global(fix.time_boot_ms, fix.enu_m, (msg.lat, msg.lon, msg.alt)))
             if self.table.update(src, fix):
                 self.positions[src] = self.scenario.from_enu(fix.enu_m)
                 if self.recorder:
@@ -384,6 +395,7 @@ class Controller:
             elif time.monotonic() - self.last_stream_request >= 1.0:
                 self.last_stream_request = time.monotonic()
                 self._command(MAV_CMD_SET_MESSAGE_INTERVAL, GLOBAL_POSITION_INT_ID, 1e6 * self.dt)
+                self._command(MAV_CMD_SET_MESSAGE_INTERVAL, LOCAL_POSITION_NED_ID, 1e6 * self.dt)
                 self._command(MAV_CMD_SET_MESSAGE_INTERVAL, SYSTEM_TIME_ID, 1e6)
             return
         offboard = prof.is_offboard(self.custom_mode)

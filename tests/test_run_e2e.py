@@ -1,0 +1,63 @@
+"""End to end: `bpe-mav run` starts the simulator and one controller process per vehicle,
+which talk real MAVLink over real UDP on loopback, in lockstep."""
+
+import json
+
+import numpy as np
+import pytest
+from conftest import bpe_mav, free_port_block, run_args
+
+from bpe_mav.analysis import load_truth, truth_summary
+from bpe_mav.config import load_scenario
+from bpe_mav.formation.metrics import delta_series, norms
+from bpe_mav.formation.simulate import simulate_continuous, simulate_sampled
+from bpe_mav.record.reader import read_messages
+
+pytestmark = pytest.mark.integration
+
+
+@pytest.mark.parametrize("name", ["paper_2d_square", "paper_3d_pyramid"])
+def test_lockstep_run_matches_the_offline_sampled_law(configs, tmp_path, name):
+    cfg = configs / f"{name}.toml"
+    sc = load_scenario(cfg)
+    out = tmp_path / "run"
+    proc = bpe_mav("run", str(cfg), "--out", str(out), *run_args(free_port_block()))
+    assert "MAVLink run" in proc.stdout and "offline sampled law at 50 Hz" in proc.stdout
+
+    truth = load_truth(out / "sim.mcap", sc)
+    assert truth.frames == 5001 and truth.t_s[-1] == pytest.approx(100.0)
+    delta_run = truth_summary(truth, sc).delta_norm
+    off = simulate_sampled(sc.graph(), sc.motion(), sc.initial_positions(), kp=sc.control.kp, rate_hz=50.0, duration_s=100.0)
+    delta_off = norms(delta_series(off.positions_m, off.desired_m))
+    every_second = np.arange(0, 5001, 50)
+    assert np.abs(delta_run[every_second] - delta_off[every_second]).max() < 2e-3
+
+    cont = simulate_continuous(sc.graph(), sc.motion(), sc.initial_positions(), kp=sc.control.kp, duration_s=100.0, step_s=0.01)
+    delta_cont = norms(delta_series(cont.positions_m, cont.desired_m))[-1]
+    assert delta_run[-1] / delta_cont < 1.5
+
+    summary = json.loads((out / "summary.json").read_text())
+    for key in ("t_s", "p_tilde_norm", "delta_norm", "centroid", "min_distance_m", "time_to_delta_1e-2_s", "decay_rate_per_s"):
+        assert key in summary
+    assert summary["final_delta_norm"] == pytest.approx(delta_run[-1], rel=1e-9)
+    for v in summary["vehicles"]:
+        assert v["commands_sent"] >= 5001  # one answer per frame
+        assert v["sim_setpoints_applied"] >= 5000 and v["sim_setpoints_rejected"] == 0
+    assert summary["lockstep_timeouts"] == 0
+    # every process left its recording, and the controllers recorded bearings with ages
+    steps = list(read_messages(out / "controller_1.mcap", ["/controller/step"]))
+    assert len(steps) >= 5001
+    assert all(abs(np.linalg.norm(b["g"]) - 1) < 1e-9 and b["age_s"] == 0.0 for s in steps[-100:] for b in s.data["bearings"])
+    for f in ("formation.png", "errors.png"):
+        assert (out / f).stat().st_size > 10_000
+
+
+def test_ardupilot_flavour_paper_start(configs, tmp_path):
+    cfg = configs / "paper_2d_square.toml"
+    sc = load_scenario(cfg)
+    out = tmp_path / "run"
+    bpe_mav("run", str(cfg), "--flavour", "ardupilot", "--duration", "30", "--out", str(out), *run_args(free_port_block()))
+    truth = load_truth(out / "sim.mcap", sc)
+    delta = truth_summary(truth, sc).delta_norm
+    off = simulate_sampled(sc.graph(), sc.motion(), sc.initial_positions(), kp=1.0, rate_hz=50.0, duration_s=30.0)
+    assert np.abs(delta[::50] - norms(delta_series(off.positions_m, off.desired_m))[::50]).max() < 2e-3
