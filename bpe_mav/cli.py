@@ -199,7 +199,8 @@ def cmd_sim(args: argparse.Namespace) -> int:
         flavour=args.flavour, start=args.start, lockstep=args.lockstep, speedup=args.speedup or 1.0,
         rate_hz=args.rate, duration_s=args.duration, base_port=args.base_port,
         controller_host=args.controller_host, gcs_host=args.gcs_host, gcs_port=args.gcs_port or None,
-        epoch_unix_us=epoch, ready_s=args.ready_s, velocity_tau_s=args.tau,
+        epoch_unix_us=epoch, mission_start_unix_us=args.mission_start_us if args.mission_start_us is not None else epoch,
+        ready_s=args.ready_s, velocity_tau_s=args.tau,
         progress_every_s=args.progress,
     )
     sim = Simulator(scenario, cfg, record=args.record)
@@ -362,6 +363,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--gcs-host", default="127.0.0.1", metavar="HOST")
     p.add_argument("--gcs-port", type=_port, default=14550, metavar="P", help="ground-station stream of every vehicle (0: off; default 14550)")
     p.add_argument("--epoch-us", type=int, metavar="US", help="Unix time of frame 0 in microseconds (default: now)")
+    p.add_argument("--mission-start-us", type=int, metavar="US", help="mission start, recorded so analyses use mission time (default: frame 0)")
     p.add_argument("--ready-s", type=_non_negative, metavar="S", help="seconds until arming is allowed (default: ArduPilot 40, PX4 5)")
     p.add_argument("--tau", type=_non_negative, default=0.0, metavar="S", help="first-order velocity response time constant (default 0: single integrator)")
     p.add_argument("--record", type=Path, metavar="PATH", help="write ground truth to this MCAP file")

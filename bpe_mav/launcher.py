@@ -62,6 +62,14 @@ def _spawn(args: list[str], log_path: Path, *, stdout_pipe: bool = False) -> sub
     )
 
 
+def _last_line(path: Path) -> str:
+    try:
+        lines = path.read_text(errors="replace").strip().splitlines()
+    except OSError:
+        return ""
+    return lines[-1] if lines else ""
+
+
 def _stop(procs: list[subprocess.Popen], grace_s: float = 5.0) -> None:
     for p in procs:
         if p.poll() is None:
@@ -92,7 +100,7 @@ def launch(n: int, opts: RunOptions, *, epoch_unix_us: int, progress=print) -> d
         controllers.append(_spawn(args, out / f"controller_{i + 1}.log"))
     sim_args = py + ["sim", str(opts.config), "--flavour", opts.flavour, "--start", opts.start,
                      "--duration", str(opts.duration_s + opts.bringup_s), "--base-port", str(opts.base_port),
-                     "--epoch-us", str(epoch_unix_us), "--record", str(out / "sim.mcap"), "--progress", "10",
+                     "--epoch-us", str(epoch_unix_us), "--mission-start-us", str(mission_start), "--record", str(out / "sim.mcap"), "--progress", "10",
                      "--gcs-port", str(opts.gcs_port or 0), *opts.sim_args]
     sim_args += ["--lockstep"] if opts.lockstep else ["--speedup", str(opts.speedup)]
     time.sleep(0.3)  # let the controllers bind their ports before the vehicles stream
@@ -113,10 +121,11 @@ def launch(n: int, opts: RunOptions, *, epoch_unix_us: int, progress=print) -> d
             for i, c in enumerate(controllers):
                 code = c.poll()
                 if code is not None:
-                    raise RunError(f"controller {i + 1} exited with code {code} during the run (see {out / f'controller_{i + 1}.log'})")
+                    logp = out / f"controller_{i + 1}.log"
+                    raise RunError(f"controller {i + 1} exited with code {code}: {_last_line(logp)} (log: {logp})")
             time.sleep(0.05)
         if sim.returncode != 0:
-            raise RunError(f"the simulator exited with code {sim.returncode} (see {out / 'sim.log'})")
+            raise RunError(f"the simulator exited with code {sim.returncode}: {_last_line(out / 'sim.log')} (log: {out / 'sim.log'})")
         wall = time.monotonic() - wall0
     except KeyboardInterrupt:
         _stop(everything)

@@ -44,7 +44,7 @@ class SimConfig:
     for every participating vehicle each frame; else real time times ``speedup``.
     rate_hz: frame rate (default: the scenario's control rate). duration_s: stop after
     this simulated time (None: run until stopped). epoch_unix_us: Unix time of frame 0
-    (SYSTEM_TIME). ready_s: time until arming is allowed. lockstep_timeout_s: wall
+    (SYSTEM_TIME); mission_start_unix_us: recorded for the analysis. ready_s: time until arming is allowed. lockstep_timeout_s: wall
     seconds to wait for a frame's answers; startup_timeout_s: for the first answers.
     """
 
@@ -59,6 +59,7 @@ class SimConfig:
     gcs_host: str = "127.0.0.1"
     gcs_port: int | None = 14550
     epoch_unix_us: int = 0
+    mission_start_unix_us: int = 0
     ready_s: float | None = None
     velocity_tau_s: float = 0.0
     max_speed_m_s: float | None = None
@@ -114,7 +115,7 @@ class Simulator:
             "scenario": {"json": json.dumps(self.scenario.to_dict())},
             "run": {"process": "sim", "flavour": self.config.flavour, "start": self.config.start,
                     "lockstep": self.config.lockstep, "rate_hz": 1.0 / self.dt,
-                    "epoch_unix_us": self.config.epoch_unix_us, "mission_start_unix_us": self.config.epoch_unix_us},
+                    "epoch_unix_us": self.config.epoch_unix_us, "mission_start_unix_us": self.config.mission_start_unix_us},
         })
         rec.channel("/truth/swarm", "bpe_mav.SwarmState", SWARM_STATE_SCHEMA)
         rec.channel("/sim/events", "bpe_mav.Event", EVENT_SCHEMA)

@@ -61,3 +61,63 @@ def test_ardupilot_flavour_paper_start(configs, tmp_path):
     delta = truth_summary(truth, sc).delta_norm
     off = simulate_sampled(sc.graph(), sc.motion(), sc.initial_positions(), kp=1.0, rate_hz=50.0, duration_s=30.0)
     assert np.abs(delta[::50] - norms(delta_series(off.positions_m, off.desired_m))[::50]).max() < 2e-3
+
+
+@pytest.mark.parametrize("flavour", ["px4", "ardupilot"])
+def test_ground_start_arms_takes_off_and_flies_the_formation(configs, tmp_path, flavour):
+    """The real sequence: streams requested, mode set, arming refused until the position
+    estimate is ready (then retried), takeoff, and the formation from mission start on."""
+    cfg = configs / "paper_2d_square.toml"
+    sc = load_scenario(cfg)
+    out = tmp_path / "run"
+    bpe_mav("run", str(cfg), "--start", "ground", "--flavour", flavour, "--duration", "20", "--out", str(out), *run_args(free_port_block()))
+    truth = load_truth(out / "sim.mcap", sc)
+    assert truth.t_s[0] < -10  # bring-up before mission time 0
+    events = [r.data["text"] for r in read_messages(out / "controller_2.mcap", ["/controller/events"])]
+    assert any("position estimate" in e.lower() for e in events)  # arming was refused at first
+    phases = [e for e in events if e.startswith("phase")]
+    expected = ["phase engage", "phase takeoff" if flavour == "ardupilot" else "phase climb", "phase fly"]
+    assert phases == expected
+    delta = truth_summary(truth, sc).delta_norm
+    off = simulate_sampled(sc.graph(), sc.motion(), sc.initial_positions(), kp=1.0, rate_hz=50.0, duration_s=20.0)
+    off_delta = norms(delta_series(off.positions_m, off.desired_m))
+    # the vehicles start the mission within 0.3 m of their initial altitude, so the
+    # run tracks the paper-start prediction closely from then on
+    assert abs(delta[-1] - off_delta[-1]) < 0.01 and delta[-1] < 0.5 * delta[0]
+
+
+def test_controller_waits_for_a_late_vehicle_and_stops_cleanly_on_sigterm(configs, tmp_path):
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    cfg = configs / "paper_2d_square.toml"
+    base = free_port_block()
+    ctl = subprocess.Popen([sys.executable, "-m", "bpe_mav.cli", "controller", str(cfg), "--vehicle", "1",
+                            "--link", f"udpin:127.0.0.1:{base}", "--mission-start", "0", "--swarm-base-port", str(base + 20),
+                            "--record", str(tmp_path / "c1.mcap")], stderr=subprocess.PIPE, text=True)
+    time.sleep(2.0)
+    assert ctl.poll() is None  # still waiting for its vehicle
+    sim = bpe_mav("sim", str(cfg), "--speedup", "1", "--duration", "2", "--base-port", str(base), "--gcs-port", "0",
+                  "--record", str(tmp_path / "sim.mcap"), timeout=60)
+    assert sim.returncode == 0
+    ctl.send_signal(signal.SIGTERM)
+    _, err = ctl.communicate(timeout=20)
+    assert ctl.returncode == 0, err
+    assert "autopilot detected: px4" in err and "Traceback" not in err
+    from bpe_mav.record.reader import is_complete
+
+    assert is_complete(tmp_path / "c1.mcap")
+    steps = list(read_messages(tmp_path / "c1.mcap", ["/controller/step"]))
+    assert len(steps) > 20  # it flew (alone: no neighbour, so it held)
+    assert all(s.data["stale"] == [2] for s in steps)
+
+
+def test_controller_pointed_at_nothing_fails_with_one_line(configs):
+    base = free_port_block()
+    proc = bpe_mav("controller", str(configs / "paper_2d_square.toml"), "--vehicle", "1", "--link", f"udpin:127.0.0.1:{base}",
+                   "--mission-start", "0", "--swarm-base-port", str(base + 20), "--connect-timeout", "1.5", check=False, timeout=30)
+    assert proc.returncode == 2
+    assert proc.stderr.strip().splitlines()[-1] == f"bpe-mav controller: error: no HEARTBEAT from system 1 on udpin:127.0.0.1:{base} within 1.5 s"
+    assert "Traceback" not in proc.stderr

@@ -133,6 +133,7 @@ class Controller:
         self.last_stream_request = -1e9  # wall seconds
         self.streams_ok = False
         self.stale_reported: set[int] = set()
+        self.last_statustext = ""
         self.commands_sent = 0
         self.steps = 0
         self.saturated_steps = 0
@@ -214,8 +215,10 @@ class Controller:
             if msg.result not in (0, 5):
                 self.event(f"command {msg.command} refused (MAV_RESULT {msg.result})", logging.DEBUG)
         elif kind == "STATUSTEXT":
-            text = msg.text if isinstance(msg.text, str) else bytes(msg.text).decode("ascii", "replace")
-            self.event(f"autopilot says: {text.rstrip(chr(0))}")
+            text = (msg.text if isinstance(msg.text, str) else bytes(msg.text).decode("ascii", "replace")).rstrip("\x00")
+            repeated = text == self.last_statustext
+            self.last_statustext = text
+            self.event(f"autopilot says: {text}", logging.DEBUG if repeated else logging.INFO)
 
     def _on_heartbeat(self, msg) -> None:
         if self.profile is None:
@@ -457,7 +460,7 @@ class Controller:
                 now = time.monotonic()
                 self._heartbeat(now)
                 if self.heartbeat_wall is None and now - start > self.cfg.connect_timeout_s:
-                    raise LinkTimeout(f"no HEARTBEAT from system {self.sysid} on {self.cfg.link} within {self.cfg.connect_timeout_s:.0f} s")
+                    raise LinkTimeout(f"no HEARTBEAT from system {self.sysid} on {self.cfg.link} within {self.cfg.connect_timeout_s:g} s")
                 if self.heartbeat_wall is not None and not self.link_lost and now - self.heartbeat_wall > self.cfg.link_lost_s:
                     self.link_lost = True
                     self.event(f"link lost: no HEARTBEAT for {self.cfg.link_lost_s:.0f} s", logging.WARNING)
