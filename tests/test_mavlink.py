@@ -1,0 +1,154 @@
+"""Protocol layer on real bytes: golden frames, parsing of split and joined datagrams,
+links over real UDP, frames, mission clock, position fusion, autopilot encodings."""
+
+import struct
+
+import numpy as np
+import pytest
+
+from bpe_mav.mavlink.autopilot import ARDUPILOT, PX4, profile_for
+from bpe_mav.mavlink.clock import MissionClock
+from bpe_mav.mavlink.codec import Codec, mavlink as m
+from bpe_mav.mavlink.frames import GeodeticOrigin, enu_to_geodetic, enu_to_ned, geodetic_to_enu, ned_to_enu
+from bpe_mav.mavlink.position import SharedPosition
+from bpe_mav.mavlink.transport import LinkError, open_link
+from bpe_mav.mavlink.translate import velocity_target
+
+
+def x25(data: bytes) -> int:
+    """MAVLink's CRC-16/MCRF4XX, written out independently of pymavlink."""
+    crc = 0xFFFF
+    for b in data:
+        tmp = b ^ (crc & 0xFF)
+        tmp = (tmp ^ (tmp << 4)) & 0xFF
+        crc = ((crc >> 8) ^ (tmp << 8) ^ (tmp << 3) ^ (tmp >> 4)) & 0xFFFF
+    return crc
+
+
+def test_velocity_setpoint_golden_bytes():
+    """SET_POSITION_TARGET_LOCAL_NED (id 84, CRC extra 143) from sysid 3 / compid 191,
+    velocity only (type_mask 0x0DC7), LOCAL_NED, ENU (1, 2, 0.5) -> NED (2, 1, -0.5)."""
+    codec = Codec(3, 191)
+    frame = codec.encode(velocity_target(np.array([1.0, 2.0, 0.5]), 123456, 3))
+    payload = struct.pack("<I11fHBBB", 123456, 0, 0, 0, 2.0, 1.0, -0.5, 0, 0, 0, 0, 0, 0x0DC7, 3, 1, 1)
+    payload = payload.rstrip(b"\x00")  # MAVLink 2 trims trailing zeros
+    header = bytes([0xFD, len(payload), 0, 0, 0, 3, 191, 84, 0, 0])
+    crc = x25(header[1:] + payload + bytes([143]))
+    assert frame == header + payload + struct.pack("<H", crc)
+    assert codec.encode(velocity_target(np.zeros(3), 0, 3))[4] == 1  # sequence advances
+
+
+def test_split_concatenated_and_corrupted_datagrams():
+    tx, rx = Codec(1, 1), Codec(245, 190)
+    frames = [tx.encode(m.MAVLink_heartbeat_message(2, 12, 1, 0, 3, 3)) for _ in range(3)]
+    joined = b"".join(frames)
+    assert [x.get_type() for x in rx.decode(joined)] == ["HEARTBEAT"] * 3
+    # a stream (TCP, serial) may split a frame anywhere
+    got = rx.decode(joined[:7], stream=True) + rx.decode(joined[7:20], stream=True) + rx.decode(joined[20:], stream=True)
+    assert len(got) == 3
+    # a datagram cut short is counted and does not spoil the next one
+    before = rx.stats.malformed
+    assert rx.decode(frames[0][:-3]) == []
+    assert len(rx.decode(frames[1])) == 1
+    bad = bytearray(frames[2])
+    bad[12] ^= 0xFF
+    assert rx.decode(bytes(bad)) == []
+    assert rx.stats.malformed == before + 2
+
+
+def test_udp_links_talk_both_ways_and_udpin_answers_the_last_sender():
+    from conftest import free_port_block
+
+    port = free_port_block(2)
+    server = open_link(f"udpin:127.0.0.1:{port}")
+    client = open_link(f"udpout:127.0.0.1:{port}")
+    try:
+        server.send(b"lost")  # no peer heard yet: dropped and counted, never raised
+        assert server.stats.unanswered == 1
+        client.send(b"hello")
+        import select
+
+        select.select([server], [], [], 2)
+        assert server.recv() == [b"hello"]
+        server.send(b"back")
+        select.select([client], [], [], 2)
+        assert client.recv() == [b"back"]
+    finally:
+        server.close()
+        client.close()
+
+
+@pytest.mark.parametrize("url,text", [("bogus:1", "unknown scheme"), ("udpin:host", "expected HOST:PORT"),
+                                      ("udpin:0.0.0.0:notaport", "is not a number"), ("udpout:1.2.3.4:70000", "out of range")])
+def test_bad_connection_strings_are_named(url, text):
+    with pytest.raises(LinkError, match=text):
+        open_link(url)
+
+
+def test_geodetic_round_trip_and_axes():
+    o = GeodeticOrigin(47.397742, 8.545594, 488.0)
+    enu = np.array([[0.0, 0.0, 0.0], [10.0, 0.0, 0.0], [0.0, 10.0, 0.0], [-2500.0, 1800.0, 120.0]])
+    lat, lon, alt = enu_to_geodetic(enu, o)
+    assert np.abs(geodetic_to_enu(lat, lon, alt, o) - enu).max() < 1e-6
+    assert lon[1] > o.lon_deg and lat[2] > o.lat_deg and alt[3] == pytest.approx(488.0 + 120.0 + 0.75, abs=0.1)
+    # one 1e-7 degree step: about 1.11 cm north, 0.75 cm east at this latitude
+    step_n = geodetic_to_enu(o.lat_deg + 1e-7, o.lon_deg, o.alt_m, o)[1]
+    step_e = geodetic_to_enu(o.lat_deg, o.lon_deg + 1e-7, o.alt_m, o)[0]
+    assert step_n == pytest.approx(0.0111, abs=2e-4) and step_e == pytest.approx(0.0075, abs=2e-4)
+    v = np.array([1.0, 2.0, 3.0])
+    assert np.allclose(enu_to_ned(v), [2.0, 1.0, -3.0]) and np.allclose(ned_to_enu(enu_to_ned(v)), v)
+
+
+def test_mission_clock_puts_every_vehicle_on_one_timeline():
+    clock = MissionClock(1_700_000_010_000_000)
+    clock.observe(1, 1_700_000_000_000_000, 5_000)  # booted 5 s before unix 1.7e9
+    clock.observe(2, 1_700_000_000_000_000, 900_000)  # booted 900 s before
+    assert clock.mission_time_s(1, 15_000) == pytest.approx(0.0)
+    assert clock.mission_time_s(2, 910_000) == pytest.approx(0.0)
+    assert clock.mission_time_s(3, 1) is None
+    assert clock.boot_ms(2, 2.5) == 912_500
+    clock.observe(4, 0, 100)  # no GPS time yet: ignored
+    assert not clock.knows(4)
+
+
+def test_position_fusion_averages_out_quantisation_and_ignores_hovering():
+    o = GeodeticOrigin(47.397742, 8.545594, 488.0)
+    home = np.array([3.0, -2.0, 0.0])
+    fused = SharedPosition()
+    rng = np.random.default_rng(0)
+    errors_raw, errors_fused = [], []
+
+    def fix(true_enu, t_ms, v):
+        lat, lon, alt = enu_to_geodetic(true_enu, o)
+        cell = (int(round(lat * 1e7)), int(round(lon * 1e7)), int(round(alt * 1e3)))
+        quant = geodetic_to_enu(cell[0] * 1e-7, cell[1] * 1e-7, cell[2] * 1e-3, o)
+        fused.on_local(t_ms, tuple(enu_to_ned(true_enu - home)), tuple(enu_to_ned(v)))
+        return quant, fused.on_global(t_ms, quant, cell)
+
+    for k in range(500):  # moving on a circle for 10 s at 50 Hz
+        a = 0.3 * k * 0.02
+        true = home + np.array([np.cos(a), np.sin(a), 10.0]) + rng.normal(scale=1e-4, size=3)
+        q, f = fix(true, 20 * k, np.zeros(3))
+        errors_raw.append(np.linalg.norm(q - true))
+        errors_fused.append(np.linalg.norm(f - true))
+    assert np.mean(errors_raw[-100:]) > 3e-3
+    assert np.max(errors_fused[-100:]) < 1e-3  # a quarter of the raw error after 10 s
+    assert np.mean(errors_fused[-100:]) < 0.25 * np.mean(errors_raw[-100:])
+    hover = home + np.array([1.0, 1.0, 10.0])
+    for k in range(500, 3000):  # then hovering in one quantisation cell for 50 s
+        q, f = fix(hover, 20 * k, np.zeros(3))
+    assert np.linalg.norm(f - hover) < 1e-3  # hovering does not pull the average onto one cell
+    # an origin reset (the local frame jumps 30 m) restarts the average
+    home = home + np.array([30.0, 0.0, 0.0])
+    for k in range(3000, 3100):
+        q, f = fix(hover, 20 * k, np.zeros(3))
+    assert fused.resets == 1 and np.linalg.norm(f - hover) < 0.02
+
+
+def test_autopilot_mode_encodings():
+    assert PX4.modes["OFFBOARD"] == 393216 and PX4.modes["AUTO.LOITER"] == 50593792
+    assert PX4.set_mode_params("OFFBOARD", armed=True) == (129.0, 6.0, 0.0)
+    assert PX4.decode_set_mode(4.0, 3.0) == 50593792 and PX4.decode_set_mode(float("nan"), 0) is None
+    assert ARDUPILOT.set_mode_params("GUIDED") == (1.0, 4.0, 0.0) and ARDUPILOT.modes["BRAKE"] == 17
+    assert ARDUPILOT.decode_set_mode(17, float("nan")) == 17 and ARDUPILOT.decode_set_mode(99, 0) is None
+    assert profile_for(3) is ARDUPILOT and profile_for(12) is PX4 and profile_for(0) is None

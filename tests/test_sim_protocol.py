@@ -1,0 +1,259 @@
+"""The simulator as a MAVLink peer sees it: real UDP bytes on loopback, decoded by pymavlink."""
+
+import math
+import select
+import struct
+import threading
+import time
+from contextlib import contextmanager
+
+import numpy as np
+import pytest
+from conftest import free_port_block
+
+from bpe_mav.config import load_scenario
+from bpe_mav.mavlink.codec import Codec, mavlink as m
+from bpe_mav.mavlink.frames import GeodeticOrigin, geodetic_to_enu
+from bpe_mav.mavlink.transport import UdpLink
+from bpe_mav.mavlink.translate import command_long, velocity_target
+from sim.server import SimConfig, Simulator
+
+ACCEPTED, TEMPORARILY_REJECTED, DENIED, UNSUPPORTED, FAILED = 0, 1, 2, 3, 4
+
+
+class Peer:
+    """A ground station / offboard client on one vehicle's port (MAVSDK's identity by default)."""
+
+    def __init__(self, port: int, sysid: int = 245, compid: int = 190) -> None:
+        self.link = UdpLink("peer", bind=("127.0.0.1", port), peer=None)
+        self.codec = Codec(sysid, compid)
+
+    def send(self, msg) -> None:
+        self.raw(self.codec.encode(msg))
+
+    def raw(self, data: bytes) -> None:
+        if self.link.peer is None:  # like any udpin client: answer once the vehicle was heard
+            next(iter(self.messages(3.0)), None)
+        self.link.send(data)
+
+    def messages(self, seconds: float):
+        end = time.monotonic() + seconds
+        while (left := end - time.monotonic()) > 0:
+            select.select([self.link], [], [], left)
+            for d in self.link.recv():
+                yield from self.codec.decode(d)
+
+    def wait(self, kind: str, seconds: float = 3.0, pred=lambda msg: True):
+        for msg in self.messages(seconds):
+            if msg.get_type() == kind and pred(msg):
+                return msg
+        raise AssertionError(f"no {kind} within {seconds} s")
+
+    def command(self, target: int, cmd: int, *params: float):
+        self.send(command_long(target, cmd, *params))
+        return self.wait("COMMAND_ACK", pred=lambda a: a.command == cmd)
+
+    def close(self) -> None:
+        self.link.close()
+
+
+@contextmanager
+def running_sim(configs, *, flavour="px4", start="ground", speedup=4.0, **kw):
+    sc = load_scenario(configs / "paper_2d_square.toml")
+    base = free_port_block()
+    peers = [Peer(base + i) for i in range(sc.n)]
+    sim = Simulator(sc, SimConfig(flavour=flavour, start=start, speedup=speedup, base_port=base, gcs_port=None,
+                                  epoch_unix_us=1_700_000_000_000_000, **kw))
+    th = threading.Thread(target=sim.run, daemon=True)
+    th.start()
+    try:
+        yield sim, peers
+    finally:
+        sim.request_stop()
+        th.join(5)
+        for p in peers:
+            p.close()
+
+
+def test_px4_heartbeat_identity_and_default_streams(configs):
+    with running_sim(configs, flavour="px4") as (sim, peers):
+        hb = peers[1].wait("HEARTBEAT")
+        assert (hb.get_srcSystem(), hb.get_srcComponent()) == (2, 1)
+        assert hb.autopilot == 12 and hb.type == 2 and hb.base_mode & 1 and not hb.base_mode & 128
+        assert hb.custom_mode == (4 << 16) | (3 << 24) and hb.system_status == 3  # AUTO.LOITER, standby
+        counts: dict[str, int] = {}
+        boot = []
+        for msg in peers[0].messages(1.0):
+            counts[msg.get_type()] = counts.get(msg.get_type(), 0) + 1
+            if msg.get_type() == "GLOBAL_POSITION_INT":
+                boot.append(msg.time_boot_ms)
+        sim_seconds = (boot[-1] - boot[0]) / 1000
+        assert 45 <= (len(boot) - 1) / sim_seconds <= 55  # 50 Hz in simulation time
+        for kind in ("LOCAL_POSITION_NED", "SYS_STATUS", "EXTENDED_SYS_STATE", "ATTITUDE", "SYSTEM_TIME"):
+            assert counts.get(kind, 0) > 0, kind
+
+
+def test_ardupilot_sends_only_heartbeat_until_asked(configs):
+    with running_sim(configs, flavour="ardupilot") as (sim, peers):
+        kinds = {msg.get_type() for msg in peers[0].messages(1.0)}
+        assert kinds == {"HEARTBEAT"}
+        ack = peers[0].command(1, 511, 33, 100_000)  # GLOBAL_POSITION_INT every 100 ms
+        assert ack.result == ACCEPTED
+        assert (ack.target_system, ack.target_component) == (245, 190)  # addressed to the sender
+        boot = [msg.time_boot_ms for msg in peers[0].messages(1.5) if msg.get_type() == "GLOBAL_POSITION_INT"]
+        rate = (len(boot) - 1) / ((boot[-1] - boot[0]) / 1000)
+        assert 9 <= rate <= 11
+        assert peers[0].command(1, 511, 33, -1).result == ACCEPTED  # -1 disables
+        time.sleep(0.2)
+        assert not [1 for msg in peers[0].messages(0.6) if msg.get_type() == "GLOBAL_POSITION_INT"]
+
+
+def test_every_command_is_acknowledged_unknown_ones_unsupported(configs):
+    with running_sim(configs) as (sim, peers):
+        assert peers[0].command(1, 31000).result == UNSUPPORTED
+        # NaN parameters (MAVSDK's habit with PX4) never crash it
+        assert peers[0].command(1, 400, 1, float("nan")).result in (ACCEPTED, FAILED)
+        ack = peers[0].command(1, 512, 148)  # REQUEST_MESSAGE AUTOPILOT_VERSION
+        assert ack.result == ACCEPTED
+        ver = peers[0].wait("AUTOPILOT_VERSION")
+        assert ver.capabilities & 8192 and ver.capabilities & 128  # MAVLINK2, SET_POSITION_TARGET_LOCAL_NED
+        assert peers[0].command(1, 512, 242).result == ACCEPTED
+        home = peers[0].wait("HOME_POSITION")
+        assert home.latitude != 0 and home.q[0] == 1.0
+        assert peers[0].command(1, 512, 9999).result == DENIED
+        # commands for another system on this bus are not ours to answer
+        peers[0].send(command_long(3, 31000))
+        assert not [a for a in peers[0].messages(0.5) if a.get_type() == "COMMAND_ACK"]
+
+
+def test_arming_waits_for_the_position_estimate(configs):
+    with running_sim(configs, flavour="ardupilot", ready_s=2.0, speedup=2.0) as (sim, peers):
+        ack = peers[0].command(1, 400, 1)
+        assert ack.result == FAILED
+        assert peers[0].wait("STATUSTEXT").text.startswith("PreArm: Need Position Estimate")
+        time.sleep(1.2)  # 2.4 s of simulated time
+        assert peers[0].command(1, 400, 1).result == ACCEPTED
+        assert peers[0].wait("HEARTBEAT", pred=lambda h: h.base_mode & 128).system_status == 4
+
+
+def test_px4_offboard_needs_a_recent_setpoint(configs):
+    with running_sim(configs, flavour="px4") as (sim, peers):
+        p = peers[0]
+        assert p.command(1, 176, 1, 6, 0).result == TEMPORARILY_REJECTED
+        p.send(velocity_target(np.zeros(3), 0, 1))
+        assert p.command(1, 176, 1, 6, 0).result == ACCEPTED
+        assert p.wait("HEARTBEAT", pred=lambda h: h.custom_mode == 6 << 16)
+
+
+def test_velocity_setpoints_move_the_vehicle_as_commanded(configs):
+    """Paper start (armed, flying, OFFBOARD): 2 m/s east for 2 s of simulated time moves 4 m east."""
+    with running_sim(configs, flavour="px4", start="paper", speedup=2.0) as (sim, peers):
+        p = peers[0]
+        origin = GeodeticOrigin(47.397742, 8.545594, 488.0)
+        first = p.wait("GLOBAL_POSITION_INT")
+        start = geodetic_to_enu(first.lat * 1e-7, first.lon * 1e-7, first.alt * 1e-3, origin)
+        t0 = first.time_boot_ms
+        last = first
+        for msg in p.messages(1.6):
+            if msg.get_type() == "GLOBAL_POSITION_INT":
+                last = msg
+                if msg.time_boot_ms - t0 < 2000:
+                    p.send(velocity_target(np.array([2.0, 0.0, 0.0]), msg.time_boot_ms, 1))
+                elif msg.time_boot_ms - t0 < 2200:
+                    p.send(velocity_target(np.zeros(3), msg.time_boot_ms, 1))
+        end_t = last.time_boot_ms
+        moved = geodetic_to_enu(last.lat * 1e-7, last.lon * 1e-7, last.alt * 1e-3, origin) - start
+        assert end_t - t0 >= 2500
+        assert moved[0] == pytest.approx(4.0, abs=0.05)  # 2 m/s x 2 s
+        assert abs(moved[1]) < 0.02 and abs(moved[2]) < 0.02
+        # setpoints stopped: after COM_OF_LOSS_T (1 s) PX4 falls back to Hold
+        assert p.wait("HEARTBEAT", seconds=3.0, pred=lambda h: h.custom_mode == (4 << 16) | (3 << 24))
+        assert sim.vehicles[0].counters.failsafes == 1
+
+
+def test_ardupilot_brakes_after_guid_timeout_and_stays_guided(configs):
+    with running_sim(configs, flavour="ardupilot", start="paper", speedup=4.0) as (sim, peers):
+        p = peers[0]
+        assert p.command(1, 511, 33, 20_000).result == ACCEPTED
+        p.send(velocity_target(np.array([0.0, 1.0, 0.0]), 0, 1))
+        speeds = []
+        for msg in p.messages(1.5):  # 6 s of simulated time
+            if msg.get_type() == "GLOBAL_POSITION_INT":
+                speeds.append((msg.time_boot_ms, msg.vx))
+        moving = [vx for t, vx in speeds if t < 2900]
+        stopped = [vx for t, vx in speeds if t > 3100]
+        assert moving and all(v == 100 for v in moving)  # 1 m/s north kept for GUID_TIMEOUT
+        assert stopped and all(v == 0 for v in stopped)
+        assert sim.vehicles[0].mode_name == "GUIDED" and sim.vehicles[0].armed
+
+
+def test_vehicles_have_their_own_homes(configs):
+    with running_sim(configs) as (sim, peers):
+        local = [p.wait("LOCAL_POSITION_NED") for p in peers[:2]]
+        glob = [p.wait("GLOBAL_POSITION_INT") for p in peers[:2]]
+        assert all(abs(lp.x) < 1e-6 and abs(lp.y) < 1e-6 for lp in local)  # both at their own origin
+        origin = GeodeticOrigin(47.397742, 8.545594, 488.0)
+        a, b = (geodetic_to_enu(g.lat * 1e-7, g.lon * 1e-7, g.alt * 1e-3, origin) for g in glob)
+        assert np.allclose(b[:2] - a[:2], [-2.0, 1.0], atol=0.02)  # homes below (1, 1) and (-1, 2)
+
+
+def test_bad_input_is_counted_and_dropped(configs):
+    with running_sim(configs, start="paper") as (sim, peers):
+        p = peers[0]
+        good = p.codec.encode(velocity_target(np.array([0.1, 0.0, 0.0]), 0, 1))
+        p.raw(good[:-5])  # truncated
+        flipped = bytearray(good)
+        flipped[15] ^= 0x40
+        p.raw(bytes(flipped))  # bad CRC
+        p.raw(b"\x00garbage\xff" * 5)
+        p.send(velocity_target(np.array([math.nan, 0.0, 0.0]), 0, 1))
+        p.send(velocity_target(np.array([5000.0, 0.0, 0.0]), 0, 1))
+        p.send(velocity_target(np.array([0.1, 0.0, 0.0]), 0, 7))  # someone else's
+        p.send(m.MAVLink_param_request_list_message(1, 1))
+        values = [v for v in p.messages(1.0) if v.get_type() == "PARAM_VALUE"]
+        assert values and {v.param_count for v in values} == {len(values)}
+        v = sim.vehicles[0]
+        assert sim.codecs[0][0].stats.malformed >= 3
+        assert v.counters.setpoints_rejected == 2 and v.counters.wrong_target == 1
+        assert peers[0].wait("HEARTBEAT")  # still alive
+
+
+def test_ftp_gets_a_nak_and_set_mode_an_ack(configs):
+    with running_sim(configs, flavour="ardupilot") as (sim, peers):
+        p = peers[0]
+        payload = [0] * 251
+        payload[0], payload[3] = 7, 4  # seq 7, OpenFileRO
+        p.send(m.MAVLink_file_transfer_protocol_message(0, 1, 1, payload))
+        nak = p.wait("FILE_TRANSFER_PROTOCOL")
+        b = bytes(nak.payload)
+        assert struct.unpack("<H", b[:2])[0] == 8 and b[3] == 129 and b[5] == 4 and b[12] == 10
+        p.send(m.MAVLink_set_mode_message(1, 1, 4))
+        ack = p.wait("COMMAND_ACK", pred=lambda a: a.command == 11)
+        assert ack.result == ACCEPTED
+        assert p.wait("HEARTBEAT", pred=lambda h: h.custom_mode == 4).base_mode & 8  # GUIDED flag
+
+
+def test_lockstep_advances_exactly_one_frame_per_answer(configs):
+    sc = load_scenario(configs / "paper_2d_square.toml")
+    base = free_port_block()
+    peers = [Peer(base + i) for i in range(sc.n)]
+    sim = Simulator(sc, SimConfig(start="paper", lockstep=True, base_port=base, gcs_port=None, duration_s=1.0))
+    th = threading.Thread(target=sim.run, daemon=True)
+    th.start()
+    seen = {i: [] for i in range(sc.n)}
+    try:
+        end = time.monotonic() + 20
+        while th.is_alive() and time.monotonic() < end:
+            for i, p in enumerate(peers):
+                for msg in p.messages(0.01):
+                    if msg.get_type() == "GLOBAL_POSITION_INT":
+                        seen[i].append(msg.time_boot_ms)
+                        p.send(velocity_target(np.zeros(3), msg.time_boot_ms, i + 1))
+        th.join(5)
+    finally:
+        for p in peers:
+            p.close()
+    assert sim.frame == 50 and sim.lockstep_timeouts == 0
+    for times in seen.values():
+        uniq = sorted(set(times))
+        assert uniq == list(range(0, 1001, 20))  # every frame, 20 ms apart, none skipped
