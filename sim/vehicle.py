@@ -426,7 +426,7 @@ class Vehicle:
         target = np.zeros(3)
         timeout = self.profile.setpoint_timeout_s
         fresh = self.sp_time_s is not None and t_s - self.sp_time_s <= timeout + 1e-9
-        if self.armed and self.offboard and not fresh and not self.sp_stale:
+        if self.armed and self.offboard and self.sp_time_s is not None and not fresh and not self.sp_stale:
             self.sp_stale = True
             self.counters.failsafes += 1
             if self.profile.name == "px4":
