@@ -188,6 +188,36 @@ def _port(text: str) -> int:
     return p
 
 
+def _pick(flag, default):
+    return default if flag is None else flag
+
+
+def _probability(text: str) -> float:
+    x = _non_negative(text)
+    if x > 1:
+        raise argparse.ArgumentTypeError(f"must be a probability in [0, 1], got {text!r}")
+    return x
+
+
+def _add_impairment_flags(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("link impairment (overrides the scenario's [link])")
+    g.add_argument("--loss", type=_probability, metavar="P", help="packet loss probability")
+    g.add_argument("--latency", type=_non_negative, metavar="S", help="one-way delay (s)")
+    g.add_argument("--jitter", type=_non_negative, metavar="S", help="extra uniform delay up to S")
+    g.add_argument("--duplicate", type=_probability, metavar="P", help="duplication probability")
+    g.add_argument("--reorder", type=_probability, metavar="P", help="probability that a packet is held back 50 ms")
+    g.add_argument("--seed", type=int, metavar="N", help="seed of the impairment")
+
+
+def _impairment_argv(args: argparse.Namespace) -> list[str]:
+    out = []
+    for flag in ("loss", "latency", "jitter", "duplicate", "reorder", "seed"):
+        value = getattr(args, flag)
+        if value is not None:
+            out += [f"--{flag}", str(value)]
+    return out
+
+
 def cmd_sim(args: argparse.Namespace) -> int:
     import time
 
@@ -203,6 +233,16 @@ def cmd_sim(args: argparse.Namespace) -> int:
         ready_s=args.ready_s, velocity_tau_s=args.tau,
         progress_every_s=args.progress,
     )
+    from dataclasses import replace
+
+    from sim.impairment import ImpairmentSpec
+
+    ln = scenario.link
+    spec = ImpairmentSpec(
+        loss=_pick(args.loss, ln.loss), latency_s=_pick(args.latency, ln.latency_s), jitter_s=_pick(args.jitter, ln.jitter_s),
+        duplicate=_pick(args.duplicate, ln.duplicate), reorder=_pick(args.reorder, ln.reorder), seed=_pick(args.seed, ln.seed),
+    )
+    cfg = replace(cfg, impairment=spec)
     sim = Simulator(scenario, cfg, record=args.record)
     install_signal_handlers(sim)
     mode = "lockstep" if cfg.lockstep else f"real time x{cfg.speedup:g}"
@@ -264,6 +304,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         config=args.config, out=out, lockstep=not args.speedup, speedup=args.speedup or 1.0,
         duration_s=duration, flavour=args.flavour, start=args.start, bringup_s=bringup,
         base_port=args.base_port, swarm_base_port=args.swarm_base_port, gcs_port=args.gcs_port or None,
+        sim_args=tuple(_impairment_argv(args)),
     )
     mode = "lockstep" if opts.lockstep else f"real time x{opts.speedup:g}"
     print(f"{scenario.name}: {scenario.n} {args.flavour} vehicles, {mode}, {duration:g} s"
@@ -368,6 +409,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--tau", type=_non_negative, default=0.0, metavar="S", help="first-order velocity response time constant (default 0: single integrator)")
     p.add_argument("--record", type=Path, metavar="PATH", help="write ground truth to this MCAP file")
     p.add_argument("--progress", type=_positive, metavar="S", help="print a progress line every S simulated seconds")
+    _add_impairment_flags(p)
     p.set_defaults(func=cmd_sim)
 
     p = sub.add_parser("controller", help="fly one vehicle with the bearing-only law")
@@ -399,6 +441,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--base-port", type=_port, default=14540, metavar="P")
     p.add_argument("--swarm-base-port", type=_port, default=15540, metavar="P")
     p.add_argument("--gcs-port", type=_port, default=14550, metavar="P", help="0: no ground-station stream")
+    _add_impairment_flags(p)
     p.set_defaults(func=cmd_run)
     return parser
 

@@ -28,11 +28,13 @@ from bpe_mav.mavlink.codec import MAV_COMP_ID_AUTOPILOT1, Codec
 from bpe_mav.mavlink.frames import GeodeticOrigin, enu_to_geodetic
 from bpe_mav.mavlink.transport import UdpLink
 from bpe_mav.record.writer import Recorder
+from sim.impairment import ImpairmentSpec, pipes
 from sim.vehicle import GLOBAL_POSITION_INT, HEARTBEAT, SYSTEM_TIME, Vehicle, VehicleSpec
 
 log = logging.getLogger("bpe_mav.sim")
 
 OFFBOARD_LINK, GCS_LINK = 0, 1
+SET_POSITION_TARGET_LOCAL_NED = 84
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -46,6 +48,7 @@ class SimConfig:
     this simulated time (None: run until stopped). epoch_unix_us: Unix time of frame 0
     (SYSTEM_TIME); mission_start_unix_us: recorded for the analysis. ready_s: time until arming is allowed. lockstep_timeout_s: wall
     seconds to wait for a frame's answers; startup_timeout_s: for the first answers.
+    impairment: applied to both directions of every vehicle link (sim/impairment.py).
     """
 
     flavour: str = "px4"
@@ -64,6 +67,7 @@ class SimConfig:
     velocity_tau_s: float = 0.0
     max_speed_m_s: float | None = None
     max_accel_m_s2: float | None = None
+    impairment: ImpairmentSpec = ImpairmentSpec()
     lockstep_timeout_s: float = 1.0
     startup_timeout_s: float = 30.0
     progress_every_s: float | None = None
@@ -100,7 +104,10 @@ class Simulator:
         self.gcs_decoder = Codec(0, 0)
         self._by_fd = {link.fileno(): v for link, v in zip(self.links, self.vehicles)}
         self.participating: set[int] = set()
-        self.gpi_sent: set[int] = set()
+        self.echo_ms: list[int | None] = [None] * len(self.vehicles)  # last echo heard (before impairment)
+        self.delivered_ms: list[set[int]] = [set() for _ in self.vehicles]  # GPI times delivered this frame
+        self.down, self.up = pipes(config.impairment, len(self.vehicles)) if config.impairment.active else (None, None)
+        self.now_s = 0.0
         self.lockstep_timeouts = 0
         self.stop_requested = False
         self.frame = 0
@@ -164,6 +171,8 @@ class Simulator:
                 for v in self.vehicles
             ],
             "gcs_malformed": self.gcs_decoder.stats.malformed,
+            "impairment": None if self.down is None else [
+                {"sysid": v.sysid, "down": _pipe_stats(self.down[v.index]), "up": _pipe_stats(self.up[v.index])} for v in self.vehicles],
         }
 
     # ------------------------------------------------------------ I/O
@@ -174,30 +183,61 @@ class Simulator:
             v.geo = (float(a), float(b), float(c))
 
     def _publish(self, t: float) -> None:
-        self.gpi_sent.clear()
         for v in self.vehicles:
             for link_index in (OFFBOARD_LINK, GCS_LINK):
                 if link_index == GCS_LINK and self.gcs is None:
                     continue
-                msgs = v.due(t, link_index)
-                self._send(v, link_index, msgs)
-                if link_index == OFFBOARD_LINK and any(msg.get_msgId() == GLOBAL_POSITION_INT for msg in msgs):
-                    self.gpi_sent.add(v.index)
+                self._send(v, link_index, v.due(t, link_index))
             v.heartbeat_now = False
+        self._flush_downlink(t)
 
     def _republish(self, t: float) -> None:
-        """Send the current frame's time and position again (lockstep start-up gate)."""
+        """Send the current frame's time and position again (lockstep start-up gate).
+
+        Sent past the impairment: the gate only connects the controllers, and with a
+        latency nothing would arrive while simulated time stands still.
+        """
         for v in self.vehicles:
             ids = [HEARTBEAT, SYSTEM_TIME] + ([GLOBAL_POSITION_INT] if GLOBAL_POSITION_INT in v.streams[OFFBOARD_LINK].interval_s else [])
-            self._send(v, OFFBOARD_LINK, [v.build(i, t) for i in ids])
-            if GLOBAL_POSITION_INT in ids:
-                self.gpi_sent.add(v.index)
+            codec = self.codecs[v.index][OFFBOARD_LINK]
+            for msg in (v.build(i, t) for i in ids):
+                self.links[v.index].send(codec.encode(msg))
+                if msg.get_msgId() == GLOBAL_POSITION_INT:
+                    self.delivered_ms[v.index].add(msg.time_boot_ms)
 
     def _send(self, v: Vehicle, link_index: int, msgs: list) -> None:
         codec = self.codecs[v.index][link_index]
-        link = self.links[v.index] if link_index == OFFBOARD_LINK else self.gcs
+        if link_index == GCS_LINK:
+            for msg in msgs:
+                self.gcs.send(codec.encode(msg))
+            return
+        link = self.links[v.index]
         for msg in msgs:
-            link.send(codec.encode(msg))
+            gpi_ms = msg.time_boot_ms if msg.get_msgId() == GLOBAL_POSITION_INT else None
+            data = codec.encode(msg)
+            if self.down is not None:
+                self.down[v.index].push((data, gpi_ms), self.now_s)
+                continue
+            link.send(data)
+            if gpi_ms is not None:
+                self.delivered_ms[v.index].add(gpi_ms)
+
+    def _flush_downlink(self, t: float) -> None:
+        if self.down is None:
+            return
+        for v, pipe in zip(self.vehicles, self.down):
+            for data, gpi_ms in pipe.due(t):
+                self.links[v.index].send(data)
+                if gpi_ms is not None:
+                    self.delivered_ms[v.index].add(gpi_ms)
+
+    def _apply_uplink(self, t: float) -> None:
+        if self.up is None:
+            return
+        for v, pipe in zip(self.vehicles, self.up):
+            for msg in pipe.due(t):
+                self._send(v, OFFBOARD_LINK, v.handle(msg, t, OFFBOARD_LINK))
+        self._flush_downlink(t)
 
     def _poll(self, timeout_s: float, t: float) -> None:
         """Wait up to ``timeout_s`` for input and handle everything that arrived."""
@@ -214,10 +254,16 @@ class Simulator:
             codec = self.codecs[v.index][OFFBOARD_LINK]
             for datagram in link.recv():
                 for msg in codec.decode(datagram):
-                    replies = v.handle(msg, t, OFFBOARD_LINK)
-                    if v.answered_ms is not None and self.config.lockstep:
-                        self.participating.add(v.index)
-                    self._send(v, OFFBOARD_LINK, replies)
+                    if msg.get_msgId() == SET_POSITION_TARGET_LOCAL_NED and v.addressed(msg.target_system, msg.target_component):
+                        # the controller answered (lockstep counts it even if the network then loses it)
+                        self.echo_ms[v.index] = msg.time_boot_ms
+                        if self.config.lockstep:
+                            self.participating.add(v.index)
+                    if self.up is not None:
+                        self.up[v.index].push(msg, t)
+                    else:
+                        self._send(v, OFFBOARD_LINK, v.handle(msg, t, OFFBOARD_LINK))
+        self._apply_uplink(t)
 
     def _handle_gcs(self, link: UdpLink, t: float) -> None:
         for datagram in link.recv():
@@ -232,8 +278,12 @@ class Simulator:
     # ------------------------------------------------------------ clock
 
     def _answered(self, t: float) -> set[int]:
-        ms = int(round(t * 1000)) & 0xFFFFFFFF
-        return {v.index for v in self.vehicles if v.answered_ms == ms}
+        """Vehicles that echoed a position delivered to them this frame."""
+        return {i for i, (echo, got) in enumerate(zip(self.echo_ms, self.delivered_ms)) if echo is not None and echo in got}
+
+    def _awaited(self) -> set[int]:
+        """Participating vehicles that were delivered a position this frame (a lost one is not waited for)."""
+        return {i for i in self.participating if self.delivered_ms[i]}
 
     def _await_answers(self, t: float, first: bool) -> None:
         """Lockstep: block until every participating vehicle sent this frame's answer."""
@@ -256,7 +306,7 @@ class Simulator:
             return
         deadline = start + self.config.lockstep_timeout_s
         while not self.stop_requested:
-            waiting = (self.participating & self.gpi_sent) - self._answered(t)
+            waiting = self._awaited() - self._answered(t)
             if not waiting:
                 return
             now = time.monotonic()
@@ -289,6 +339,13 @@ class Simulator:
         try:
             while not self.stop_requested:
                 t = self.frame * dt
+                self.now_s = t
+                for delivered in self.delivered_ms:
+                    delivered.clear()
+                if cfg.lockstep:
+                    self._poll(0.0, t)  # whatever arrived meanwhile (it also applies the due uplink)
+                else:
+                    self._apply_uplink(t)
                 self._refresh_geo()
                 self._publish(t)
                 if cfg.lockstep:
@@ -316,6 +373,12 @@ class Simulator:
             link.close()
         if self.gcs:
             self.gcs.close()
+
+
+def _pipe_stats(pipe) -> dict:
+    st = pipe.stats
+    return {"offered": st.offered, "dropped": st.dropped, "duplicated": st.duplicated, "reordered": st.reordered,
+            "delivered": st.delivered, "mean_delay_s": st.delay_sum_s / max(1, st.offered - st.dropped + st.duplicated)}
 
 
 def install_signal_handlers(sim: Simulator) -> None:

@@ -157,7 +157,6 @@ class Vehicle:
         self.sp_position: np.ndarray | None = None  # ENU m
         self.sp_time_s: float | None = 0.0 if spec.airborne else None
         self.sp_stale = False
-        self.answered_ms: int | None = None  # time_boot_ms echoed by the last setpoint
         self.heartbeat_now = False
         defaults = PX4_DEFAULT_HZ if profile.streams_by_default else ARDUPILOT_DEFAULT_HZ
         gcs_defaults = GCS_DEFAULT_HZ if profile.streams_by_default else ARDUPILOT_DEFAULT_HZ
@@ -341,7 +340,6 @@ class Vehicle:
                 or not all(math.isfinite(v) and abs(v) <= MAX_ABS_SETPOINT for v in values):
             self.counters.setpoints_rejected += 1
             return []
-        self.answered_ms = msg.time_boot_ms
         self.sp_time_s = t_s
         self.sp_stale = False
         # BODY_NED: this point mass keeps yaw 0, so body axes are the local NED axes

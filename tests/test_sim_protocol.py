@@ -1,5 +1,6 @@
 """The simulator as a MAVLink peer sees it: real UDP bytes on loopback, decoded by pymavlink."""
 
+import collections
 import math
 import select
 import struct
@@ -27,6 +28,7 @@ class Peer:
     def __init__(self, port: int, sysid: int = 245, compid: int = 190) -> None:
         self.link = UdpLink("peer", bind=("127.0.0.1", port), peer=None)
         self.codec = Codec(sysid, compid)
+        self.backlog = collections.deque()  # decoded but not yet consumed (a datagram batch may hold several)
 
     def send(self, msg) -> None:
         self.raw(self.codec.encode(msg))
@@ -38,10 +40,15 @@ class Peer:
 
     def messages(self, seconds: float):
         end = time.monotonic() + seconds
-        while (left := end - time.monotonic()) > 0:
+        while True:
+            while self.backlog:
+                yield self.backlog.popleft()
+            left = end - time.monotonic()
+            if left <= 0:
+                return
             select.select([self.link], [], [], left)
             for d in self.link.recv():
-                yield from self.codec.decode(d)
+                self.backlog.extend(self.codec.decode(d))
 
     def wait(self, kind: str, seconds: float = 3.0, pred=lambda msg: True):
         for msg in self.messages(seconds):
@@ -257,3 +264,52 @@ def test_lockstep_advances_exactly_one_frame_per_answer(configs):
     for times in seen.values():
         uniq = sorted(set(times))
         assert uniq == list(range(0, 1001, 20))  # every frame, 20 ms apart, none skipped
+
+
+def test_link_impairment_is_seeded_and_does_what_it_says(configs):
+    """Lockstep with minimal responders, every vehicle link impaired: the positions that
+    arrive show the loss, the latency plus jitter, duplicates and reordering asked for,
+    and the same seed gives the same packets."""
+    from sim.impairment import ImpairmentSpec
+
+    def run(seed):
+        sc = load_scenario(configs / "paper_2d_square.toml")
+        base = free_port_block()
+        peers = [Peer(base + i) for i in range(sc.n)]
+        spec = ImpairmentSpec(loss=0.2, latency_s=0.1, jitter_s=0.04, duplicate=0.1, reorder=0.1, seed=seed)
+        sim = Simulator(sc, SimConfig(start="paper", lockstep=True, base_port=base, gcs_port=None, duration_s=20.0, impairment=spec))
+        th = threading.Thread(target=sim.run, daemon=True)
+        th.start()
+        got = {i: [] for i in range(sc.n)}  # (frame time when received (ms), GPI time_boot_ms)
+        try:
+            end = time.monotonic() + 60
+            while th.is_alive() and time.monotonic() < end:
+                for i, p in enumerate(peers):
+                    for msg in p.messages(0.002):
+                        if msg.get_type() == "GLOBAL_POSITION_INT":
+                            got[i].append((int(round(sim.now_s * 1000)), msg.time_boot_ms))
+                            p.send(velocity_target(np.zeros(3), msg.time_boot_ms, i + 1))
+            th.join(5)
+        finally:
+            for p in peers:
+                p.close()
+        return sim, got
+
+    sim, got = run(seed=7)
+    assert sim.frame == 1000
+    sent = 1001  # frames 0..1000 (the start-up gate's repeats bypass the impairment and are left out)
+    for i, rx in got.items():
+        rx = [(now, ms) for now, ms in rx if now > 0]
+        times = [ms for _, ms in rx]
+        unique = set(times)
+        loss = 1 - len(unique) / sent
+        assert 0.12 < loss < 0.28, loss
+        delays = np.array([now - ms for now, ms in rx])
+        assert delays.min() >= 100 and delays.max() <= 100 + 40 + 50 + 20  # latency + jitter + hold-back + one frame
+        assert 115 < np.median(delays) < 150
+        dups = len(times) - len(unique)
+        assert 0.04 < dups / len(unique) < 0.18
+        overtaken = sum(1 for a, b in zip(times, times[1:]) if b < a)
+        assert overtaken > 20
+    _, again = run(seed=7)
+    assert [ms for _, ms in again[2]] == [ms for _, ms in got[2]]  # deterministic for a seed

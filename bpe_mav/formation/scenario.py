@@ -61,6 +61,22 @@ class Site:
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
+class LinkImpairment:
+    """[link]: impairment of every vehicle link in the simulator (both directions), seeded.
+
+    loss, duplicate, reorder: probabilities per packet. latency_s: fixed delay;
+    jitter_s: extra uniform delay in [0, jitter_s]. seed: of the random draws.
+    """
+
+    loss: float = 0.0
+    latency_s: float = 0.0
+    jitter_s: float = 0.0
+    duplicate: float = 0.0
+    reorder: float = 0.0
+    seed: int = 0
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
 class Scenario:
     """A whole scenario file, validated."""
 
@@ -73,6 +89,7 @@ class Scenario:
     initial_positions_m: tuple[Vector, ...]
     control: Control
     site: Site
+    link: LinkImpairment
     source: str
 
     @property
@@ -138,6 +155,8 @@ class Scenario:
                 "origin_alt_m": self.site.origin_alt_m,
                 "altitude_m": self.site.altitude_m,
             },
+            "link": {"loss": self.link.loss, "latency_s": self.link.latency_s, "jitter_s": self.link.jitter_s,
+                     "duplicate": self.link.duplicate, "reorder": self.link.reorder, "seed": self.link.seed},
             "source": self.source,
         }
 
@@ -202,6 +221,26 @@ def _positive(value: Any, key: str) -> float:
     if x <= 0:
         raise _Bad(key, f"must be > 0, got {value!r}")
     return x
+
+
+def _non_negative(value: Any, key: str) -> float:
+    x = _number(value, key)
+    if x < 0:
+        raise _Bad(key, f"must be >= 0, got {value!r}")
+    return x
+
+
+def _probability(value: Any, key: str) -> float:
+    x = _number(value, key)
+    if not 0.0 <= x <= 1.0:
+        raise _Bad(key, f"must be a probability in [0, 1], got {value!r}")
+    return x
+
+
+def _integer(value: Any, key: str) -> int:
+    if isinstance(value, bool) or not isinstance(value, int):
+        raise _Bad(key, f"must be an integer, got {value!r}")
+    return value
 
 
 def _latitude(value: Any, key: str) -> float:
@@ -322,6 +361,17 @@ def parse_scenario(text: str, source: str = "<scenario>") -> Scenario:
         altitude_m=st.get("altitude_m", _positive, 10.0),
     )
     st.done()
+
+    lt = top.table("link", required=False)
+    link = LinkImpairment(
+        loss=lt.get("loss", _probability, 0.0),
+        latency_s=lt.get("latency_s", _non_negative, 0.0),
+        jitter_s=lt.get("jitter_s", _non_negative, 0.0),
+        duplicate=lt.get("duplicate", _probability, 0.0),
+        reorder=lt.get("reorder", _probability, 0.0),
+        seed=lt.get("seed", _integer, 0),
+    )
+    lt.done()
     top.done()
 
     edges = []
@@ -357,5 +407,6 @@ def parse_scenario(text: str, source: str = "<scenario>") -> Scenario:
         initial_positions_m=initial,
         control=control,
         site=site,
+        link=link,
         source=source,
     )

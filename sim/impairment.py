@@ -1,0 +1,91 @@
+"""Seeded link impairment: loss, latency, jitter, duplication and reordering.
+
+One pipe per direction of each vehicle link. Time is simulation time, so an impaired
+run is as deterministic in lockstep as a clean one. A packet is
+
+- dropped with probability ``loss``;
+- otherwise delayed by ``latency_s`` plus a uniform jitter in [0, ``jitter_s``];
+- held back a further ``reorder_delay_s`` with probability ``reorder``, so that
+  packets sent after it overtake it;
+- delivered twice with probability ``duplicate``.
+"""
+
+from __future__ import annotations
+
+import heapq
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class ImpairmentSpec:
+    loss: float = 0.0
+    latency_s: float = 0.0
+    jitter_s: float = 0.0
+    duplicate: float = 0.0
+    reorder: float = 0.0
+    reorder_delay_s: float = 0.05
+    seed: int = 0
+
+    @property
+    def active(self) -> bool:
+        return any((self.loss, self.latency_s, self.jitter_s, self.duplicate, self.reorder))
+
+
+@dataclass(slots=True)
+class PipeStats:
+    offered: int = 0
+    dropped: int = 0
+    duplicated: int = 0
+    reordered: int = 0
+    delivered: int = 0
+    delay_sum_s: float = 0.0
+
+
+@dataclass(slots=True)
+class ImpairedPipe:
+    """Items pushed at a time come out of ``due`` once their delivery time has come."""
+
+    spec: ImpairmentSpec
+    rng: np.random.Generator
+    stats: PipeStats = field(default_factory=PipeStats)
+    _heap: list = field(default_factory=list)
+    _order: int = 0
+
+    def push(self, item: Any, now_s: float) -> None:
+        s, rng = self.spec, self.rng
+        self.stats.offered += 1
+        if s.loss and rng.random() < s.loss:
+            self.stats.dropped += 1
+            return
+        copies = 2 if s.duplicate and rng.random() < s.duplicate else 1
+        self.stats.duplicated += copies - 1
+        for _ in range(copies):
+            delay = s.latency_s + (rng.random() * s.jitter_s if s.jitter_s else 0.0)
+            if s.reorder and rng.random() < s.reorder:
+                delay += s.reorder_delay_s
+                self.stats.reordered += 1
+            self._order += 1
+            heapq.heappush(self._heap, (now_s + delay, self._order, item))
+            self.stats.delay_sum_s += delay
+
+    def due(self, now_s: float) -> list[Any]:
+        out = []
+        heap = self._heap
+        while heap and heap[0][0] <= now_s + 1e-9:
+            out.append(heapq.heappop(heap)[2])
+        self.stats.delivered += len(out)
+        return out
+
+    def __len__(self) -> int:
+        return len(self._heap)
+
+
+def pipes(spec: ImpairmentSpec, n: int) -> tuple[list[ImpairedPipe], list[ImpairedPipe]]:
+    """(downlink, uplink) pipes of ``n`` vehicles, each with its own seeded generator."""
+    seeds = np.random.SeedSequence(spec.seed).spawn(2 * n)
+    down = [ImpairedPipe(spec, np.random.default_rng(seeds[2 * i])) for i in range(n)]
+    up = [ImpairedPipe(spec, np.random.default_rng(seeds[2 * i + 1])) for i in range(n)]
+    return down, up
