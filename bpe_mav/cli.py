@@ -235,6 +235,7 @@ def cmd_sim(args: argparse.Namespace) -> int:
     )
     from dataclasses import replace
 
+    from bpe_mav.mavlink.codec import load_key
     from sim.impairment import ImpairmentSpec
 
     ln = scenario.link
@@ -242,7 +243,7 @@ def cmd_sim(args: argparse.Namespace) -> int:
         loss=_pick(args.loss, ln.loss), latency_s=_pick(args.latency, ln.latency_s), jitter_s=_pick(args.jitter, ln.jitter_s),
         duplicate=_pick(args.duplicate, ln.duplicate), reorder=_pick(args.reorder, ln.reorder), seed=_pick(args.seed, ln.seed),
     )
-    cfg = replace(cfg, impairment=spec)
+    cfg = replace(cfg, impairment=spec, signing_key=load_key(args.key_file) if args.key_file else None)
     sim = Simulator(scenario, cfg, record=args.record)
     install_signal_handlers(sim)
     mode = "lockstep" if cfg.lockstep else f"real time x{cfg.speedup:g}"
@@ -262,6 +263,7 @@ def cmd_controller(args: argparse.Namespace) -> int:
     import time
 
     from bpe_mav.controller.loop import Controller, ControllerConfig
+    from bpe_mav.mavlink.codec import load_key
 
     scenario = load_scenario(args.config)
     start = args.mission_start_us
@@ -274,7 +276,7 @@ def cmd_controller(args: argparse.Namespace) -> int:
         mission_start_unix_us=start, autopilot=args.autopilot, lockstep=args.lockstep,
         swarm_hosts=tuple(args.swarm_hosts.split(",")) if args.swarm_hosts else (),
         swarm_base_port=args.swarm_base_port, connect_timeout_s=args.connect_timeout,
-        takeoff=not args.no_takeoff,
+        takeoff=not args.no_takeoff, signing_key=load_key(args.key_file) if args.key_file else None,
     )
     ctl = Controller(scenario, cfg, record=args.record)
     signal.signal(signal.SIGTERM, ctl.request_stop)
@@ -304,7 +306,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         config=args.config, out=out, lockstep=not args.speedup, speedup=args.speedup or 1.0,
         duration_s=duration, flavour=args.flavour, start=args.start, bringup_s=bringup,
         base_port=args.base_port, swarm_base_port=args.swarm_base_port, gcs_port=args.gcs_port or None,
-        sim_args=tuple(_impairment_argv(args)),
+        sim_args=tuple(_impairment_argv(args)), sign=args.sign,
     )
     mode = "lockstep" if opts.lockstep else f"real time x{opts.speedup:g}"
     print(f"{scenario.name}: {scenario.n} {args.flavour} vehicles, {mode}, {duration:g} s"
@@ -409,6 +411,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--tau", type=_non_negative, default=0.0, metavar="S", help="first-order velocity response time constant (default 0: single integrator)")
     p.add_argument("--record", type=Path, metavar="PATH", help="write ground truth to this MCAP file")
     p.add_argument("--progress", type=_positive, metavar="S", help="print a progress line every S simulated seconds")
+    p.add_argument("--key-file", type=Path, metavar="PATH", help="MAVLink 2 signing key (64 hex digits): sign everything, accept only signed input")
     _add_impairment_flags(p)
     p.set_defaults(func=cmd_sim)
 
@@ -426,6 +429,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--connect-timeout", type=_positive, default=30.0, metavar="S", help="give up without a HEARTBEAT after S seconds (default 30)")
     p.add_argument("--no-takeoff", action="store_true", help="never arm or take off; only fly a vehicle already in GUIDED/OFFBOARD")
     p.add_argument("--record", type=Path, metavar="PATH", help="write this controller's MCAP file")
+    p.add_argument("--key-file", type=Path, metavar="PATH", help="MAVLink 2 signing key (64 hex digits)")
     p.set_defaults(func=cmd_controller)
 
     p = sub.add_parser("run", help="fly a scenario through MAVLink: simulator + one controller per vehicle")
@@ -441,6 +445,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--base-port", type=_port, default=14540, metavar="P")
     p.add_argument("--swarm-base-port", type=_port, default=15540, metavar="P")
     p.add_argument("--gcs-port", type=_port, default=14550, metavar="P", help="0: no ground-station stream")
+    p.add_argument("--sign", action="store_true", help="create a signing key in the output directory; every process signs and verifies")
     _add_impairment_flags(p)
     p.set_defaults(func=cmd_run)
     return parser

@@ -42,6 +42,7 @@ class RunOptions:
     base_port: int = 14540
     swarm_base_port: int = 15540
     gcs_port: int | None = 14550
+    sign: bool = False
     sim_args: tuple[str, ...] = ()
     controller_args: tuple[str, ...] = ()
 
@@ -89,19 +90,25 @@ def launch(n: int, opts: RunOptions, *, epoch_unix_us: int, progress=print) -> d
     out.mkdir(parents=True, exist_ok=True)
     py = [sys.executable, "-m", "bpe_mav.cli"]
     mission_start = epoch_unix_us + int(round(opts.bringup_s * 1e6))
+    key_args: list[str] = []
+    if opts.sign:
+        key = out / "signing.key"
+        key.write_text(os.urandom(32).hex() + "\n")
+        key.chmod(0o600)
+        key_args = ["--key-file", str(key)]
     controllers = []
     for i in range(n):
         args = py + ["controller", str(opts.config), "--vehicle", str(i + 1),
                      "--link", f"udpin:127.0.0.1:{opts.base_port + i}", "--mission-start-us", str(mission_start),
                      "--swarm-base-port", str(opts.swarm_base_port), "--record", str(out / f"controller_{i + 1}.mcap"),
-                     *opts.controller_args]
+                     *key_args, *opts.controller_args]
         if opts.lockstep:
             args.append("--lockstep")
         controllers.append(_spawn(args, out / f"controller_{i + 1}.log"))
     sim_args = py + ["sim", str(opts.config), "--flavour", opts.flavour, "--start", opts.start,
                      "--duration", str(opts.duration_s + opts.bringup_s), "--base-port", str(opts.base_port),
                      "--epoch-us", str(epoch_unix_us), "--mission-start-us", str(mission_start), "--record", str(out / "sim.mcap"), "--progress", "10",
-                     "--gcs-port", str(opts.gcs_port or 0), *opts.sim_args]
+                     "--gcs-port", str(opts.gcs_port or 0), *key_args, *opts.sim_args]
     sim_args += ["--lockstep"] if opts.lockstep else ["--speedup", str(opts.speedup)]
     time.sleep(0.3)  # let the controllers bind their ports before the vehicles stream
     wall0 = time.monotonic()

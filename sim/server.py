@@ -24,7 +24,7 @@ import numpy as np
 
 from bpe_mav.formation.scenario import Scenario
 from bpe_mav.mavlink.autopilot import PROFILES
-from bpe_mav.mavlink.codec import MAV_COMP_ID_AUTOPILOT1, Codec
+from bpe_mav.mavlink.codec import MAV_COMP_ID_AUTOPILOT1, Codec, signing_timestamp
 from bpe_mav.mavlink.frames import GeodeticOrigin, enu_to_geodetic
 from bpe_mav.mavlink.transport import UdpLink
 from bpe_mav.record.writer import Recorder
@@ -49,6 +49,8 @@ class SimConfig:
     (SYSTEM_TIME); mission_start_unix_us: recorded for the analysis. ready_s: time until arming is allowed. lockstep_timeout_s: wall
     seconds to wait for a frame's answers; startup_timeout_s: for the first answers.
     impairment: applied to both directions of every vehicle link (sim/impairment.py).
+    signing_key: MAVLink 2 signing: everything sent is signed, and unsigned or badly
+    signed input (or a replay) is counted and dropped.
     """
 
     flavour: str = "px4"
@@ -68,6 +70,7 @@ class SimConfig:
     max_speed_m_s: float | None = None
     max_accel_m_s2: float | None = None
     impairment: ImpairmentSpec = ImpairmentSpec()
+    signing_key: bytes | None = None
     lockstep_timeout_s: float = 1.0
     startup_timeout_s: float = 30.0
     progress_every_s: float | None = None
@@ -96,12 +99,17 @@ class Simulator:
         lat, lon, alt = enu_to_geodetic(homes, self.origin)
         for v, a, b, c in zip(self.vehicles, lat, lon, alt):
             v.home_geo = (float(a), float(b), float(c))
-        self.codecs = [[Codec(v.sysid, MAV_COMP_ID_AUTOPILOT1) for _ in range(2)] for v in self.vehicles]
+        self.codecs = [[Codec(v.sysid, MAV_COMP_ID_AUTOPILOT1, signing_key=config.signing_key, link_id=k) for k in range(2)]
+                       for v in self.vehicles]
+        if config.signing_key is not None:
+            for pair in self.codecs:
+                for c in pair:
+                    c.set_signing_timestamp(signing_timestamp(config.epoch_unix_us / 1e6))
         self.links = [UdpLink(f"sim vehicle {v.sysid}", bind=None, peer=(config.controller_host, config.base_port + v.index)) for v in self.vehicles]
         self.gcs = None
         if config.gcs_port:
             self.gcs = UdpLink("sim gcs", bind=None, peer=(config.gcs_host, config.gcs_port))
-        self.gcs_decoder = Codec(0, 0)
+        self.gcs_decoder = Codec(0, 0, signing_key=config.signing_key)
         self._by_fd = {link.fileno(): v for link, v in zip(self.links, self.vehicles)}
         self.participating: set[int] = set()
         self.echo_ms: list[int | None] = [None] * len(self.vehicles)  # last echo heard (before impairment)
@@ -166,6 +174,7 @@ class Simulator:
                  "failsafes": v.counters.failsafes,
                  "malformed": self.codecs[v.index][0].stats.malformed + self.codecs[v.index][1].stats.malformed,
                  "bad_signature": self.codecs[v.index][0].stats.bad_signature,
+                 "unsigned_rejected": self.codecs[v.index][0].stats.unsigned_rejected,
                  "messages_in": self.codecs[v.index][0].stats.messages_in,
                  "messages_out": self.codecs[v.index][0].stats.messages_out}
                 for v in self.vehicles

@@ -121,3 +121,18 @@ def test_controller_pointed_at_nothing_fails_with_one_line(configs):
     assert proc.returncode == 2
     assert proc.stderr.strip().splitlines()[-1] == f"bpe-mav controller: error: no HEARTBEAT from system 1 on udpin:127.0.0.1:{base} within 1.5 s"
     assert "Traceback" not in proc.stderr
+
+
+def test_signed_run_flies_the_same_and_rejects_nothing(configs, tmp_path):
+    cfg = configs / "paper_2d_square.toml"
+    sc = load_scenario(cfg)
+    out = tmp_path / "run"
+    bpe_mav("run", str(cfg), "--sign", "--duration", "10", "--out", str(out), *run_args(free_port_block()))
+    key = (out / "signing.key").read_text().strip()
+    assert len(bytes.fromhex(key)) == 32 and (out / "signing.key").stat().st_mode & 0o077 == 0
+    summary = json.loads((out / "summary.json").read_text())
+    for v in summary["vehicles"]:
+        assert v["sim_setpoints_applied"] >= 500
+        assert v["sim_bad_signature"] == 0 and v["sim_unsigned_rejected"] == 0
+    off = simulate_sampled(sc.graph(), sc.motion(), sc.initial_positions(), kp=1.0, rate_hz=50.0, duration_s=10.0)
+    assert summary["final_delta_norm"] == pytest.approx(norms(delta_series(off.positions_m, off.desired_m))[-1], abs=2e-3)

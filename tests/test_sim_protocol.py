@@ -313,3 +313,29 @@ def test_link_impairment_is_seeded_and_does_what_it_says(configs):
         assert overtaken > 20
     _, again = run(seed=7)
     assert [ms for _, ms in again[2]] == [ms for _, ms in got[2]]  # deterministic for a seed
+
+
+def test_signing_rejects_unsigned_wrongly_signed_and_replayed_commands(configs):
+    from bpe_mav.mavlink.codec import signing_timestamp
+
+    key = bytes(range(32))
+    with running_sim(configs, flavour="px4", start="paper", signing_key=key) as (sim, peers):
+        p = peers[0]
+        hb = p.wait("HEARTBEAT")  # unsigned receiver: what the vehicle signs still parses
+        assert hb.get_srcSystem() == 1
+        signed = Codec(245, 190, signing_key=key)
+        signed.set_signing_timestamp(signing_timestamp(time.time()))
+        wrong = Codec(245, 190, signing_key=bytes(32))
+        frame = signed.encode(command_long(1, 31000))
+        p.raw(frame)
+        ack = p.wait("COMMAND_ACK", pred=lambda a: a.command == 31000)
+        assert ack.result == UNSUPPORTED  # signed: accepted and answered
+        p.raw(frame)  # replay of the very same signed frame
+        p.send(command_long(1, 31001))  # unsigned
+        p.raw(wrong.encode(command_long(1, 31002)))  # signed with another key
+        p.send(velocity_target(np.array([5.0, 0.0, 0.0]), 0, 1))  # unsigned setpoint
+        acks = [a.command for a in p.messages(1.0) if a.get_type() == "COMMAND_ACK"]
+        assert acks == []
+        st = sim.codecs[0][0].stats
+        assert st.unsigned_rejected == 2 and st.bad_signature == 2  # the replay counts as a bad signature
+        assert sim.vehicles[0].counters.setpoints_applied == 0 and sim.vehicles[0].counters.commands == 1

@@ -37,7 +37,7 @@ from bpe_mav.formation.control import agent_velocity, saturate
 from bpe_mav.formation.scenario import Scenario
 from bpe_mav.mavlink.autopilot import PROFILES, AutopilotProfile, profile_for
 from bpe_mav.mavlink.clock import MissionClock
-from bpe_mav.mavlink.codec import MAV_COMP_ID_AUTOPILOT1, MAV_COMP_ID_ONBOARD_COMPUTER, Codec, mavlink
+from bpe_mav.mavlink.codec import MAV_COMP_ID_AUTOPILOT1, MAV_COMP_ID_ONBOARD_COMPUTER, Codec, mavlink, signing_timestamp
 from bpe_mav.mavlink.frames import GeodeticOrigin
 from bpe_mav.mavlink.position import SharedPosition
 from bpe_mav.mavlink.transport import UdpLink, open_link
@@ -85,6 +85,7 @@ class ControllerConfig:
     lockstep_wait_s: float = 0.25
     arm_timeout_s: float = 120.0
     takeoff: bool = True
+    signing_key: bytes | None = None
 
 
 class Controller:
@@ -105,8 +106,11 @@ class Controller:
         self.table = NeighbourTable(self.neighbours, self.clock)
         self.positions: dict[int, np.ndarray] = {}  # neighbour index -> scenario coordinates
         self.fused = {j: SharedPosition() for j in (self.index, *self.neighbours)}
-        self.codec = Codec(self.sysid, MAV_COMP_ID_ONBOARD_COMPUTER)
-        self.swarm_codec = Codec(self.sysid, MAV_COMP_ID_ONBOARD_COMPUTER)
+        key = config.signing_key
+        self.codec = Codec(self.sysid, MAV_COMP_ID_ONBOARD_COMPUTER, signing_key=key)
+        self.swarm_codec = Codec(self.sysid, MAV_COMP_ID_ONBOARD_COMPUTER, signing_key=key)
+        if key is not None:
+            self.codec.set_signing_timestamp(signing_timestamp(time.time()))
         self.link = open_link(config.link)
         hosts = config.swarm_hosts or ("127.0.0.1",) * scenario.n
         self.swarm = UdpLink("swarm", bind=("0.0.0.0", config.swarm_base_port + self.index), peer=None)
@@ -503,6 +507,8 @@ class Controller:
         return {
             "commands_sent": self.commands_sent, "steps": self.steps, "saturated_steps": self.saturated_steps,
             "neighbour_fixes": self.table.fixes_in, "malformed": self.codec.stats.malformed + self.swarm_codec.stats.malformed,
+            "bad_signature": self.codec.stats.bad_signature + self.swarm_codec.stats.bad_signature,
+            "unsigned_rejected": self.codec.stats.unsigned_rejected + self.swarm_codec.stats.unsigned_rejected,
             "latency_p50_ms": float(np.percentile(lat, 50) * 1e3), "latency_p99_ms": float(np.percentile(lat, 99) * 1e3),
         }
 

@@ -54,8 +54,7 @@ class Codec:
             s.link_id = link_id
             s.sign_outgoing = True
             s.allow_unsigned_callback = None
-            # 10 us units since 2015-01-01, as the MAVLink spec asks; kept increasing by pack()
-            s.timestamp = 1
+            s.timestamp = 1  # 10 us units since 2015-01-01; see set_signing_timestamp
 
     @property
     def sysid(self) -> int:
@@ -93,7 +92,12 @@ class Codec:
             if isinstance(m, dialect.MAVLink_bad_data):
                 reason = getattr(m, "reason", "bad data")
                 if "signature" in reason.lower():
-                    self.stats.bad_signature += 1
+                    raw = bytes(m.data)
+                    signed = len(raw) > 2 and raw[0] == 0xFD and raw[2] & 0x01
+                    if signed:
+                        self.stats.bad_signature += 1  # wrong key, or a replayed (old) timestamp
+                    else:
+                        self.stats.unsigned_rejected += 1
                 else:
                     self.stats.malformed += 1
                 self.stats.count(reason.split(":")[0][:40])
@@ -112,3 +116,33 @@ class Codec:
         mav.buf_index = 0
         mav.expected_length = dialect.HEADER_LEN_V1 + 2
         mav.have_prefix_error = False
+
+
+SIGNING_EPOCH_UNIX_S = 1420070400  # 2015-01-01T00:00:00Z
+
+
+def signing_timestamp(unix_s: float) -> int:
+    """MAVLink 2 signature timestamp (10 us units since 2015-01-01 UTC) of a Unix time."""
+    return int((unix_s - SIGNING_EPOCH_UNIX_S) * 100_000)
+
+
+def load_key(path) -> bytes:
+    """A 32-byte signing key from a file holding 64 hex digits (or 32 raw bytes)."""
+    from pathlib import Path
+
+    from bpe_mav.errors import ConfigError
+
+    p = Path(path)
+    try:
+        data = p.read_bytes()
+    except OSError as exc:
+        raise ConfigError(f"{p}: cannot read signing key: {exc.strerror or exc}") from None
+    text = data.strip()
+    if len(text) == 64:
+        try:
+            return bytes.fromhex(text.decode("ascii"))
+        except (ValueError, UnicodeDecodeError):
+            pass
+    if len(data) == 32:
+        return data
+    raise ConfigError(f"{p}: a signing key is 64 hex digits (32 bytes), got {len(text)} characters")
