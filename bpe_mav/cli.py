@@ -16,7 +16,7 @@ from bpe_mav.config import load_scenario
 from bpe_mav.errors import BpeMavError, ConfigError
 from bpe_mav.formation.excitation import ExcitationReport, desired_excitation
 from bpe_mav.formation.metrics import Summary, linearised_rate, summarize
-from bpe_mav.formation.scenario import Scenario
+from bpe_mav.formation.scenario import Scenario, grid_scenario
 from bpe_mav.formation.simulate import simulate_continuous, simulate_sampled
 
 log = logging.getLogger("bpe_mav")
@@ -223,7 +223,9 @@ def cmd_sim(args: argparse.Namespace) -> int:
 
     from sim.server import SimConfig, Simulator, install_signal_handlers
 
-    scenario = load_scenario(args.config)
+    if (args.config is None) == (args.count is None):
+        raise ConfigError("give a scenario file or --count N (not both)")
+    scenario = load_scenario(args.config) if args.config is not None else grid_scenario(args.count)
     epoch = args.epoch_us if args.epoch_us is not None else int(time.time()) * 1_000_000
     cfg = SimConfig(
         flavour=args.flavour, start=args.start, lockstep=args.lockstep, speedup=args.speedup or 1.0,
@@ -252,6 +254,8 @@ def cmd_sim(args: argparse.Namespace) -> int:
              f"{cfg.gcs_host}:{cfg.gcs_port}" if cfg.gcs_port else "off")
     frames = sim.run()
     log.info("sim: stopped after %d frames (%.2f s simulated)", frames, frames * sim.dt)
+    if args.stats:
+        _write_json(args.stats, sim.stats())
     return 0
 
 
@@ -393,7 +397,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_simulate)
 
     p = sub.add_parser("sim", help="the multi-vehicle MAVLink simulator (PX4 or ArduPilot flavour)")
-    p.add_argument("config", type=Path, help="scenario TOML file")
+    p.add_argument("config", type=Path, nargs="?", help="scenario TOML file")
+    p.add_argument("--count", type=int, metavar="N", help="instead of a scenario: N vehicles on a 5 m grid")
     p.add_argument("--flavour", choices=("px4", "ardupilot"), default="px4")
     p.add_argument("--start", choices=("paper", "ground"), default="paper", help="paper: armed, airborne, in offboard mode at the initial positions; ground: disarmed at home")
     clock = p.add_mutually_exclusive_group()
@@ -412,6 +417,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--record", type=Path, metavar="PATH", help="write ground truth to this MCAP file")
     p.add_argument("--progress", type=_positive, metavar="S", help="print a progress line every S simulated seconds")
     p.add_argument("--key-file", type=Path, metavar="PATH", help="MAVLink 2 signing key (64 hex digits): sign everything, accept only signed input")
+    p.add_argument("--stats", type=Path, metavar="PATH", help="write the final counters and timing as JSON")
     _add_impairment_flags(p)
     p.set_defaults(func=cmd_sim)
 

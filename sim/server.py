@@ -14,7 +14,7 @@ dropped from the wait until it answers again).
 from __future__ import annotations
 
 import logging
-import select
+import selectors
 import signal
 import time
 from dataclasses import dataclass
@@ -35,6 +35,7 @@ log = logging.getLogger("bpe_mav.sim")
 
 OFFBOARD_LINK, GCS_LINK = 0, 1
 SET_POSITION_TARGET_LOCAL_NED = 84
+MAX_BATCH = 1400  # bytes of MAVLink frames per datagram
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -107,10 +108,19 @@ class Simulator:
                     c.set_signing_timestamp(signing_timestamp(config.epoch_unix_us / 1e6))
         self.links = [UdpLink(f"sim vehicle {v.sysid}", bind=None, peer=(config.controller_host, config.base_port + v.index)) for v in self.vehicles]
         self.gcs = None
-        if config.gcs_port:
+        if config.gcs_port and len(self.vehicles) > 255:
+            log.warning("%d vehicles but MAVLink has 255 system ids: the ground-station stream is off", len(self.vehicles))
+        elif config.gcs_port:
             self.gcs = UdpLink("sim gcs", bind=None, peer=(config.gcs_host, config.gcs_port))
         self.gcs_decoder = Codec(0, 0, signing_key=config.signing_key)
-        self._by_fd = {link.fileno(): v for link, v in zip(self.links, self.vehicles)}
+        self.selector = selectors.DefaultSelector()  # epoll: thousands of sockets
+        for link, v in zip(self.links, self.vehicles):
+            self.selector.register(link.sock, selectors.EVENT_READ, v)
+        if self.gcs is not None:
+            self.selector.register(self.gcs.sock, selectors.EVENT_READ, None)
+        self.lateness_s: list[float] = []
+        self.run_wall_s = 0.0
+        self.run_cpu_s = 0.0
         self.participating: set[int] = set()
         self.echo_ms: list[int | None] = [None] * len(self.vehicles)  # last echo heard (before impairment)
         self.delivered_ms: list[set[int]] = [set() for _ in self.vehicles]  # GPI times delivered this frame
@@ -160,6 +170,13 @@ class Simulator:
         if self.frame % max(1, int(round(1.0 / self.dt))) == 0:
             rec.write("/sim/stats", ns, self.stats())
 
+    def timing(self) -> dict:
+        """Wall and CPU seconds after frame 0, and how late real-time frames started."""
+        late = np.array(self.lateness_s) * 1e3 if self.lateness_s else np.zeros(1)
+        return {"frames": self.frame, "wall_s": self.run_wall_s, "cpu_s": self.run_cpu_s,
+                "lateness_p50_ms": float(np.percentile(late, 50)), "lateness_p99_ms": float(np.percentile(late, 99)),
+                "lateness_max_ms": float(late.max())}
+
     def _log_ns(self, t: float) -> int:
         return self.config.epoch_unix_us * 1000 + int(round(t * 1e9))
 
@@ -180,6 +197,7 @@ class Simulator:
                 for v in self.vehicles
             ],
             "gcs_malformed": self.gcs_decoder.stats.malformed,
+            "timing": self.timing(),
             "impairment": None if self.down is None else [
                 {"sysid": v.sysid, "down": _pipe_stats(self.down[v.index]), "up": _pipe_stats(self.up[v.index])} for v in self.vehicles],
         }
@@ -215,21 +233,38 @@ class Simulator:
                     self.delivered_ms[v.index].add(msg.time_boot_ms)
 
     def _send(self, v: Vehicle, link_index: int, msgs: list) -> None:
+        """Encode ``msgs`` and send them in as few datagrams as fit (MAVLink frames back to
+        back, as PX4 and ArduPilot fill their UDP packets); one syscall per vehicle per frame."""
+        if not msgs:
+            return
         codec = self.codecs[v.index][link_index]
+        gpi_ms = None
+        chunks, size, batch = [], 0, []
+        for msg in msgs:
+            if msg.get_msgId() == GLOBAL_POSITION_INT:
+                gpi_ms = msg.time_boot_ms
+            frame = codec.encode(msg)
+            if size + len(frame) > MAX_BATCH and batch:
+                chunks.append((b"".join(batch), None))
+                batch, size = [], 0
+            batch.append(frame)
+            size += len(frame)
+        chunks.append((b"".join(batch), None))
+        if gpi_ms is not None:
+            chunks = [(data, gpi_ms if k == len(chunks) - 1 else None) for k, (data, _) in enumerate(chunks)]
+            # (a position is in the last datagram of the batch: it sorts after the others)
         if link_index == GCS_LINK:
-            for msg in msgs:
-                self.gcs.send(codec.encode(msg))
+            for data, _ in chunks:
+                self.gcs.send(data)
             return
         link = self.links[v.index]
-        for msg in msgs:
-            gpi_ms = msg.time_boot_ms if msg.get_msgId() == GLOBAL_POSITION_INT else None
-            data = codec.encode(msg)
+        for data, gpi in chunks:
             if self.down is not None:
-                self.down[v.index].push((data, gpi_ms), self.now_s)
+                self.down[v.index].push((data, gpi), self.now_s)
                 continue
             link.send(data)
-            if gpi_ms is not None:
-                self.delivered_ms[v.index].add(gpi_ms)
+            if gpi is not None:
+                self.delivered_ms[v.index].add(gpi)
 
     def _flush_downlink(self, t: float) -> None:
         if self.down is None:
@@ -250,16 +285,16 @@ class Simulator:
 
     def _poll(self, timeout_s: float, t: float) -> None:
         """Wait up to ``timeout_s`` for input and handle everything that arrived."""
-        socks = self.links + ([self.gcs] if self.gcs else [])
         try:
-            ready, _, _ = select.select(socks, [], [], max(0.0, timeout_s))
+            events = self.selector.select(max(0.0, timeout_s))
         except InterruptedError:
             return
-        for link in ready:
-            if link is self.gcs:
-                self._handle_gcs(link, t)
+        for key, _ in events:
+            v = key.data
+            if v is None:
+                self._handle_gcs(self.gcs, t)
                 continue
-            v = self._by_fd[link.fileno()]
+            link = self.links[v.index]
             codec = self.codecs[v.index][OFFBOARD_LINK]
             for datagram in link.recv():
                 for msg in codec.decode(datagram):
@@ -344,11 +379,14 @@ class Simulator:
         cfg = self.config
         dt = self.dt
         wall0 = time.monotonic()
+        started = None  # wall and CPU time once frame 0 is done (start-up excluded from the figures)
         next_progress = cfg.progress_every_s
         try:
             while not self.stop_requested:
                 t = self.frame * dt
                 self.now_s = t
+                if not cfg.lockstep and self.frame:
+                    self.lateness_s.append(time.monotonic() - (wall0 + self.frame * dt / cfg.speedup))
                 for delivered in self.delivered_ms:
                     delivered.clear()
                 if cfg.lockstep:
@@ -370,7 +408,12 @@ class Simulator:
                 for v in self.vehicles:
                     v.step(dt, t)
                 self.frame += 1
+                if started is None:
+                    started = (time.monotonic(), time.process_time())
         finally:
+            if started is not None:
+                self.run_wall_s = time.monotonic() - started[0]
+                self.run_cpu_s = time.process_time() - started[1]
             self.close()
         return self.frame
 
@@ -378,6 +421,7 @@ class Simulator:
         if self.recorder is not None and not self.recorder.closed:
             self.recorder.write("/sim/stats", self._log_ns(self.frame * self.dt), self.stats())
             self.recorder.close()
+        self.selector.close()
         for link in self.links:
             link.close()
         if self.gcs:

@@ -25,7 +25,7 @@ from bpe_mav.mavlink.autopilot import (
     AutopilotProfile,
 )
 from bpe_mav.mavlink.codec import mavlink as m
-from bpe_mav.mavlink.frames import enu_to_ned, ned_to_enu
+from bpe_mav.mavlink.frames import ned_to_enu
 
 # MAVLink ids of the streams a vehicle can send.
 HEARTBEAT, SYS_STATUS, SYSTEM_TIME = 0, 1, 2
@@ -134,12 +134,18 @@ class VehicleCounters:
     by_type: dict[str, int] = field(default_factory=dict)
 
 
+def sysid_of(index: int) -> int:
+    """MAVLink system id of vehicle ``index``: index + 1, wrapping after 255 (the protocol's
+    limit; beyond 255 vehicles each one is told apart by its own link, not its sysid)."""
+    return index % 255 + 1
+
+
 class Vehicle:
     """Truth and autopilot state of one vehicle (sysid = index + 1, compid 1)."""
 
     def __init__(self, index: int, profile: AutopilotProfile, spec: VehicleSpec, *, links: int, gcs_link: int | None, epoch_unix_us: int) -> None:
         self.index = index
-        self.sysid = index + 1
+        self.sysid = sysid_of(index)
         self.profile = profile
         self.spec = spec
         self.epoch_unix_us = epoch_unix_us
@@ -150,6 +156,7 @@ class Vehicle:
         self.home_geo = (0.0, 0.0, 0.0)
         self.armed = spec.airborne
         self.custom_mode = profile.modes[profile.offboard if spec.airborne else profile.boot]
+        self._mode_name = profile.mode_name(self.custom_mode)
         self.airborne = spec.airborne
         self.takeoff_alt: float | None = None  # ENU z target
         self.armed_on_ground_since: float | None = None
@@ -173,7 +180,7 @@ class Vehicle:
 
     @property
     def mode_name(self) -> str:
-        return self.profile.mode_name(self.custom_mode)
+        return self._mode_name
 
     def ready(self, t_s: float) -> bool:
         return t_s >= self.spec.ready_s
@@ -184,6 +191,7 @@ class Vehicle:
     def _set_mode(self, custom_mode: int) -> None:
         if custom_mode != self.custom_mode:
             self.custom_mode = custom_mode
+            self._mode_name = self.profile.mode_name(custom_mode)
             self.heartbeat_now = True
             self._event(f"mode {self.mode_name}")
 
@@ -493,16 +501,18 @@ class Vehicle:
         ids = self.streams[link].due(t_s)
         if self.heartbeat_now and HEARTBEAT not in ids:
             ids.insert(0, HEARTBEAT)
-        # SYSTEM_TIME before positions, so a fresh client can time them at once
-        ids.sort(key=lambda i: (i != HEARTBEAT, i != SYSTEM_TIME, i))
+        # SYSTEM_TIME first, so a fresh client can time the positions at once; the local
+        # position before the global one (a controller steps on GLOBAL_POSITION_INT)
+        ids.sort(key=_SEND_ORDER.__getitem__)
         return [self.build(i, t_s) for i in ids]
 
     def build(self, msg_id: int, t_s: float) -> m.MAVLink_message:
         """The message ``msg_id`` describing the state at time ``t_s``."""
         boot_ms = int(round(t_s * 1000)) & 0xFFFFFFFF
         lat, lon, alt = self.geo
-        n, e, d = (float(x) for x in enu_to_ned(self.vel))
-        rel = self.pos - self.home
+        ve, vn, vu = self.vel.tolist()
+        n, e, d = vn, ve, -vu
+        rel = (self.pos - self.home).tolist()
         if msg_id == HEARTBEAT:
             base = MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (MAV_MODE_FLAG_SAFETY_ARMED if self.armed else 0)
             if self.profile.name == "ardupilot":
@@ -510,11 +520,10 @@ class Vehicle:
             return m.MAVLink_heartbeat_message(2, self.profile.autopilot, base, self.custom_mode, 4 if self.armed else 3, 3)
         if msg_id == GLOBAL_POSITION_INT:
             return m.MAVLink_global_position_int_message(
-                boot_ms, int(round(lat * 1e7)), int(round(lon * 1e7)), int(round(alt * 1000)), int(round(rel[2] * 1000)),
+                boot_ms, round(lat * 1e7), round(lon * 1e7), round(alt * 1000), round(rel[2] * 1000),
                 _cm(n), _cm(e), _cm(d), 0)
         if msg_id == LOCAL_POSITION_NED:
-            x, y, z = (float(v) for v in enu_to_ned(rel))
-            return m.MAVLink_local_position_ned_message(boot_ms, x, y, z, n, e, d)
+            return m.MAVLink_local_position_ned_message(boot_ms, rel[1], rel[0], -rel[2], n, e, d)
         if msg_id == SYSTEM_TIME:
             return m.MAVLink_system_time_message(self.unix_us(t_s), boot_ms)
         if msg_id == SYS_STATUS:
@@ -545,6 +554,10 @@ class Vehicle:
             version = (1 << 24) | (14 << 16) | 255 if self.profile.name == "px4" else (4 << 24) | (5 << 16) | 255
             return m.MAVLink_autopilot_version_message(caps, version, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0, self.sysid)
         raise KeyError(msg_id)
+
+
+_SEND_ORDER = {HEARTBEAT: 0, SYSTEM_TIME: 1, SYS_STATUS: 2, EXTENDED_SYS_STATE: 3, ATTITUDE: 4, GPS_RAW_INT: 5,
+               VFR_HUD: 6, HOME_POSITION: 7, AUTOPILOT_VERSION: 8, LOCAL_POSITION_NED: 9, GLOBAL_POSITION_INT: 10}
 
 
 def _as_int(x: float) -> int | None:

@@ -152,3 +152,25 @@ def test_autopilot_mode_encodings():
     assert ARDUPILOT.set_mode_params("GUIDED") == (1.0, 4.0, 0.0) and ARDUPILOT.modes["BRAKE"] == 17
     assert ARDUPILOT.decode_set_mode(17, float("nan")) == 17 and ARDUPILOT.decode_set_mode(99, 0) is None
     assert profile_for(3) is ARDUPILOT and profile_for(12) is PX4 and profile_for(0) is None
+
+
+def test_fast_framing_equals_pymavlink_for_every_streamed_message():
+    from bpe_mav.mavlink.codec import FAST_IDS
+
+    rng = np.random.default_rng(3)
+    for mid in FAST_IDS:
+        cls = m.mavlink_map[mid]
+        for trial in range(20):
+            values = []
+            for name, fmt in zip(cls.fieldnames, cls.fieldtypes):
+                if fmt in ("float", "double"):
+                    values.append(float(rng.normal()) if trial % 3 else 0.0)
+                else:
+                    bits = int(fmt.replace("uint", "").replace("int", "").replace("_t", ""))
+                    lo, hi = (0, 2 ** bits - 1) if fmt.startswith("uint") else (-(2 ** (bits - 1)), 2 ** (bits - 1) - 1)
+                    values.append(int(lo + (hi - lo) * float(rng.random())) if trial % 3 else 0)
+            fast, ref = Codec(7, 1), Codec(7, 1)
+            ref.mav.seq = fast.mav.seq = trial
+            msg = cls(*values)
+            expected = msg.pack(ref.mav)
+            assert fast.encode(cls(*values)) == expected, (cls.__name__, trial)

@@ -305,8 +305,10 @@ def test_link_impairment_is_seeded_and_does_what_it_says(configs):
         loss = 1 - len(unique) / sent
         assert 0.12 < loss < 0.28, loss
         delays = np.array([now - ms for now, ms in rx])
-        assert delays.min() >= 100 and delays.max() <= 100 + 40 + 50 + 20  # latency + jitter + hold-back + one frame
-        assert 115 < np.median(delays) < 150
+        assert delays.min() >= 100  # never earlier than the latency
+        assert 115 < np.median(delays) < 160  # (observed by a reader thread: may lag a frame or two)
+        mean_delay = sim.down[i].stats.delay_sum_s / (sim.down[i].stats.offered - sim.down[i].stats.dropped + sim.down[i].stats.duplicated)
+        assert mean_delay == pytest.approx(0.1 + 0.04 / 2 + 0.1 * 0.05, abs=0.006)  # latency + mean jitter + hold-backs
         dups = len(times) - len(unique)
         assert 0.04 < dups / len(unique) < 0.18
         overtaken = sum(1 for a, b in zip(times, times[1:]) if b < a)

@@ -410,3 +410,22 @@ def parse_scenario(text: str, source: str = "<scenario>") -> Scenario:
         link=link,
         source=source,
     )
+
+
+def grid_scenario(n: int, *, spacing_m: float = 5.0, rate_hz: float = 50.0) -> Scenario:
+    """A default layout of ``n`` vehicles: a square grid ``spacing_m`` apart on a ring graph,
+    rotating slowly about its centre (so it is BPE). For ``bpe-mav sim --count N``."""
+    if n < 2:
+        raise ConfigError(f"--count {n}: a swarm needs at least 2 vehicles")
+    side = int(np.ceil(np.sqrt(n)))
+    pts = [[spacing_m * (k % side), spacing_m * (k // side)] for k in range(n)]
+    edges = [[k + 1, k + 2] for k in range(n - 1)] + ([[n, 1]] if n > 2 else [])
+    text = "\n".join([
+        f'name = "grid_{n}"', 'description = "default layout"', "dimension = 2", "duration_s = 100.0",
+        "[graph]", f"edges = {edges}",
+        "[desired]", f"positions_m = {pts}", f"center_m = {[float(np.mean([p[0] for p in pts])), float(np.mean([p[1] for p in pts]))]}",
+        "rotation_rate_rad_s = 0.05",
+        "[initial]", f"positions_m = {pts}",
+        "[control]", "kp = 1.0", f"rate_hz = {rate_hz}",
+    ])
+    return parse_scenario(text, f"<--count {n}>")

@@ -12,7 +12,20 @@ from dataclasses import dataclass, field
 
 from pymavlink.dialects.v20 import ardupilotmega as dialect
 
+try:  # pymavlink itself uses fastcrc when it is installed
+    from fastcrc.crc16 import mcrf4xx as _crc16
+except ImportError:  # pragma: no cover - fastcrc comes with pymavlink's dependencies
+    def _crc16(data: bytes) -> int:
+        return dialect.x25crc(data).crc
+
 mavlink = dialect  # message classes and constants: mavlink.MAVLink_heartbeat_message, ...
+
+# Messages sent at high rates, framed without pymavlink's per-message objects (no arrays, no strings).
+FAST_IDS = (0, 1, 2, 24, 30, 32, 33, 74, 84, 245)
+_HEADER = struct.Struct("<BBBBBBHB")
+_CRC = struct.Struct("<H")
+_FAST = {i: (dialect.mavlink_map[i].unpacker, tuple(dialect.mavlink_map[i].ordered_fieldnames), dialect.mavlink_map[i].crc_extra)
+         for i in FAST_IDS}
 
 MAV_COMP_ID_AUTOPILOT1 = dialect.MAV_COMP_ID_AUTOPILOT1  # 1
 MAV_COMP_ID_ONBOARD_COMPUTER = dialect.MAV_COMP_ID_ONBOARD_COMPUTER  # 191
@@ -65,9 +78,27 @@ class Codec:
         self.mav.signing.timestamp = max(self.mav.signing.timestamp, int(timestamp_10us))
 
     def encode(self, msg: dialect.MAVLink_message) -> bytes:
-        """Pack one message as MAVLink 2 from this identity; advances the sequence number."""
-        buf = msg.pack(self.mav)
-        self.mav.seq = (self.mav.seq + 1) % 256
+        """Pack one message as MAVLink 2 from this identity; advances the sequence number.
+
+        The streamed messages (FAST_IDS) are framed here with struct and the CRC
+        directly, byte for byte what pymavlink's pack gives (a test holds them equal)
+        at a third of the cost; everything else, and everything signed, goes through
+        pymavlink.
+        """
+        mav = self.mav
+        mid = msg.get_msgId()
+        layout = _FAST.get(mid) if not mav.signing.sign_outgoing else None
+        if layout is None:
+            buf = msg.pack(mav)
+        else:
+            packer, names, crc_extra = layout
+            payload = packer.pack(*[getattr(msg, n) for n in names])
+            end = len(payload)
+            while end > 1 and payload[end - 1] == 0:  # MAVLink 2 trims trailing zeros
+                end -= 1
+            body = _HEADER.pack(end, 0, 0, mav.seq, mav.srcSystem, mav.srcComponent, mid & 0xFFFF, mid >> 16) + payload[:end]
+            buf = b"\xfd" + body + _CRC.pack(_crc16(body + bytes((crc_extra,))))
+        mav.seq = (mav.seq + 1) % 256
         self.stats.messages_out += 1
         return buf
 
