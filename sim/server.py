@@ -13,6 +13,7 @@ dropped from the wait until it answers again).
 
 from __future__ import annotations
 
+import gc
 import logging
 import selectors
 import signal
@@ -29,13 +30,17 @@ from bpe_mav.mavlink.frames import GeodeticOrigin, enu_to_geodetic
 from bpe_mav.mavlink.transport import UdpLink
 from bpe_mav.record.writer import Recorder
 from sim.impairment import ImpairmentSpec, pipes
-from sim.vehicle import GLOBAL_POSITION_INT, HEARTBEAT, SYSTEM_TIME, Vehicle, VehicleSpec
+from sim.vehicle import GLOBAL_POSITION_INT, HEARTBEAT, LOCAL_POSITION_NED, SYSTEM_TIME, Vehicle, VehicleSpec
 
 log = logging.getLogger("bpe_mav.sim")
 
 OFFBOARD_LINK, GCS_LINK = 0, 1
 SET_POSITION_TARGET_LOCAL_NED = 84
 MAX_BATCH = 1400  # bytes of MAVLink frames per datagram
+# payload layouts (MAVLink wire order) of the two position messages, built for all vehicles at once
+GPI_PAYLOAD = np.dtype([("time_boot_ms", "<u4"), ("lat", "<i4"), ("lon", "<i4"), ("alt", "<i4"), ("relative_alt", "<i4"),
+                        ("vx", "<i2"), ("vy", "<i2"), ("vz", "<i2"), ("hdg", "<u2")])
+LPN_PAYLOAD = np.dtype([("time_boot_ms", "<u4"), ("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("vx", "<f4"), ("vy", "<f4"), ("vz", "<f4")])
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -96,7 +101,13 @@ class Simulator:
                 max_speed_m_s=config.max_speed_m_s, max_accel_m_s2=config.max_accel_m_s2,
             )
             self.vehicles.append(Vehicle(i, self.profile, spec, links=2, gcs_link=GCS_LINK, epoch_unix_us=config.epoch_unix_us))
+        # every vehicle's state lives in two arrays; each Vehicle holds row views of them
+        self.pos_all = np.array([v.pos for v in self.vehicles])
+        self.vel_all = np.zeros_like(self.pos_all)
+        for i, v in enumerate(self.vehicles):
+            v.pos, v.vel = self.pos_all[i], self.vel_all[i]
         homes = np.array([v.home for v in self.vehicles])
+        self.homes = homes
         lat, lon, alt = enu_to_geodetic(homes, self.origin)
         for v, a, b, c in zip(self.vehicles, lat, lon, alt):
             v.home_geo = (float(a), float(b), float(c))
@@ -204,17 +215,51 @@ class Simulator:
 
     # ------------------------------------------------------------ I/O
 
-    def _refresh_geo(self) -> None:
-        lat, lon, alt = enu_to_geodetic(np.array([v.pos for v in self.vehicles]), self.origin)
-        for v, a, b, c in zip(self.vehicles, lat, lon, alt):
-            v.geo = (float(a), float(b), float(c))
+    def _refresh_geo(self, t: float) -> None:
+        """Geodetic positions of all vehicles, and this frame's position payloads, at once."""
+        lat, lon, alt = enu_to_geodetic(self.pos_all, self.origin)
+        for v, a, b, c in zip(self.vehicles, lat.tolist(), lon.tolist(), alt.tolist()):
+            v.geo = (a, b, c)
+        n = len(self.vehicles)
+        boot_ms = int(round(t * 1000)) & 0xFFFFFFFF
+        rel = self.pos_all - self.homes
+        ned_v = self.vel_all[:, [1, 0, 2]] * np.array([1.0, 1.0, -1.0])
+        gpi = np.zeros(n, dtype=GPI_PAYLOAD)
+        gpi["time_boot_ms"] = boot_ms
+        gpi["lat"] = np.round(lat * 1e7)
+        gpi["lon"] = np.round(lon * 1e7)
+        gpi["alt"] = np.round(alt * 1000)
+        gpi["relative_alt"] = np.round(rel[:, 2] * 1000)
+        cm = np.clip(np.round(ned_v * 100), -32768, 32767)
+        gpi["vx"], gpi["vy"], gpi["vz"] = cm[:, 0], cm[:, 1], cm[:, 2]
+        lpn = np.zeros(n, dtype=LPN_PAYLOAD)
+        lpn["time_boot_ms"] = boot_ms
+        lpn["x"], lpn["y"], lpn["z"] = rel[:, 1], rel[:, 0], -rel[:, 2]
+        lpn["vx"], lpn["vy"], lpn["vz"] = ned_v[:, 0], ned_v[:, 1], ned_v[:, 2]
+        g, p = gpi.tobytes(), lpn.tobytes()
+        self.position_payloads = ([g[28 * i:28 * i + 28] for i in range(n)], [p[28 * i:28 * i + 28] for i in range(n)], boot_ms)
 
     def _publish(self, t: float) -> None:
+        gpi_payloads, lpn_payloads, boot_ms = self.position_payloads
         for v in self.vehicles:
             for link_index in (OFFBOARD_LINK, GCS_LINK):
                 if link_index == GCS_LINK and self.gcs is None:
                     continue
-                self._send(v, link_index, v.due(t, link_index))
+                ids = v.due_ids(t, link_index)
+                if not ids:
+                    continue
+                codec = self.codecs[v.index][link_index]
+                frames, gpi_ms = [], None
+                for mid in ids:
+                    frame = None
+                    if mid == GLOBAL_POSITION_INT:
+                        frame, gpi_ms = codec.frame(mid, gpi_payloads[v.index]), boot_ms
+                    elif mid == LOCAL_POSITION_NED:
+                        frame = codec.frame(mid, lpn_payloads[v.index])
+                    if frame is None:  # other messages, or signing: through pymavlink
+                        frame = codec.encode(v.build(mid, t))
+                    frames.append(frame)
+                self._send_frames(v, link_index, frames, gpi_ms)
             v.heartbeat_now = False
         self._flush_downlink(t)
 
@@ -233,32 +278,36 @@ class Simulator:
                     self.delivered_ms[v.index].add(msg.time_boot_ms)
 
     def _send(self, v: Vehicle, link_index: int, msgs: list) -> None:
-        """Encode ``msgs`` and send them in as few datagrams as fit (MAVLink frames back to
-        back, as PX4 and ArduPilot fill their UDP packets); one syscall per vehicle per frame."""
+        """Encode ``msgs`` (replies, re-published state) and send them."""
         if not msgs:
             return
         codec = self.codecs[v.index][link_index]
         gpi_ms = None
-        chunks, size, batch = [], 0, []
         for msg in msgs:
             if msg.get_msgId() == GLOBAL_POSITION_INT:
                 gpi_ms = msg.time_boot_ms
-            frame = codec.encode(msg)
+        self._send_frames(v, link_index, [codec.encode(msg) for msg in msgs], gpi_ms)
+
+    def _send_frames(self, v: Vehicle, link_index: int, frames: list[bytes], gpi_ms: int | None) -> None:
+        """Send MAVLink frames back to back in as few datagrams as fit (as PX4 and ArduPilot
+        fill their UDP packets): one syscall per vehicle per frame. ``gpi_ms``: the time of
+        the GLOBAL_POSITION_INT among them (sent last), for the lockstep accounting."""
+        chunks, size, batch = [], 0, []
+        for frame in frames:
             if size + len(frame) > MAX_BATCH and batch:
-                chunks.append((b"".join(batch), None))
+                chunks.append(b"".join(batch))
                 batch, size = [], 0
             batch.append(frame)
             size += len(frame)
-        chunks.append((b"".join(batch), None))
-        if gpi_ms is not None:
-            chunks = [(data, gpi_ms if k == len(chunks) - 1 else None) for k, (data, _) in enumerate(chunks)]
-            # (a position is in the last datagram of the batch: it sorts after the others)
+        chunks.append(b"".join(batch))
         if link_index == GCS_LINK:
-            for data, _ in chunks:
+            for data in chunks:
                 self.gcs.send(data)
             return
         link = self.links[v.index]
-        for data, gpi in chunks:
+        last = len(chunks) - 1
+        for k, data in enumerate(chunks):
+            gpi = gpi_ms if k == last else None
             if self.down is not None:
                 self.down[v.index].push((data, gpi), self.now_s)
                 continue
@@ -363,11 +412,16 @@ class Simulator:
             self._poll(deadline - now, t)
 
     def _serve_until(self, wall_deadline: float, t: float) -> None:
+        """Handle input until the next frame is due (epoll waits in whole milliseconds, so
+        the last millisecond is slept precisely instead)."""
         while not self.stop_requested:
             remaining = wall_deadline - time.monotonic()
             if remaining <= 0:
                 return
-            self._poll(remaining, t)
+            if remaining < 0.0015:
+                time.sleep(remaining)
+                return
+            self._poll(remaining - 0.001, t)
 
     # ------------------------------------------------------------ run
 
@@ -378,6 +432,8 @@ class Simulator:
         """Fly until the duration ends or a stop is requested; returns frames simulated."""
         cfg = self.config
         dt = self.dt
+        gc.collect()
+        gc.freeze()  # the long-lived state is never collected again: no full-heap pauses mid-frame
         wall0 = time.monotonic()
         started = None  # wall and CPU time once frame 0 is done (start-up excluded from the figures)
         next_progress = cfg.progress_every_s
@@ -393,7 +449,7 @@ class Simulator:
                     self._poll(0.0, t)  # whatever arrived meanwhile (it also applies the due uplink)
                 else:
                     self._apply_uplink(t)
-                self._refresh_geo()
+                self._refresh_geo(t)
                 self._publish(t)
                 if cfg.lockstep:
                     self._await_answers(t, first=self.frame == 0)
@@ -410,6 +466,8 @@ class Simulator:
                 self.frame += 1
                 if started is None:
                     started = (time.monotonic(), time.process_time())
+                    # real time runs from the end of the first frame (start-up costs excluded)
+                    wall0 = started[0] - dt / cfg.speedup
         finally:
             if started is not None:
                 self.run_wall_s = time.monotonic() - started[0]

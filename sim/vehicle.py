@@ -88,12 +88,22 @@ class VehicleSpec:
 
 
 class StreamSchedule:
-    """Per-link message intervals, quantised to the simulator's frames."""
+    """Per-link message intervals, quantised to the simulator's frames.
 
-    def __init__(self, rates_hz: dict[int, float]) -> None:
+    phase in [0, 1) shifts every stream slower than 25 Hz by that share of its interval,
+    so that many vehicles do not all send their 1 Hz and 5 Hz messages in the same frame
+    (real autopilot instances are not in phase either).
+    """
+
+    def __init__(self, rates_hz: dict[int, float], phase: float = 0.0) -> None:
         self.defaults = dict(rates_hz)
+        self.phase = phase
         self.interval_s: dict[int, float] = {k: 1.0 / v for k, v in rates_hz.items()}
-        self.next_s: dict[int, float] = {k: 0.0 for k in rates_hz}
+        self.next_s: dict[int, float] = {k: self._offset(k) for k in rates_hz}
+
+    def _offset(self, msg_id: int) -> float:
+        interval = self.interval_s[msg_id]
+        return self.phase * interval if interval > 0.04 else 0.0
 
     def set_interval(self, msg_id: int, interval_us: float, now_s: float) -> None:
         """MAV_CMD_SET_MESSAGE_INTERVAL semantics: -1 disables, 0 restores the default."""
@@ -112,7 +122,9 @@ class StreamSchedule:
         self.next_s[msg_id] = now_s
 
     def due(self, now_s: float) -> list[int]:
-        out = []
+        out: list[int] = []
+        if not self.next_s or now_s + 1e-9 < min(self.next_s.values()):
+            return out
         for msg_id, nxt in self.next_s.items():
             if now_s + 1e-9 >= nxt:
                 out.append(msg_id)
@@ -167,7 +179,8 @@ class Vehicle:
         self.heartbeat_now = False
         defaults = PX4_DEFAULT_HZ if profile.streams_by_default else ARDUPILOT_DEFAULT_HZ
         gcs_defaults = GCS_DEFAULT_HZ if profile.streams_by_default else ARDUPILOT_DEFAULT_HZ
-        self.streams = [StreamSchedule(gcs_defaults if k == gcs_link else defaults) for k in range(links)]
+        phase = (index * 0.6180339887) % 1.0  # golden-ratio spread of the vehicles' stream phases
+        self.streams = [StreamSchedule(gcs_defaults if k == gcs_link else defaults, phase) for k in range(links)]
         self.params = self._default_params()
         self.counters = VehicleCounters()
         self.events: list[str] = []
@@ -472,8 +485,8 @@ class Vehicle:
             mag = float(np.linalg.norm(dv))
             if mag > spec.max_accel_m_s2 * dt_s:
                 new = self.vel + dv * (spec.max_accel_m_s2 * dt_s / mag)
-        self.vel = new
-        self.pos = self.pos + dt_s * self.vel
+        self.vel[:] = new  # in place: the server keeps every vehicle's state in one array
+        self.pos += dt_s * self.vel
         if self.pos[2] <= ground:
             self.pos[2] = ground
             self.vel[2] = max(self.vel[2], 0.0)
@@ -497,14 +510,17 @@ class Vehicle:
     def unix_us(self, t_s: float) -> int:
         return self.epoch_unix_us + int(round(t_s * 1e6))
 
-    def due(self, t_s: float, link: int) -> list[m.MAVLink_message]:
+    def due_ids(self, t_s: float, link: int) -> list[int]:
+        """Ids of the messages due on ``link`` at ``t_s``, in sending order."""
         ids = self.streams[link].due(t_s)
         if self.heartbeat_now and HEARTBEAT not in ids:
-            ids.insert(0, HEARTBEAT)
+            ids.append(HEARTBEAT)
         # SYSTEM_TIME first, so a fresh client can time the positions at once; the local
         # position before the global one (a controller steps on GLOBAL_POSITION_INT)
-        ids.sort(key=_SEND_ORDER.__getitem__)
-        return [self.build(i, t_s) for i in ids]
+        if len(ids) > 1:
+            ids.sort(key=_SEND_ORDER.__getitem__)
+        return ids
+
 
     def build(self, msg_id: int, t_s: float) -> m.MAVLink_message:
         """The message ``msg_id`` describing the state at time ``t_s``."""

@@ -109,9 +109,11 @@ def test_mavproxy_sees_the_swarm_switches_to_guided_and_arms(configs, tmp_path):
     tlog = tmp_path / "mav.tlog"
     con = Console([sys.executable, str(mavproxy), f"--master=udpin:127.0.0.1:{gcs}", f"--logfile={tlog}", "--target-system=1"], tmp_path)
     try:
-        con.expect("Detected vehicle 1:1")
-        for k in (2, 3, 4):
-            con.expect(f"Detected vehicle {k}:1")
+        detected = set()
+        while len(detected) < 4:  # the whole swarm on one ground-station port, in any order
+            line = con.expect("Detected vehicle ")
+            detected.add(line.split("Detected vehicle ")[1].split()[0])
+        assert detected == {"1:1", "2:1", "3:1", "4:1"}
         con.expect("Received 5 parameters")  # FTP NAK'd at once, then the parameter protocol
         line = con.ask("status GLOBAL_POSITION_INT", "GLOBAL_POSITION_INT {")  # it asked for streams
         assert "lat : 4739775" in line  # the home of vehicle 1 (1 m north of the origin)

@@ -26,6 +26,7 @@ _HEADER = struct.Struct("<BBBBBBHB")
 _CRC = struct.Struct("<H")
 _FAST = {i: (dialect.mavlink_map[i].unpacker, tuple(dialect.mavlink_map[i].ordered_fieldnames), dialect.mavlink_map[i].crc_extra)
          for i in FAST_IDS}
+_FAST_CRC_EXTRA = {i: bytes((dialect.mavlink_map[i].crc_extra,)) for i in FAST_IDS}
 
 MAV_COMP_ID_AUTOPILOT1 = dialect.MAV_COMP_ID_AUTOPILOT1  # 1
 MAV_COMP_ID_ONBOARD_COMPUTER = dialect.MAV_COMP_ID_ONBOARD_COMPUTER  # 191
@@ -101,6 +102,17 @@ class Codec:
         mav.seq = (mav.seq + 1) % 256
         self.stats.messages_out += 1
         return buf
+
+    def frame(self, msg_id: int, payload: bytes) -> bytes | None:
+        """Frame an already packed payload of a FAST_IDS message (None when signing: use encode)."""
+        mav = self.mav
+        if mav.signing.sign_outgoing:
+            return None
+        end = len(payload.rstrip(b"\x00")) or 1  # MAVLink 2 trims trailing zeros, keeping one byte
+        body = _HEADER.pack(end, 0, 0, mav.seq, mav.srcSystem, mav.srcComponent, msg_id & 0xFFFF, msg_id >> 16) + payload[:end]
+        mav.seq = (mav.seq + 1) % 256
+        self.stats.messages_out += 1
+        return b"\xfd" + body + _CRC.pack(_crc16(body + _FAST_CRC_EXTRA[msg_id]))
 
     def decode(self, data: bytes, *, stream: bool = False) -> list[dialect.MAVLink_message]:
         """Every valid message in ``data``.
