@@ -281,6 +281,7 @@ def cmd_controller(args: argparse.Namespace) -> int:
         swarm_hosts=tuple(args.swarm_hosts.split(",")) if args.swarm_hosts else (),
         swarm_base_port=args.swarm_base_port, connect_timeout_s=args.connect_timeout,
         takeoff=not args.no_takeoff, signing_key=load_key(args.key_file) if args.key_file else None,
+        telemetry_rate_hz=args.telemetry_rate,
     )
     ctl = Controller(scenario, cfg, record=args.record)
     signal.signal(signal.SIGTERM, ctl.request_stop)
@@ -436,6 +437,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-takeoff", action="store_true", help="never arm or take off; only fly a vehicle already in GUIDED/OFFBOARD")
     p.add_argument("--record", type=Path, metavar="PATH", help="write this controller's MCAP file")
     p.add_argument("--key-file", type=Path, metavar="PATH", help="MAVLink 2 signing key (64 hex digits)")
+    p.add_argument("--telemetry-rate", type=_positive, metavar="HZ", help="position stream rate to ask for (default: the control rate; steps stay at the control rate)")
     p.set_defaults(func=cmd_controller)
 
     p = sub.add_parser("run", help="fly a scenario through MAVLink: simulator + one controller per vehicle")

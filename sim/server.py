@@ -200,6 +200,7 @@ class Simulator:
                  "setpoints_ignored": v.counters.setpoints_ignored, "setpoints_rejected": v.counters.setpoints_rejected,
                  "wrong_target": v.counters.wrong_target, "commands": v.counters.commands,
                  "failsafes": v.counters.failsafes,
+                 "frames_offboard": v.counters.frames_offboard, "frames_fresh": v.counters.frames_fresh,
                  "malformed": self.codecs[v.index][0].stats.malformed + self.codecs[v.index][1].stats.malformed,
                  "bad_signature": self.codecs[v.index][0].stats.bad_signature,
                  "unsigned_rejected": self.codecs[v.index][0].stats.unsigned_rejected,

@@ -59,6 +59,7 @@ ON_GROUND, IN_AIR, TAKEOFF, LANDING = 1, 2, 3, 4
 # SYS_STATUS sensor bits (CLIENTS.md): gyro, accel, mag, baro, GPS, RC, pre-arm check; geofence in health
 SENSORS = 0x1 | 0x2 | 0x4 | 0x8 | 0x20 | 0x10000 | 0x10000000
 PREARM_BIT, GEOFENCE_BIT = 0x10000000, 0x100000
+FRESH_S = 0.1  # a setpoint this recent counts as on time (two periods at 20 Hz)
 MAX_ABS_SETPOINT = 1000.0  # ArduPilot rejects NaN or components over 1000 m/s
 
 
@@ -143,6 +144,8 @@ class VehicleCounters:
     commands: int = 0
     unsupported: int = 0
     failsafes: int = 0
+    frames_offboard: int = 0  # frames armed in OFFBOARD / GUIDED
+    frames_fresh: int = 0  # ... of which with a setpoint at most FRESH_S old
     by_type: dict[str, int] = field(default_factory=dict)
 
 
@@ -445,6 +448,10 @@ class Vehicle:
         target = np.zeros(3)
         timeout = self.profile.setpoint_timeout_s
         fresh = self.sp_time_s is not None and t_s - self.sp_time_s <= timeout + 1e-9
+        if self.armed and self.offboard:
+            self.counters.frames_offboard += 1
+            if self.sp_time_s is not None and t_s - self.sp_time_s <= FRESH_S + 1e-9:
+                self.counters.frames_fresh += 1
         if self.armed and self.offboard and self.sp_time_s is not None and not fresh and not self.sp_stale:
             self.sp_stale = True
             self.counters.failsafes += 1

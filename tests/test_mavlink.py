@@ -174,3 +174,14 @@ def test_fast_framing_equals_pymavlink_for_every_streamed_message():
             msg = cls(*values)
             expected = msg.pack(ref.mav)
             assert fast.encode(cls(*values)) == expected, (cls.__name__, trial)
+
+
+def test_scalar_enu_frame_matches_the_array_conversion():
+    from bpe_mav.mavlink.frames import EnuFrame
+
+    o = GeodeticOrigin(-33.9, 151.2, 20.0)
+    frame = EnuFrame(o)
+    rng = np.random.default_rng(5)
+    for _ in range(50):
+        lat, lon, alt = o.lat_deg + rng.normal(scale=0.01), o.lon_deg + rng.normal(scale=0.01), o.alt_m + rng.normal(scale=50)
+        assert np.allclose(frame.to_enu(lat, lon, alt), geodetic_to_enu(lat, lon, alt, o), atol=1e-6)

@@ -38,7 +38,7 @@ from bpe_mav.formation.scenario import Scenario
 from bpe_mav.mavlink.autopilot import PROFILES, AutopilotProfile, profile_for
 from bpe_mav.mavlink.clock import MissionClock
 from bpe_mav.mavlink.codec import MAV_COMP_ID_AUTOPILOT1, MAV_COMP_ID_ONBOARD_COMPUTER, Codec, mavlink, signing_timestamp
-from bpe_mav.mavlink.frames import GeodeticOrigin
+from bpe_mav.mavlink.frames import EnuFrame, GeodeticOrigin
 from bpe_mav.mavlink.position import SharedPosition
 from bpe_mav.mavlink.transport import UdpLink, open_link
 from bpe_mav.mavlink.translate import command_long, position_fix, velocity_target
@@ -49,6 +49,7 @@ log = logging.getLogger("bpe_mav.controller")
 MAV_CMD_NAV_TAKEOFF, MAV_CMD_DO_SET_MODE, MAV_CMD_COMPONENT_ARM_DISARM = 22, 176, 400
 MAV_CMD_SET_MESSAGE_INTERVAL = 511
 GLOBAL_POSITION_INT_ID, LOCAL_POSITION_NED_ID, SYSTEM_TIME_ID = 33, 32, 2
+RELAYED = (SYSTEM_TIME_ID, LOCAL_POSITION_NED_ID, GLOBAL_POSITION_INT_ID)  # what neighbours need of our vehicle
 ALTITUDE_GAIN = 1.0  # 1/s, vertical hold of 2-D formations
 
 
@@ -86,6 +87,7 @@ class ControllerConfig:
     arm_timeout_s: float = 120.0
     takeoff: bool = True
     signing_key: bytes | None = None
+    telemetry_rate_hz: float | None = None  # position streams asked for (default: the control rate)
 
 
 class Controller:
@@ -99,7 +101,7 @@ class Controller:
         self.motion = scenario.motion()
         self.kp = scenario.control.kp
         self.dt = 1.0 / scenario.control.rate_hz
-        self.origin = GeodeticOrigin(scenario.site.origin_lat_deg, scenario.site.origin_lon_deg, scenario.site.origin_alt_m)
+        self.frame = EnuFrame(GeodeticOrigin(scenario.site.origin_lat_deg, scenario.site.origin_lon_deg, scenario.site.origin_alt_m))
         self.graph = scenario.graph()
         self.neighbours = self.graph.neighbours(self.index)
         self.clock = MissionClock(config.mission_start_unix_us)
@@ -141,7 +143,9 @@ class Controller:
         self.commands_sent = 0
         self.steps = 0
         self.saturated_steps = 0
-        self.latencies: list[float] = []
+        self.latencies: list[float] = []  # newest input (own or neighbour position) -> command sent
+        self.fix_wall: dict[int, float] = {}  # wall time each neighbour's latest position arrived
+        self.last_step_ms: int | None = None
         self.recorder = self._open_recorder(record) if record else None
 
     # ------------------------------------------------------------ recording
@@ -194,24 +198,15 @@ class Controller:
             return
         kind = msg.get_type()
         if kind == "GLOBAL_POSITION_INT":
-            raw = msg.get_msgbuf()
-            for peer in self.peers:
-                self.swarm.send_to(raw, peer)
-            fix = position_fix(msg, self.origin)
+            fix = position_fix(msg, self.frame)
             self.own_fix = replace(fix, enu_m=self.fused[self.index].on_global(fix.time_boot_ms, fix.enu_m, (msg.lat, msg.lon, msg.alt)))
             self.relative_alt_m = self.own_fix.relative_alt_m
             self.own_time_s = self.clock.mission_time_s(self.sysid, msg.time_boot_ms)
             self._start_step(msg.time_boot_ms)
         elif kind == "LOCAL_POSITION_NED":
             self.fused[self.index].on_local(msg.time_boot_ms, (msg.x, msg.y, msg.z), (msg.vx, msg.vy, msg.vz))
-            raw = msg.get_msgbuf()
-            for peer in self.peers:
-                self.swarm.send_to(raw, peer)
         elif kind == "SYSTEM_TIME":
             self.clock.observe(self.sysid, msg.time_unix_usec, msg.time_boot_ms)
-            raw = msg.get_msgbuf()
-            for peer in self.peers:
-                self.swarm.send_to(raw, peer)
         elif kind == "HEARTBEAT":
             self._on_heartbeat(msg)
         elif kind == "COMMAND_ACK":
@@ -259,9 +254,10 @@ class Controller:
         elif kind == "LOCAL_POSITION_NED":
             self.fused[src].on_local(msg.time_boot_ms, (msg.x, msg.y, msg.z), (msg.vx, msg.vy, msg.vz))
         elif kind == "GLOBAL_POSITION_INT":
-            fix = position_fix(msg, self.origin)
+            fix = position_fix(msg, self.frame)
             fix = replace(fix, enu_m=self.fused[src].on_global(fix.time_boot_ms, fix.enu_m, (msg.lat, msg.lon, msg.alt)))
             if self.table.update(src, fix):
+                self.fix_wall[src] = time.monotonic()
                 self.positions[src] = self.scenario.from_enu(fix.enu_m)
                 if self.recorder:
                     self.recorder.write("/controller/neighbour_fix", self._log_ns(), {
@@ -272,6 +268,8 @@ class Controller:
 
     def _start_step(self, time_boot_ms: int) -> None:
         now = time.monotonic()
+        if not self.cfg.lockstep and self.last_step_ms is not None and 0 <= time_boot_ms - self.last_step_ms < 1000 * self.dt - 1:
+            return  # telemetry faster than the control rate: step on every k-th position only
         if self.pending is not None:
             if self.pending[0] == time_boot_ms:
                 return  # the same instant again (lockstep start-up): keep waiting for it
@@ -311,7 +309,9 @@ class Controller:
         if velocity is not None:
             self._send(velocity_target(velocity, boot_ms, self.sysid))
             self.commands_sent += 1
-            self.latencies.append(time.monotonic() - received_wall)
+            self.last_step_ms = boot_ms
+            newest = max([received_wall, *(self.fix_wall.get(j, 0.0) for j in self.neighbours)])
+            self.latencies.append(time.monotonic() - newest)
 
     def _command_velocity(self) -> np.ndarray | None:
         """ENU velocity to send for the latest own position, or None to send nothing."""
@@ -401,8 +401,9 @@ class Controller:
                 self.phase_wall = self._autopilot_now()
             elif time.monotonic() - self.last_stream_request >= 1.0:
                 self.last_stream_request = time.monotonic()
-                self._command(MAV_CMD_SET_MESSAGE_INTERVAL, GLOBAL_POSITION_INT_ID, 1e6 * self.dt)
-                self._command(MAV_CMD_SET_MESSAGE_INTERVAL, LOCAL_POSITION_NED_ID, 1e6 * self.dt)
+                interval_us = 1e6 / (self.cfg.telemetry_rate_hz or 1.0 / self.dt)
+                self._command(MAV_CMD_SET_MESSAGE_INTERVAL, GLOBAL_POSITION_INT_ID, interval_us)
+                self._command(MAV_CMD_SET_MESSAGE_INTERVAL, LOCAL_POSITION_NED_ID, interval_us)
                 self._command(MAV_CMD_SET_MESSAGE_INTERVAL, SYSTEM_TIME_ID, 1e6)
             return
         offboard = prof.is_offboard(self.custom_mode)
@@ -483,7 +484,15 @@ class Controller:
                                 self._on_swarm(msg)
                     else:
                         for data in s.recv():
-                            for msg in self.codec.decode(data, stream=s.stream):
+                            msgs = self.codec.decode(data, stream=s.stream)
+                            # relay first (neighbours may be waiting), in one datagram per neighbour
+                            relay = [msg.get_msgbuf() for msg in msgs if msg.get_msgId() in RELAYED
+                                     and msg.get_srcSystem() == self.sysid and msg.get_srcComponent() == MAV_COMP_ID_AUTOPILOT1]
+                            if relay:
+                                batch = b"".join(relay)
+                                for peer in self.peers:
+                                    self.swarm.send_to(batch, peer)
+                            for msg in msgs:
                                 self._on_vehicle(msg)
                 self._maybe_finish()
                 self._bring_up(self._autopilot_now())
@@ -503,8 +512,11 @@ class Controller:
         self.swarm.close()
 
     def stats(self) -> dict:
+        import resource
+
         lat = np.array(self.latencies) if self.latencies else np.zeros(1)
         return {
+            "cpu_s": time.process_time(), "max_rss_kb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss,
             "commands_sent": self.commands_sent, "steps": self.steps, "saturated_steps": self.saturated_steps,
             "neighbour_fixes": self.table.fixes_in, "malformed": self.codec.stats.malformed + self.swarm_codec.stats.malformed,
             "bad_signature": self.codec.stats.bad_signature + self.swarm_codec.stats.bad_signature,

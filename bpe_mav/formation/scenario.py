@@ -415,6 +415,11 @@ def parse_scenario(text: str, source: str = "<scenario>") -> Scenario:
 def grid_scenario(n: int, *, spacing_m: float = 5.0, rate_hz: float = 50.0) -> Scenario:
     """A default layout of ``n`` vehicles: a square grid ``spacing_m`` apart on a ring graph,
     rotating slowly about its centre (so it is BPE). For ``bpe-mav sim --count N``."""
+    return parse_scenario(grid_scenario_toml(n, spacing_m=spacing_m, rate_hz=rate_hz), f"<--count {n}>")
+
+
+def grid_scenario_toml(n: int, *, spacing_m: float = 5.0, rate_hz: float = 50.0) -> str:
+    """The TOML text of ``grid_scenario``."""
     if n < 2:
         raise ConfigError(f"--count {n}: a swarm needs at least 2 vehicles")
     side = int(np.ceil(np.sqrt(n)))
@@ -428,4 +433,4 @@ def grid_scenario(n: int, *, spacing_m: float = 5.0, rate_hz: float = 50.0) -> S
         "[initial]", f"positions_m = {pts}",
         "[control]", "kp = 1.0", f"rate_hz = {rate_hz}",
     ])
-    return parse_scenario(text, f"<--count {n}>")
+    return text + "\n"

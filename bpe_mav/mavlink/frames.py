@@ -8,6 +8,7 @@ coordinates are ENU (x east, y north, z up); MAVLink local frames are NED.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -65,6 +66,26 @@ def enu_to_geodetic(enu_m: np.ndarray, origin: GeodeticOrigin) -> tuple[np.ndarr
     n = WGS84_A / np.sqrt(1 - WGS84_E2 * s * s)
     alt = r / np.cos(lat) - n
     return np.degrees(lat), np.degrees(lon), alt
+
+
+class EnuFrame:
+    """geodetic_to_enu for one point at a time, in plain floats (what a controller does
+    50 times a second per vehicle heard; ten times cheaper than the array version)."""
+
+    def __init__(self, origin: GeodeticOrigin) -> None:
+        self.origin = origin
+        self._o = tuple(float(x) for x in _ecef(np.radians(origin.lat_deg), np.radians(origin.lon_deg), np.asarray(origin.alt_m, float)))
+        self._b = tuple(tuple(float(x) for x in row) for row in _enu_basis(origin))
+
+    def to_enu(self, lat_deg: float, lon_deg: float, alt_m: float) -> tuple[float, float, float]:
+        lat, lon = math.radians(lat_deg), math.radians(lon_deg)
+        s, c = math.sin(lat), math.cos(lat)
+        n = WGS84_A / math.sqrt(1.0 - WGS84_E2 * s * s)
+        dx = (n + alt_m) * c * math.cos(lon) - self._o[0]
+        dy = (n + alt_m) * c * math.sin(lon) - self._o[1]
+        dz = (n * (1 - WGS84_E2) + alt_m) * s - self._o[2]
+        (e0, e1, e2), (n0, n1, n2), (u0, u1, u2) = self._b
+        return (e0 * dx + e1 * dy + e2 * dz, n0 * dx + n1 * dy + n2 * dz, u0 * dx + u1 * dy + u2 * dz)
 
 
 def enu_to_ned(v: np.ndarray) -> np.ndarray:

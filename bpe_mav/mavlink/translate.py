@@ -12,7 +12,7 @@ import numpy as np
 
 from bpe_mav.mavlink.autopilot import MAV_FRAME_LOCAL_NED, VELOCITY_ONLY_TYPE_MASK
 from bpe_mav.mavlink.codec import MAV_COMP_ID_AUTOPILOT1, mavlink
-from bpe_mav.mavlink.frames import GeodeticOrigin, geodetic_to_enu, ned_to_enu, enu_to_ned
+from bpe_mav.mavlink.frames import EnuFrame, enu_to_ned
 
 
 @dataclass(frozen=True, slots=True)
@@ -30,10 +30,10 @@ class PositionFix:
     relative_alt_m: float
 
 
-def position_fix(msg: mavlink.MAVLink_global_position_int_message, origin: GeodeticOrigin) -> PositionFix:
-    """GLOBAL_POSITION_INT (lat/lon 1e-7 deg, alt mm AMSL, v cm/s NED) -> PositionFix."""
-    enu = geodetic_to_enu(msg.lat * 1e-7, msg.lon * 1e-7, msg.alt * 1e-3, origin)
-    vel = ned_to_enu(np.array([msg.vx, msg.vy, msg.vz], dtype=float) * 0.01)
+def position_fix(msg: mavlink.MAVLink_global_position_int_message, frame: EnuFrame) -> PositionFix:
+    """GLOBAL_POSITION_INT (lat/lon 1e-7 deg, alt mm AMSL, v cm/s NED) -> PositionFix in ``frame``."""
+    enu = np.array(frame.to_enu(msg.lat * 1e-7, msg.lon * 1e-7, msg.alt * 1e-3))
+    vel = np.array((msg.vy * 0.01, msg.vx * 0.01, -msg.vz * 0.01))  # NED -> ENU
     return PositionFix(msg.get_srcSystem(), int(msg.time_boot_ms), enu, vel, msg.relative_alt * 1e-3)
 
 

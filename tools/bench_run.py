@@ -1,0 +1,96 @@
+"""Benchmark: the whole MAVLink path (simulator + one controller process per vehicle).
+
+    python tools/bench_run.py lockstep            # the paper's 2-D run, 100 s at 50 Hz
+    python tools/bench_run.py swarm [--counts 20,50,100] [--seconds 20]
+
+lockstep: multiples of real time of ``bpe-mav run configs/paper_2d_square.toml``
+(start-up excluded: timed from the end of the simulator's first frame), and the
+controllers' latency from the newest position received to the command sent.
+
+swarm: N vehicles on a ring in real time, PX4 flavour streaming GLOBAL_POSITION_INT
+and LOCAL_POSITION_NED at 50 Hz, controllers at 20 Hz, one process each. Prints the
+share of frames in which each vehicle held a setpoint at most 0.1 s old (the worst
+vehicle and the mean), the simulator's frame lateness, and CPU (share of a core) and
+peak memory per controller process.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+import numpy as np  # noqa: E402
+
+from bpe_mav.formation.scenario import grid_scenario_toml  # noqa: E402
+from bpe_mav.launcher import RunOptions, launch  # noqa: E402
+from bpe_mav.record.reader import read_messages, read_metadata  # noqa: E402
+
+
+def last_stats(path: Path) -> dict:
+    stats = None
+    for rec in read_messages(path, ["/sim/stats"]):
+        stats = rec.data
+    return stats
+
+
+def controller_stats(out: Path, n: int) -> list[dict]:
+    return [{k: float(v) for k, v in read_metadata(out / f"controller_{i + 1}.mcap").get("stats", {}).items()} for i in range(n)]
+
+
+def lockstep(base: int) -> None:
+    out = Path(tempfile.mkdtemp()) / "run"
+    cfg = ROOT / "configs" / "paper_2d_square.toml"
+    launch(4, RunOptions(config=cfg, out=out, duration_s=100.0, base_port=base, swarm_base_port=base + 100, gcs_port=None),
+           epoch_unix_us=int(time.time()) * 1_000_000, progress=lambda _: None)
+    timing = last_stats(out / "sim.mcap")["timing"]
+    ctl = controller_stats(out, 4)
+    print(f"paper 2-D, 100 s at 50 Hz, lockstep: {timing['wall_s']:.1f} s wall = {100.0 / timing['wall_s']:.1f}x real time "
+          f"(simulator CPU {100 * timing['cpu_s'] / timing['wall_s']:.0f}% of a core)")
+    print(f"controller latency newest position -> command: p50 {np.median([c['latency_p50_ms'] for c in ctl]):.2f} ms, "
+          f"p99 {max(c['latency_p99_ms'] for c in ctl):.2f} ms (worst controller)")
+
+
+def swarm(n: int, seconds: float, base: int) -> None:
+    tmp = Path(tempfile.mkdtemp())
+    cfg = tmp / f"grid_{n}.toml"
+    cfg.write_text(grid_scenario_toml(n, rate_hz=20.0))
+    out = tmp / "run"
+    t0 = time.monotonic()
+    launch(n, RunOptions(config=cfg, out=out, duration_s=seconds, lockstep=False, speedup=1.0, base_port=base,
+                         swarm_base_port=base + 2000, gcs_port=None, sim_args=("--rate", "50"),
+                         controller_args=("--telemetry-rate", "50")),
+           epoch_unix_us=int(time.time()) * 1_000_000, progress=lambda _: None)
+    st = last_stats(out / "sim.mcap")
+    fresh = np.array([v["frames_fresh"] / max(1, v["frames_offboard"]) for v in st["vehicles"]])
+    ctl = controller_stats(out, n)
+    wall = time.monotonic() - t0
+    cpu = np.array([c["cpu_s"] for c in ctl]) / wall
+    rss = np.array([c["max_rss_kb"] for c in ctl]) / 1024
+    t = st["timing"]
+    print(f"{n:4d} vehicles: setpoint on time (<= 0.1 s old) worst {100 * fresh.min():5.1f}% mean {100 * fresh.mean():5.1f}% of frames; "
+          f"sim lateness p99 {t['lateness_p99_ms']:.1f} ms; per controller CPU {100 * cpu.mean():.1f}% of a core, "
+          f"peak RSS {rss.mean():.0f} MiB; latency p50 {np.median([c['latency_p50_ms'] for c in ctl]):.2f} ms", flush=True)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("what", choices=("lockstep", "swarm"))
+    ap.add_argument("--counts", default="20,50,100")
+    ap.add_argument("--seconds", type=float, default=20.0)
+    ap.add_argument("--base-port", type=int, default=40000)
+    args = ap.parse_args()
+    if args.what == "lockstep":
+        lockstep(args.base_port)
+    else:
+        for n in (int(c) for c in args.counts.split(",")):
+            swarm(n, args.seconds, args.base_port)
+
+
+if __name__ == "__main__":
+    main()
