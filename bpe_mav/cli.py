@@ -188,10 +188,6 @@ def _port(text: str) -> int:
     return p
 
 
-def _pick(flag, default):
-    return default if flag is None else flag
-
-
 def _probability(text: str) -> float:
     x = _non_negative(text)
     if x > 1:
@@ -238,13 +234,10 @@ def cmd_sim(args: argparse.Namespace) -> int:
     from dataclasses import replace
 
     from bpe_mav.mavlink.codec import load_key
-    from sim.impairment import ImpairmentSpec
 
-    ln = scenario.link
-    spec = ImpairmentSpec(
-        loss=_pick(args.loss, ln.loss), latency_s=_pick(args.latency, ln.latency_s), jitter_s=_pick(args.jitter, ln.jitter_s),
-        duplicate=_pick(args.duplicate, ln.duplicate), reorder=_pick(args.reorder, ln.reorder), seed=_pick(args.seed, ln.seed),
-    )
+    flags = {"loss": args.loss, "latency_s": args.latency, "jitter_s": args.jitter, "duplicate": args.duplicate,
+             "reorder": args.reorder, "seed": args.seed}
+    spec = replace(scenario.link, **{k: v for k, v in flags.items() if v is not None})
     cfg = replace(cfg, impairment=spec, signing_key=load_key(args.key_file) if args.key_file else None)
     sim = Simulator(scenario, cfg, record=args.record)
     install_signal_handlers(sim)

@@ -1,11 +1,11 @@
 """Seeded link impairment: loss, latency, jitter, duplication and reordering.
 
-One pipe per direction of each vehicle link. Time is simulation time, so an impaired
+Configured by the scenario's ``[link]`` (LinkImpairment). One pipe per direction of each vehicle link. Time is simulation time, so an impaired
 run is as deterministic in lockstep as a clean one. A packet is
 
 - dropped with probability ``loss``;
 - otherwise delayed by ``latency_s`` plus a uniform jitter in [0, ``jitter_s``];
-- held back a further ``reorder_delay_s`` with probability ``reorder``, so that
+- held back a further REORDER_DELAY_S (50 ms) with probability ``reorder``, so that
   packets sent after it overtake it;
 - delivered twice with probability ``duplicate``.
 """
@@ -18,20 +18,15 @@ from typing import Any
 
 import numpy as np
 
+from bpe_mav.formation.scenario import LinkImpairment
 
-@dataclass(frozen=True, slots=True, kw_only=True)
-class ImpairmentSpec:
-    loss: float = 0.0
-    latency_s: float = 0.0
-    jitter_s: float = 0.0
-    duplicate: float = 0.0
-    reorder: float = 0.0
-    reorder_delay_s: float = 0.05
-    seed: int = 0
 
-    @property
-    def active(self) -> bool:
-        return any((self.loss, self.latency_s, self.jitter_s, self.duplicate, self.reorder))
+REORDER_DELAY_S = 0.05
+
+
+def active(spec: LinkImpairment) -> bool:
+    """Whether ``spec`` changes anything at all."""
+    return any((spec.loss, spec.latency_s, spec.jitter_s, spec.duplicate, spec.reorder))
 
 
 @dataclass(slots=True)
@@ -48,7 +43,7 @@ class PipeStats:
 class ImpairedPipe:
     """Items pushed at a time come out of ``due`` once their delivery time has come."""
 
-    spec: ImpairmentSpec
+    spec: LinkImpairment
     rng: np.random.Generator
     stats: PipeStats = field(default_factory=PipeStats)
     _heap: list = field(default_factory=list)
@@ -65,7 +60,7 @@ class ImpairedPipe:
         for _ in range(copies):
             delay = s.latency_s + (rng.random() * s.jitter_s if s.jitter_s else 0.0)
             if s.reorder and rng.random() < s.reorder:
-                delay += s.reorder_delay_s
+                delay += REORDER_DELAY_S
                 self.stats.reordered += 1
             self._order += 1
             heapq.heappush(self._heap, (now_s + delay, self._order, item))
@@ -83,7 +78,7 @@ class ImpairedPipe:
         return len(self._heap)
 
 
-def pipes(spec: ImpairmentSpec, n: int) -> tuple[list[ImpairedPipe], list[ImpairedPipe]]:
+def pipes(spec: LinkImpairment, n: int) -> tuple[list[ImpairedPipe], list[ImpairedPipe]]:
     """(downlink, uplink) pipes of ``n`` vehicles, each with its own seeded generator."""
     seeds = np.random.SeedSequence(spec.seed).spawn(2 * n)
     down = [ImpairedPipe(spec, np.random.default_rng(seeds[2 * i])) for i in range(n)]

@@ -29,7 +29,8 @@ from bpe_mav.mavlink.codec import MAV_COMP_ID_AUTOPILOT1, Codec, signing_timesta
 from bpe_mav.mavlink.frames import GeodeticOrigin, enu_to_geodetic
 from bpe_mav.mavlink.transport import UdpLink
 from bpe_mav.record.writer import Recorder
-from sim.impairment import ImpairmentSpec, pipes
+from bpe_mav.formation.scenario import LinkImpairment
+from sim.impairment import active, pipes
 from sim.vehicle import GLOBAL_POSITION_INT, HEARTBEAT, LOCAL_POSITION_NED, SYSTEM_TIME, Vehicle, VehicleSpec
 
 log = logging.getLogger("bpe_mav.sim")
@@ -75,7 +76,7 @@ class SimConfig:
     velocity_tau_s: float = 0.0
     max_speed_m_s: float | None = None
     max_accel_m_s2: float | None = None
-    impairment: ImpairmentSpec = ImpairmentSpec()
+    impairment: LinkImpairment = LinkImpairment()
     signing_key: bytes | None = None
     lockstep_timeout_s: float = 1.0
     startup_timeout_s: float = 30.0
@@ -135,7 +136,7 @@ class Simulator:
         self.participating: set[int] = set()
         self.echo_ms: list[int | None] = [None] * len(self.vehicles)  # last echo heard (before impairment)
         self.delivered_ms: list[set[int]] = [set() for _ in self.vehicles]  # GPI times delivered this frame
-        self.down, self.up = pipes(config.impairment, len(self.vehicles)) if config.impairment.active else (None, None)
+        self.down, self.up = pipes(config.impairment, len(self.vehicles)) if active(config.impairment) else (None, None)
         self.now_s = 0.0
         self.lockstep_timeouts = 0
         self.stop_requested = False

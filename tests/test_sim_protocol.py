@@ -270,13 +270,13 @@ def test_link_impairment_is_seeded_and_does_what_it_says(configs):
     """Lockstep with minimal responders, every vehicle link impaired: the positions that
     arrive show the loss, the latency plus jitter, duplicates and reordering asked for,
     and the same seed gives the same packets."""
-    from sim.impairment import ImpairmentSpec
+    from bpe_mav.formation.scenario import LinkImpairment
 
     def run(seed):
         sc = load_scenario(configs / "paper_2d_square.toml")
         base = free_port_block()
         peers = [Peer(base + i) for i in range(sc.n)]
-        spec = ImpairmentSpec(loss=0.2, latency_s=0.1, jitter_s=0.04, duplicate=0.1, reorder=0.1, seed=seed)
+        spec = LinkImpairment(loss=0.2, latency_s=0.1, jitter_s=0.04, duplicate=0.1, reorder=0.1, seed=seed)
         sim = Simulator(sc, SimConfig(start="paper", lockstep=True, base_port=base, gcs_port=None, duration_s=20.0, impairment=spec))
         th = threading.Thread(target=sim.run, daemon=True)
         th.start()
