@@ -1,16 +1,32 @@
-"""What happened in a run, from its recordings: ground truth against the desired formation."""
+"""What happened in a run, from its recordings (``bpe-mav analyze``).
+
+- Convergence from the simulator's ground truth against the desired formation (the
+  same figures as ``simulate``).
+- Per vehicle, from its controller's steps: command rate and jitter, time saturated,
+  the age of the bearings it used, neighbours left out.
+- Persistence of excitation (Definitions 2-4): the BPE margin mu(T) over time, from
+  the desired formation and from the bearings the controllers actually measured, per
+  edge, with the edges that were not exciting named.
+- Theorem 1: the observer p_hat' = v - L_B(t) p_hat run on the recorded bearings and
+  velocity commands alone, and its error against ground truth.
+
+Works on partial recordings (a process killed mid-run): what is missing is listed.
+"""
 
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
+from bpe_mav.errors import ConfigError
+from bpe_mav.formation.excitation import PE_TOLERANCE, bpe_margins, desired_excitation, edge_margins, window_integrals
 from bpe_mav.formation.metrics import Summary, summarize
-from bpe_mav.formation.scenario import Scenario
-from bpe_mav.record.reader import read_messages, read_metadata
+from bpe_mav.formation.observer import observer_error, run_observer
+from bpe_mav.formation.scenario import Scenario, parse_scenario
+from bpe_mav.record.reader import is_complete, read_messages, read_metadata
 
 
 @dataclass(frozen=True, slots=True, eq=False)
@@ -50,3 +66,267 @@ def truth_summary(truth: Truth, scenario: Scenario) -> Summary:
 
 def write_json(path: Path, data: dict) -> None:
     path.write_text(json.dumps(data, indent=1) + "\n", encoding="utf-8")
+
+
+# ---------------------------------------------------------------- loading a run
+
+
+@dataclass(slots=True, eq=False)
+class RunFiles:
+    """The recordings of one run, found in a directory or given one by one."""
+
+    sim: Path | None = None
+    controllers: dict[int, Path] = field(default_factory=dict)  # vehicle (1-based) -> file
+    notes: list[str] = field(default_factory=list)  # what is missing or cut short
+
+
+def find_files(paths: list[Path]) -> RunFiles:
+    files: list[Path] = []
+    for p in paths:
+        if p.is_dir():
+            files += sorted(p.glob("*.mcap"))
+        elif p.exists():
+            files.append(p)
+        else:
+            raise ConfigError(f"{p}: no such file or directory")
+    run = RunFiles()
+    for f in files:
+        meta = read_metadata(f).get("run", {})
+        kind = meta.get("process")
+        if kind == "sim":
+            run.sim = f
+        elif kind == "controller":
+            run.controllers[int(meta["vehicle"])] = f
+        else:
+            run.notes.append(f"{f}: not a bpe-mav recording (no run metadata); skipped")
+            continue
+        if not is_complete(f):
+            run.notes.append(f"{f}: cut short (no summary section): read up to the damage")
+    return run
+
+
+def scenario_of(run: RunFiles) -> Scenario:
+    for f in ([run.sim] if run.sim else []) + list(run.controllers.values()):
+        meta = read_metadata(f).get("scenario", {})
+        if meta.get("toml"):
+            return parse_scenario(meta["toml"], meta.get("source", str(f)))
+    raise ConfigError("none of the recordings carries its scenario")
+
+
+def load_steps(path: Path) -> list[dict]:
+    return [r.data for r in read_messages(path, ["/controller/step"])]
+
+
+# ---------------------------------------------------------------- the analysis
+
+
+def vehicle_report(steps: list[dict], stats: dict[str, str]) -> dict:
+    """Command rate and jitter, saturation, bearing ages of one controller."""
+    if not steps:
+        return {"steps": 0}
+    t = np.array([s["t_s"] for s in steps])
+    dt = np.diff(t)
+    ages = np.array([b["age_s"] for s in steps for b in s["bearings"]]) if any(s["bearings"] for s in steps) else np.zeros(1)
+    return {
+        "steps": len(steps),
+        "command_rate_hz": float((len(t) - 1) / (t[-1] - t[0])) if len(t) > 1 and t[-1] > t[0] else None,
+        "command_interval_jitter_ms": float(np.std(dt) * 1e3) if dt.size else None,
+        "saturated_fraction": float(np.mean([s["saturated"] for s in steps])),
+        "bearing_age_p50_s": float(np.percentile(ages, 50)),
+        "bearing_age_p99_s": float(np.percentile(ages, 99)),
+        "bearing_age_max_s": float(ages.max()),
+        "steps_with_a_neighbour_left_out": int(sum(1 for s in steps if s["stale"])),
+        "latency_p50_ms": float(stats["latency_p50_ms"]) if "latency_p50_ms" in stats else None,
+        "latency_p99_ms": float(stats["latency_p99_ms"]) if "latency_p99_ms" in stats else None,
+    }
+
+
+def measured_bearings(scenario: Scenario, steps_by_vehicle: dict[int, list[dict]], grid_s: np.ndarray) -> tuple[np.ndarray, list[str]]:
+    """(N, m, d) bearings of every edge on ``grid_s`` from the controllers' steps, held between
+    samples; edge (i, j) from controller i, else from j (reversed). Missing edges are NaN."""
+    m, d = len(scenario.edges), scenario.dimension
+    out = np.full((grid_s.size, m, d), np.nan)
+    missing = []
+    for k, (i, j) in enumerate(scenario.edges):
+        series = None
+        for owner, other, sign in ((i, j, 1.0), (j, i, -1.0)):
+            steps = steps_by_vehicle.get(owner + 1)
+            if not steps:
+                continue
+            ts, gs = [], []
+            for s in steps:
+                for b in s["bearings"]:
+                    if b["vehicle"] == other + 1:
+                        ts.append(s["t_s"])
+                        gs.append(sign * np.array(b["g"]))
+            if ts:
+                series = (np.array(ts), np.array(gs))
+                break
+        if series is None:
+            missing.append(f"{i + 1}-{j + 1}")
+            continue
+        ts, gs = series
+        idx = np.searchsorted(ts, grid_s + 1e-9, side="right") - 1
+        ok = idx >= 0
+        out[ok, k] = gs[idx[ok]]
+    return out, missing
+
+
+def excitation_over_time(scenario: Scenario, bearings: np.ndarray, dt_s: float, window_s: float) -> dict:
+    """mu(T) of each window start, per-edge margins and the verdict, for a bearing series (N, m, d)."""
+    valid = ~np.isnan(bearings).any(axis=(1, 2))
+    if valid.sum() < 3 or int(round(window_s / dt_s)) >= int(valid.sum()):
+        return {"window_s": window_s, "available": False}
+    first = int(np.argmax(valid))
+    series = bearings[first:][valid[first:]]
+    integrals = window_integrals(series, dt_s, window_s)
+    mu = bpe_margins(scenario.graph(), integrals)
+    per_edge = edge_margins(integrals)
+    tol = PE_TOLERANCE * window_s
+    not_pe = [f"{i + 1}-{j + 1}" for (i, j), mk in zip(scenario.edges, per_edge) if mk <= tol]
+    return {
+        "window_s": window_s, "available": True,
+        "t_s": (np.arange(mu.size) * dt_s).tolist(), "mu": mu.tolist(), "mu_min": float(mu.min()),
+        "bpe": bool(mu.min() > tol),
+        "edges": [{"edge": [i + 1, j + 1], "pe_margin": float(mk), "pe": bool(mk > tol)} for (i, j), mk in zip(scenario.edges, per_edge)],
+        "not_exciting": not_pe,
+    }
+
+
+def analyze(paths: list[Path], *, window_s: float = 10.0, every_s: float = 0.1) -> tuple[dict, dict]:
+    """Everything ``bpe-mav analyze`` reports. Returns (JSON-ready report, arrays for plots)."""
+    run = find_files(paths)
+    scenario = scenario_of(run)
+    report: dict = {"scenario": scenario.name, "notes": list(run.notes)}
+    arrays: dict = {"scenario": scenario}
+    if run.sim is None:
+        report["notes"].append("no simulator recording: no ground truth, so no |p~|, |delta| or observer error")
+    missing_ctl = [v for v in range(1, scenario.n + 1) if v not in run.controllers]
+    if missing_ctl:
+        report["notes"].append(f"no controller recording for vehicles {missing_ctl}")
+    steps = {v: load_steps(f) for v, f in run.controllers.items()}
+
+    truth = None
+    if run.sim is not None:
+        truth = load_truth(run.sim, scenario)
+        if truth.frames:
+            summary = truth_summary(truth, scenario)
+            keep = np.arange(0, summary.t_s.size, max(1, int(round(every_s / (summary.t_s[1] - summary.t_s[0]))))) if summary.t_s.size > 1 else np.arange(summary.t_s.size)
+            data = summary.to_json()
+            for key in ("t_s", "p_tilde_norm", "delta_norm"):
+                data[key] = [data[key][i] for i in keep]
+            report.update(data)
+            arrays["truth"] = truth
+            arrays["summary"] = summary
+        stats = None
+        for rec in read_messages(run.sim, ["/sim/stats"]):
+            stats = rec.data
+        if stats:
+            report["links"] = [
+                {"vehicle": v["sysid"], "setpoints_applied": v["setpoints_applied"], "setpoints_rejected": v["setpoints_rejected"],
+                 "malformed": v["malformed"], "bad_signature": v.get("bad_signature", 0)} for v in stats["vehicles"]]
+            for entry, imp in zip(report["links"], stats.get("impairment") or []):
+                down, up = imp["down"], imp["up"]
+                entry["loss_to_controller"] = down["dropped"] / max(1, down["offered"])
+                entry["loss_to_vehicle"] = up["dropped"] / max(1, up["offered"])
+                entry["mean_delay_s"] = down["mean_delay_s"]
+
+    report["vehicles"] = [
+        {"vehicle": v, **vehicle_report(steps.get(v, []), read_metadata(run.controllers[v]).get("stats", {}) if v in run.controllers else {})}
+        for v in range(1, scenario.n + 1)]
+
+    # the time grid of the analysis: the controllers' steps (mission time), at the control rate
+    dt = 1.0 / scenario.control.rate_hz
+    t_end = max([s[-1]["t_s"] for s in steps.values() if s] + [0.0])
+    grid = np.arange(0.0, t_end + 1e-9, dt)
+    horizon = max(t_end, window_s + 2 * dt)
+    desired = excitation_over_time(scenario, _desired_bearings(scenario, np.arange(0.0, horizon + 1e-9, dt)), dt, window_s)
+    report["excitation_desired"] = _compact(desired)
+    arrays["excitation_desired"] = desired
+    if grid.size > 2 and steps:
+        measured, missing_edges = measured_bearings(scenario, steps, grid)
+        exc = excitation_over_time(scenario, measured, dt, window_s)
+        exc["edges_never_measured"] = missing_edges
+        report["excitation_measured"] = _compact(exc)
+        arrays["excitation_measured"] = exc
+        arrays["excitation_grid"] = grid
+        if truth is not None and truth.frames and not missing_edges:
+            report["observer"], arrays["observer"] = _observer(scenario, steps, measured, grid, truth, dt)
+    return report, arrays
+
+
+def _desired_bearings(scenario: Scenario, t: np.ndarray) -> np.ndarray:
+    from bpe_mav.formation.bearing import bearings
+
+    g = scenario.graph()
+    return bearings(scenario.motion().positions(t), g.tails, g.heads)
+
+
+def _compact(exc: dict) -> dict:
+    """The JSON form: mu over time sampled every second."""
+    out = dict(exc)
+    if exc.get("available"):
+        step = max(1, len(exc["t_s"]) // max(1, int(exc["t_s"][-1]) + 1))
+        out["t_s"] = exc["t_s"][::step]
+        out["mu"] = exc["mu"][::step]
+    return out
+
+
+def _observer(scenario: Scenario, steps: dict[int, list[dict]], bearings: np.ndarray, grid: np.ndarray, truth: Truth, dt: float):
+    """Theorem 1 on the recording: bearings and velocity commands only, started from zero."""
+    n, d = scenario.n, scenario.dimension
+    vel = np.zeros((grid.size, n, d))
+    for v, st in steps.items():
+        ts = np.array([s["t_s"] for s in st])
+        cmd = np.array([s["command_enu_m_s"][:d] for s in st])
+        idx = np.searchsorted(ts, grid + 1e-9, side="right") - 1
+        ok = idx >= 0
+        vel[ok, v - 1] = cmd[idx[ok]]
+    valid = ~np.isnan(bearings).any(axis=(1, 2))
+    first = int(np.argmax(valid))
+    g = scenario.graph()
+    est = run_observer(g.tails, g.heads, bearings[first:], vel[first:], dt, np.zeros((n, d)))
+    t_obs = grid[first:]
+    ti = np.searchsorted(truth.t_s, t_obs - 1e-9)
+    ti = np.clip(ti, 0, truth.frames - 1)
+    err = observer_error(est, truth.positions_m[ti])
+    k = max(1, int(round(1.0 / dt)))
+    return ({"t_s": t_obs[::k].tolist(), "error_norm_m": err[::k].tolist(), "initial_error_m": float(err[0]),
+             "final_error_m": float(err[-1])}, (t_obs, err))
+
+
+def write_csv(paths: list[Path], out_dir: Path) -> list[Path]:
+    """One CSV per channel of every recording (nested values as JSON), for pandas users."""
+    import csv
+
+    out_dir.mkdir(parents=True, exist_ok=True)
+    written = []
+    for f in _all_files(paths):
+        writers: dict[str, tuple] = {}
+        try:
+            for rec in read_messages(f):
+                if rec.topic not in writers:
+                    name = f.stem + rec.topic.replace("/", "__") + ".csv"
+                    fh = open(out_dir / name, "w", newline="")
+                    keys = list(rec.data)
+                    w = csv.writer(fh)
+                    w.writerow(["log_time_ns", *keys])
+                    writers[rec.topic] = (fh, w, keys)
+                    written.append(out_dir / name)
+                fh, w, keys = writers[rec.topic]
+                w.writerow([rec.log_time_ns, *(_cell(rec.data.get(k)) for k in keys)])
+        finally:
+            for fh, _, _ in writers.values():
+                fh.close()
+    return written
+
+
+def _all_files(paths: list[Path]) -> list[Path]:
+    out = []
+    for p in paths:
+        out += sorted(p.glob("*.mcap")) if p.is_dir() else [p]
+    return out
+
+
+def _cell(v):
+    return json.dumps(v) if isinstance(v, (list, dict)) else v

@@ -359,6 +359,56 @@ def _process_stats(out: Path, n: int) -> dict:
     return {"vehicles": vehicles, "lockstep_timeouts": stats.get("lockstep_timeouts") if stats else None}
 
 
+# ---------------------------------------------------------------- analyze
+
+
+def cmd_analyze(args: argparse.Namespace) -> int:
+    from bpe_mav.analysis import analyze, write_csv, write_json
+    from bpe_mav.plots import plot_errors, plot_formation, plot_series
+
+    report, arrays = analyze(args.paths, window_s=args.window)
+    sc = arrays["scenario"]
+    print(f"{sc.name}: {sc.n} vehicles")
+    for note in report["notes"]:
+        print(f"  note: {note}")
+    if "summary" in arrays:
+        print_summary(arrays["summary"], linearised_rate(sc.graph(), sc.motion(), sc.control.kp))
+    for v in report["vehicles"]:
+        if v["steps"]:
+            print(f"  vehicle {v['vehicle']}: {v['steps']} commands at {v['command_rate_hz']:.1f} Hz (jitter {v['command_interval_jitter_ms']:.2f} ms), "
+                  f"bearing age p99 {v['bearing_age_p99_s'] * 1e3:.0f} ms, saturated {100 * v['saturated_fraction']:.1f}%, "
+                  f"neighbour left out in {v['steps_with_a_neighbour_left_out']} steps")
+    for key, label in (("excitation_desired", "desired formation"), ("excitation_measured", "measured bearings")):
+        exc = report.get(key)
+        if exc and exc.get("available"):
+            verdict = "BPE" if exc["bpe"] else f"NOT BPE (not exciting: {', '.join(exc['not_exciting']) or 'none alone'})"
+            print(f"  excitation of the {label}: mu({exc['window_s']:g} s) >= {exc['mu_min']:.4g} s, {verdict}")
+    if "observer" in report:
+        ob = report["observer"]
+        print(f"  observer (Theorem 1) from bearings and commands alone: error {ob['initial_error_m']:.3g} -> {ob['final_error_m']:.3g} m")
+    if args.json:
+        _write_json(args.json, report)
+    if args.plots:
+        args.plots.mkdir(parents=True, exist_ok=True)
+        if "truth" in arrays:
+            tr, sm = arrays["truth"], arrays["summary"]
+            keep = tr.t_s >= -1e-9
+            plot_formation(args.plots / "formation.png", tr.t_s[keep], tr.positions_m[keep], sc.motion().positions(tr.t_s[keep]), sc.edges, title=sc.name)
+            plot_errors(args.plots / "errors.png", sm.t_s, sm.p_tilde_norm, sm.delta_norm, title=sc.name)
+        series = [(np.array(e["t_s"]), np.array(e["mu"]), label) for e, label in
+                  ((arrays.get("excitation_desired", {}), "desired"), (arrays.get("excitation_measured", {}), "measured")) if e.get("available")]
+        if series:
+            plot_series(args.plots / "excitation.png", series, title=f"BPE margin mu(T), T = {args.window:g} s", ylabel="mu (s)")
+        if "observer" in arrays:
+            t, err = arrays["observer"]
+            plot_series(args.plots / "observer.png", [(t, err, "|zeta|")], title="Observer error (Theorem 1)", ylabel="m", log=True)
+        print(f"  plots in {args.plots}")
+    if args.csv:
+        files = write_csv(args.paths, args.csv)
+        print(f"  {len(files)} CSV files in {args.csv}")
+    return 0
+
+
 # ---------------------------------------------------------------- main
 
 
@@ -449,6 +499,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--sign", action="store_true", help="create a signing key in the output directory; every process signs and verifies")
     _add_impairment_flags(p)
     p.set_defaults(func=cmd_run)
+
+    p = sub.add_parser("analyze", help="explain a run from its MCAP recordings")
+    p.add_argument("paths", type=Path, nargs="+", metavar="RUN_DIR_OR_FILES", help="a run directory or MCAP files")
+    p.add_argument("--window", type=_positive, default=10.0, metavar="S", help="PE window T in seconds (default 10)")
+    p.add_argument("--json", type=Path, metavar="PATH")
+    p.add_argument("--plots", type=Path, metavar="DIR")
+    p.add_argument("--csv", type=Path, metavar="DIR", help="one CSV per channel")
+    p.set_defaults(func=cmd_analyze)
     return parser
 
 

@@ -96,3 +96,20 @@ def plot_errors(
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
+
+
+def plot_series(path: Path, series: list[tuple[np.ndarray, np.ndarray, str]], *, title: str, ylabel: str, log: bool = False) -> Path:
+    """Several named series against time (mu(T) over time, observer error, ...)."""
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(7, 4))
+    for t, y, label in series:
+        (ax.semilogy if log else ax.plot)(t, np.maximum(y, 1e-16) if log else y, label=label)
+    ax.set_xlabel("t (s)")
+    ax.set_ylabel(ylabel)
+    ax.set_title(title)
+    ax.grid(True, which="both", lw=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path

@@ -28,6 +28,7 @@ from bpe_mav.mavlink.autopilot import PROFILES
 from bpe_mav.mavlink.codec import MAV_COMP_ID_AUTOPILOT1, Codec, signing_timestamp
 from bpe_mav.mavlink.frames import GeodeticOrigin, enu_to_geodetic
 from bpe_mav.mavlink.transport import UdpLink
+from bpe_mav.record import foxglove
 from bpe_mav.record.writer import Recorder
 from bpe_mav.formation.scenario import LinkImpairment
 from sim.impairment import active, pipes
@@ -149,13 +150,17 @@ class Simulator:
         import json
 
         rec = Recorder(path, metadata={
-            "scenario": {"json": json.dumps(self.scenario.to_dict())},
+            "scenario": {"json": json.dumps(self.scenario.to_dict()), "toml": self.scenario.text, "source": self.scenario.source},
             "run": {"process": "sim", "flavour": self.config.flavour, "start": self.config.start,
                     "lockstep": self.config.lockstep, "rate_hz": 1.0 / self.dt,
                     "epoch_unix_us": self.config.epoch_unix_us, "mission_start_unix_us": self.config.mission_start_unix_us},
         })
         rec.channel("/truth/swarm", "bpe_mav.SwarmState", SWARM_STATE_SCHEMA)
         rec.channel("/sim/events", "bpe_mav.Event", EVENT_SCHEMA)
+        rec.channel("/truth/poses", "foxglove.PosesInFrame", foxglove.POSES_IN_FRAME)
+        rec.channel("/truth/graph", "foxglove.SceneUpdate", foxglove.SCENE_UPDATE)
+        for v in self.vehicles:
+            rec.channel(f"/truth/vehicle_{v.index + 1}/location", "foxglove.LocationFix", foxglove.LOCATION_FIX)
         rec.channel("/sim/stats", "bpe_mav.SimStats", {"type": "object"})
         return rec
 
@@ -179,6 +184,12 @@ class Simulator:
             "armed": [v.armed for v in self.vehicles],
             "modes": [v.mode_name for v in self.vehicles],
         })
+        if self.frame % max(1, int(round(0.1 / self.dt))) == 0:  # the 3-D view at 10 Hz
+            positions = self.pos_all.tolist()
+            rec.write("/truth/poses", ns, foxglove.poses(ns, positions))
+            rec.write("/truth/graph", ns, foxglove.graph_lines(ns, positions, self.scenario.edges))
+            for v in self.vehicles:
+                rec.write(f"/truth/vehicle_{v.index + 1}/location", ns, foxglove.location(ns, *v.geo, f"vehicle_{v.index + 1}"))
         if self.frame % max(1, int(round(1.0 / self.dt))) == 0:
             rec.write("/sim/stats", ns, self.stats())
 

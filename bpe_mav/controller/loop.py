@@ -152,7 +152,7 @@ class Controller:
 
     def _open_recorder(self, path: Path) -> Recorder:
         rec = Recorder(path, metadata={
-            "scenario": {"json": json.dumps(self.scenario.to_dict())},
+            "scenario": {"json": json.dumps(self.scenario.to_dict()), "toml": self.scenario.text, "source": self.scenario.source},
             "run": {"process": "controller", "vehicle": self.sysid, "link": self.cfg.link,
                     "mission_start_unix_us": self.cfg.mission_start_unix_us, "lockstep": self.cfg.lockstep},
         })

@@ -91,6 +91,7 @@ class Scenario:
     site: Site
     link: LinkImpairment
     source: str
+    text: str = ""  # the TOML it was parsed from, stored in recordings so they describe themselves
 
     @property
     def n(self) -> int:
@@ -409,6 +410,7 @@ def parse_scenario(text: str, source: str = "<scenario>") -> Scenario:
         site=site,
         link=link,
         source=source,
+        text=text,
     )
 
 

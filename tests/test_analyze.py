@@ -1,0 +1,119 @@
+"""Recording and analysis: Foxglove channels, crash-safe files, `bpe-mav analyze` against
+the offline law, persistence of excitation from the recording, the observer of Theorem 1."""
+
+import json
+import shutil
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+from conftest import bpe_mav, free_port_block, run_args
+from mcap.reader import make_reader
+
+from bpe_mav.analysis import load_truth
+from bpe_mav.config import load_scenario
+from bpe_mav.formation.metrics import delta_series, norms
+from bpe_mav.formation.simulate import simulate_sampled
+from bpe_mav.record.reader import is_complete, read_messages
+from bpe_mav.record.writer import Recorder
+
+pytestmark = pytest.mark.integration
+
+
+@pytest.fixture(scope="module")
+def run_dir(tmp_path_factory, configs):
+    out = tmp_path_factory.mktemp("run") / "paper2d"
+    bpe_mav("run", str(configs / "paper_2d_square.toml"), "--duration", "30", "--out", str(out), *run_args(free_port_block()))
+    return out
+
+
+def test_recordings_open_in_foxglove_and_describe_themselves(run_dir):
+    with open(run_dir / "sim.mcap", "rb") as f:
+        summary = make_reader(f).get_summary()
+    schemas = {s.name for s in summary.schemas.values()}
+    assert {"foxglove.PosesInFrame", "foxglove.SceneUpdate", "foxglove.LocationFix"} <= schemas
+    poses = next(read_messages(run_dir / "sim.mcap", ["/truth/poses"])).data
+    assert poses["frame_id"] == "enu" and len(poses["poses"]) == 4 and set(poses["poses"][0]["position"]) == {"x", "y", "z"}
+    graph = next(read_messages(run_dir / "sim.mcap", ["/truth/graph"])).data
+    assert len(graph["entities"][0]["lines"][0]["points"]) == 2 * 3  # three edges
+    for f in run_dir.glob("*.mcap"):
+        assert is_complete(f)
+
+
+def test_analyze_reports_the_run_as_the_offline_law_predicts(run_dir, configs, tmp_path):
+    js, plots, csv = tmp_path / "a.json", tmp_path / "plots", tmp_path / "csv"
+    proc = bpe_mav("analyze", str(run_dir), "--json", str(js), "--plots", str(plots), "--csv", str(csv))
+    assert "excitation of the measured bearings" in proc.stdout
+    rep = json.loads(js.read_text())
+    sc = load_scenario(configs / "paper_2d_square.toml")
+    off = simulate_sampled(sc.graph(), sc.motion(), sc.initial_positions(), kp=1.0, rate_hz=50.0, duration_s=30.0)
+    assert rep["final_delta_norm"] == pytest.approx(norms(delta_series(off.positions_m, off.desired_m))[-1], abs=2e-3)
+    assert rep["notes"] == []
+    for v in rep["vehicles"]:
+        assert v["command_rate_hz"] == pytest.approx(50.0, rel=0.01) and v["bearing_age_max_s"] == 0.0  # lockstep: fresh
+    des, meas = rep["excitation_desired"], rep["excitation_measured"]
+    assert des["bpe"] and meas["bpe"] and des["mu_min"] == pytest.approx(4.173, abs=1e-3)
+    assert 3.0 < meas["mu_min"] < des["mu_min"] + 0.05  # the measured bearings excite like the desired ones once converging
+    obs = rep["observer"]
+    assert obs["final_error_m"] < 0.2 * obs["initial_error_m"]  # Theorem 1 from bearings and commands alone
+    assert all((plots / f).stat().st_size > 10_000 for f in ("formation.png", "errors.png", "excitation.png", "observer.png"))
+    step_csv = next(csv.glob("controller_1__controller__step.csv")).read_text().splitlines()
+    assert step_csv[0].startswith("log_time_ns,t_s,") and len(step_csv) > 1500
+
+
+def test_analyze_names_the_edges_that_are_not_exciting(configs, tmp_path):
+    out = tmp_path / "static"
+    bpe_mav("run", str(configs / "static_square_tree.toml"), "--duration", "20", "--out", str(out), *run_args(free_port_block()))
+    js = tmp_path / "a.json"
+    bpe_mav("analyze", str(out), "--json", str(js))
+    rep = json.loads(js.read_text())
+    assert not rep["excitation_desired"]["bpe"] and rep["excitation_desired"]["not_exciting"] == ["1-2", "2-3", "3-4"]
+
+
+def test_analyze_says_what_is_missing(run_dir, tmp_path):
+    part = tmp_path / "partial"
+    part.mkdir()
+    for name in ("sim.mcap", "controller_1.mcap", "controller_2.mcap"):
+        shutil.copy(run_dir / name, part / name)
+    js = tmp_path / "a.json"
+    bpe_mav("analyze", str(part), "--json", str(js))
+    rep = json.loads(js.read_text())
+    assert any("no controller recording for vehicles [3, 4]" in n for n in rep["notes"])
+    assert rep["excitation_measured"]["edges_never_measured"] == ["3-4"]  # only vehicles 3 and 4 measure it
+    assert "observer" not in rep  # Theorem 1 needs every bearing
+    proc = bpe_mav("analyze", str(tmp_path / "nothing_here"), check=False)
+    assert proc.returncode == 2 and "no such file or directory" in proc.stderr
+
+
+def test_a_simulator_killed_with_sigkill_leaves_a_readable_recording(configs, tmp_path):
+    rec = tmp_path / "sim.mcap"
+    base = free_port_block()
+    sim = subprocess.Popen([sys.executable, "-m", "bpe_mav.cli", "sim", str(configs / "paper_2d_square.toml"), "--speedup", "1",
+                            "--base-port", str(base), "--gcs-port", "0", "--record", str(rec)],
+                           stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    time.sleep(1.5)  # start-up
+    while not rec.exists() or rec.stat().st_size < 1000:
+        time.sleep(0.1)
+    t_started = time.monotonic()
+    time.sleep(3.0)
+    alive_s = time.monotonic() - t_started
+    sim.send_signal(signal.SIGKILL)
+    sim.wait(10)
+    assert not is_complete(rec)
+    sc = load_scenario(configs / "paper_2d_square.toml")
+    truth = load_truth(rec, sc)
+    assert truth.frames > 50 * (alive_s - 1.0)  # everything older than a second was on disk
+    assert np.all(np.diff(truth.t_s) > 0)
+
+
+def test_writer_throughput_and_reader_round_trip(tmp_path):
+    path = tmp_path / "x.mcap"
+    with Recorder(path, metadata={"run": {"process": "test"}}) as rec:
+        rec.channel("/a", "bpe_mav.Test", {"type": "object"})
+        for k in range(2000):
+            rec.write("/a", 1_000 + k, {"k": k, "v": [k * 0.5, -k]})
+    got = list(read_messages(path))
+    assert [m.data["k"] for m in got] == list(range(2000)) and got[7].data["v"] == [3.5, -7] and got[7].log_time_ns == 1007
