@@ -93,7 +93,7 @@ def find_files(paths: list[Path]) -> RunFiles:
     for f in files:
         meta = read_metadata(f).get("run", {})
         kind = meta.get("process")
-        if kind == "sim":
+        if kind in ("sim", "log"):  # a converted telemetry log carries its truth like the simulator
             run.sim = f
         elif kind == "controller":
             run.controllers[int(meta["vehicle"])] = f
@@ -330,3 +330,64 @@ def _all_files(paths: list[Path]) -> list[Path]:
 
 def _cell(v):
     return json.dumps(v) if isinstance(v, (list, dict)) else v
+
+
+def convert_tlog(tlog: Path, out: Path, scenario: Scenario | None, mission_start_unix_us: int | None) -> dict:
+    """A telemetry log as MCAP: every message on /mavlink/in and, with a scenario, the swarm's
+    positions (GLOBAL_POSITION_INT of sysids 1..n, about the scenario origin) on /truth/swarm,
+    timed like the controllers time them (each vehicle's SYSTEM_TIME maps its time_boot_ms to
+    GPS time), so ``analyze`` treats a real flight like a simulated one."""
+    from bpe_mav.mavlink.clock import MissionClock
+    from bpe_mav.mavlink.codec import Codec
+    from bpe_mav.mavlink.frames import EnuFrame, GeodeticOrigin
+    from bpe_mav.record.mavlink import MAVLINK_RECORD_SCHEMA, mavlink_record
+    from bpe_mav.record.tlog import read_tlog
+    from bpe_mav.record.writer import Recorder
+    from sim.server import SWARM_STATE_SCHEMA
+
+    codec = Codec(0, 0)
+    frames = list(read_tlog(tlog, codec))
+    if not frames:
+        raise ConfigError(f"{tlog}: no MAVLink message found (not a telemetry log?)")
+    if mission_start_unix_us is None:  # default: the first GPS time in the log, else its first record
+        times = [m.time_unix_usec for _, m in frames if m.get_type() == "SYSTEM_TIME" and m.time_unix_usec > 0]
+        mission_start_unix_us = times[0] if times else frames[0][0]
+    start = mission_start_unix_us
+    meta = {"run": {"process": "log", "source": str(tlog), "epoch_unix_us": start, "mission_start_unix_us": start}}
+    if scenario is not None:
+        meta["scenario"] = {"json": json.dumps(scenario.to_dict()), "toml": scenario.text, "source": scenario.source}
+    counts = {"messages": 0, "swarm_states": 0}
+    clock = MissionClock(start)
+    with Recorder(out, metadata=meta) as rec:
+        rec.channel("/mavlink/in", "bpe_mav.MavlinkMessage", MAVLINK_RECORD_SCHEMA)
+        if scenario is not None:
+            rec.channel("/truth/swarm", "bpe_mav.SwarmState", SWARM_STATE_SCHEMA)
+            site = scenario.site
+            frame = EnuFrame(GeodeticOrigin(site.origin_lat_deg, site.origin_lon_deg, site.origin_alt_m))
+            latest: dict[int, tuple[float, list[float]]] = {}
+            last_t = None
+            period = 1.0 / scenario.control.rate_hz
+        for ts, msg in frames:
+            rec.write("/mavlink/in", ts * 1000, mavlink_record(msg))
+            counts["messages"] += 1
+            if scenario is None or not 1 <= msg.get_srcSystem() <= scenario.n:
+                continue
+            kind = msg.get_type()
+            if kind == "SYSTEM_TIME":
+                clock.observe(msg.get_srcSystem(), msg.time_unix_usec, msg.time_boot_ms)
+            elif kind == "GLOBAL_POSITION_INT":
+                t = clock.mission_time_s(msg.get_srcSystem(), msg.time_boot_ms)
+                if t is None:
+                    continue
+                latest[msg.get_srcSystem()] = (t, list(frame.to_enu(msg.lat * 1e-7, msg.lon * 1e-7, msg.alt * 1e-3)))
+                if len(latest) == scenario.n and (last_t is None or t - last_t >= period - 1e-6):
+                    last_t = t
+                    rec.write("/truth/swarm", int(start * 1000 + t * 1e9), {
+                        "t_s": t, "time_boot_ms": msg.time_boot_ms,
+                        "positions_m": [latest[k][1] for k in range(1, scenario.n + 1)],
+                        "fix_ages_s": [t - latest[k][0] for k in range(1, scenario.n + 1)],
+                        "velocities_m_s": [[0.0, 0.0, 0.0]] * scenario.n, "commands_m_s": [None] * scenario.n,
+                        "armed": [True] * scenario.n, "modes": [""] * scenario.n})
+                    counts["swarm_states"] += 1
+    counts["malformed"] = codec.stats.malformed
+    return counts

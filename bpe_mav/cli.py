@@ -409,6 +409,20 @@ def cmd_analyze(args: argparse.Namespace) -> int:
     return 0
 
 
+# ---------------------------------------------------------------- convert
+
+
+def cmd_convert(args: argparse.Namespace) -> int:
+    from bpe_mav.analysis import convert_tlog
+
+    scenario = load_scenario(args.config) if args.config else None
+    start = int(round(args.mission_start * 1e6)) if args.mission_start is not None else None
+    counts = convert_tlog(args.tlog, args.output, scenario, start)
+    print(f"{args.tlog} -> {args.output}: {counts['messages']} messages"
+          + (f", {counts['swarm_states']} swarm states" if scenario else "") + f", {counts['malformed']} damaged bytes skipped")
+    return 0
+
+
 # ---------------------------------------------------------------- main
 
 
@@ -507,6 +521,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--plots", type=Path, metavar="DIR")
     p.add_argument("--csv", type=Path, metavar="DIR", help="one CSV per channel")
     p.set_defaults(func=cmd_analyze)
+
+    p = sub.add_parser("convert", help="a telemetry log (.tlog) as MCAP, for analyze")
+    p.add_argument("tlog", type=Path, help="MAVProxy / QGroundControl / pymavlink telemetry log")
+    p.add_argument("-o", "--output", type=Path, required=True, metavar="LOG.mcap")
+    p.add_argument("--config", type=Path, metavar="SCENARIO", help="the scenario flown: adds the swarm's positions for analyze")
+    p.add_argument("--mission-start", type=float, metavar="UNIX_S", help="mission t = 0 (default: the log's first record)")
+    p.set_defaults(func=cmd_convert)
     return parser
 
 

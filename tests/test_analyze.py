@@ -7,6 +7,7 @@ import signal
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -117,3 +118,59 @@ def test_writer_throughput_and_reader_round_trip(tmp_path):
             rec.write("/a", 1_000 + k, {"k": k, "v": [k * 0.5, -k]})
     got = list(read_messages(path))
     assert [m.data["k"] for m in got] == list(range(2000)) and got[7].data["v"] == [3.5, -7] and got[7].log_time_ns == 1007
+
+
+def test_a_pymavlink_telemetry_log_is_converted_and_analysed(configs, tmp_path):
+    """pymavlink records the ground-station stream of a real-time run; `convert` turns the
+    tlog into MCAP with the swarm's positions, and `analyze` finds the run's |delta|."""
+    import os
+
+    from bpe_mav.record.reader import read_metadata
+
+    base = free_port_block()
+    gcs = base + 35
+    tlog = tmp_path / "gcs.tlog"
+    env = dict(os.environ, MAVLINK20="1")  # pymavlink's own switch, for its recorder only
+    logger = subprocess.Popen([sys.executable, str(configs.parent / "tests" / "clients" / "pymavlink_tlog.py"), str(gcs), str(tlog), "14"],
+                              env=env, stdout=subprocess.PIPE, text=True)
+    time.sleep(0.5)
+    out = tmp_path / "run"
+    bpe_mav("run", str(configs / "paper_2d_square.toml"), "--speedup", "1", "--duration", "10", "--out", str(out),
+            "--base-port", str(base), "--swarm-base-port", str(base + 20), "--gcs-port", str(gcs))
+    logger.wait(30)
+    assert int(logger.stdout.read().strip()) > 500
+    dump = subprocess.run([sys.executable, str(Path(sys.executable).parent / "mavlogdump.py"), "--types", "GLOBAL_POSITION_INT", str(tlog)],
+                          capture_output=True, text=True, timeout=60)
+    assert dump.stdout.count("GLOBAL_POSITION_INT {") > 300  # pymavlink's own reader agrees it is a telemetry log
+    start_us = int(read_metadata(out / "sim.mcap")["run"]["mission_start_unix_us"])
+    mcap = tmp_path / "gcs.mcap"
+    conv = bpe_mav("convert", str(tlog), "-o", str(mcap), "--config", str(configs / "paper_2d_square.toml"),
+                   "--mission-start", f"{start_us / 1e6:.6f}")
+    assert " 0 damaged" in conv.stdout
+    js = tmp_path / "a.json"
+    bpe_mav("analyze", str(mcap), "--json", str(js))
+    rep = json.loads(js.read_text())
+    sim_rep = json.loads((out / "summary.json").read_text())
+    # GCS positions come at 10 Hz per vehicle, at staggered instants: a few cm of skew
+    t_log, d_log = np.array(rep["t_s"]), np.array(rep["delta_norm"])
+    d_sim = np.interp(t_log, sim_rep["t_s"], sim_rep["delta_norm"])
+    ok = t_log > 1.0
+    assert ok.sum() > 50 and np.abs(d_log[ok] - d_sim[ok]).max() < 0.15
+    assert rep["final_delta_norm"] < 0.7 * rep["delta_norm"][0]
+
+
+def test_tlog_reader_resynchronises_after_damage(tmp_path):
+    import struct as st
+
+    from bpe_mav.mavlink.codec import Codec, mavlink as m
+    from bpe_mav.record.tlog import read_tlog
+
+    tx = Codec(1, 1)
+    recs = [st.pack(">Q", 1_700_000_000_000_000 + k) + tx.encode(m.MAVLink_system_time_message(k, k)) for k in range(10)]
+    blob = b"".join(recs[:4]) + b"\x13\x37garbage" + b"".join(recs[4:])
+    path = tmp_path / "x.tlog"
+    path.write_bytes(blob)
+    rx = Codec(0, 0)
+    got = list(read_tlog(path, rx))
+    assert [msg.time_boot_ms for _, msg in got] == list(range(10)) and got[5][0] == 1_700_000_000_000_005
+    assert rx.stats.malformed > 0

@@ -42,6 +42,7 @@ from bpe_mav.mavlink.frames import EnuFrame, GeodeticOrigin
 from bpe_mav.mavlink.position import SharedPosition
 from bpe_mav.mavlink.transport import UdpLink, open_link
 from bpe_mav.mavlink.translate import command_long, position_fix, velocity_target
+from bpe_mav.record.mavlink import MAVLINK_RECORD_SCHEMA, mavlink_record
 from bpe_mav.record.writer import Recorder
 
 log = logging.getLogger("bpe_mav.controller")
@@ -159,6 +160,8 @@ class Controller:
         rec.channel("/controller/step", "bpe_mav.ControlStep", STEP_SCHEMA)
         rec.channel("/controller/events", "bpe_mav.Event", {"type": "object"})
         rec.channel("/controller/neighbour_fix", "bpe_mav.NeighbourFix", {"type": "object"})
+        for topic in ("/mavlink/in", "/mavlink/out", "/mavlink/neighbours"):
+            rec.channel(topic, "bpe_mav.MavlinkMessage", MAVLINK_RECORD_SCHEMA)
         return rec
 
     def _log_ns(self) -> int:
@@ -175,7 +178,17 @@ class Controller:
     # ------------------------------------------------------------ sending
 
     def _send(self, msg) -> None:
-        self.link.send(self.codec.encode(msg))
+        data = self.codec.encode(msg)
+        self.link.send(data)
+        if self.recorder is not None:
+            record = mavlink_record(msg, data)
+            record["sysid"], record["compid"] = self.sysid, MAV_COMP_ID_ONBOARD_COMPUTER
+            self.recorder.write("/mavlink/out", self._log_ns(), record)
+
+    def _log_mavlink(self, topic: str, msg, raw: bytes | None = None) -> None:
+        """Every MAVLink message in and out, decoded, with its bytes (hex)."""
+        if self.recorder is not None:
+            self.recorder.write(topic, self._log_ns(), mavlink_record(msg, raw))
 
     def _heartbeat(self, now: float) -> None:
         if now - self.last_heartbeat_sent >= 1.0:
@@ -481,6 +494,7 @@ class Controller:
                     if s is self.swarm:
                         for datagram in s.recv():
                             for msg in self.swarm_codec.decode(datagram):
+                                self._log_mavlink("/mavlink/neighbours", msg)
                                 self._on_swarm(msg)
                     else:
                         for data in s.recv():
@@ -493,6 +507,7 @@ class Controller:
                                 for peer in self.peers:
                                     self.swarm.send_to(batch, peer)
                             for msg in msgs:
+                                self._log_mavlink("/mavlink/in", msg)
                                 self._on_vehicle(msg)
                 self._maybe_finish()
                 self._bring_up(self._autopilot_now())
