@@ -231,6 +231,9 @@ def analyze(paths: list[Path], *, window_s: float = 10.0, every_s: float = 0.1) 
                 entry["loss_to_vehicle"] = up["dropped"] / max(1, up["offered"])
                 entry["mean_delay_s"] = down["mean_delay_s"]
 
+    arrays["bearing_age"] = {
+        v: (np.array([s["t_s"] for s in st]), np.array([max([b["age_s"] for b in s["bearings"]], default=np.nan) for s in st]))
+        for v, st in steps.items() if st}
     report["vehicles"] = [
         {"vehicle": v, **vehicle_report(steps.get(v, []), read_metadata(run.controllers[v]).get("stats", {}) if v in run.controllers else {})}
         for v in range(1, scenario.n + 1)]

@@ -399,6 +399,9 @@ def cmd_analyze(args: argparse.Namespace) -> int:
                   ((arrays.get("excitation_desired", {}), "desired"), (arrays.get("excitation_measured", {}), "measured")) if e.get("available")]
         if series:
             plot_series(args.plots / "excitation.png", series, title=f"BPE margin mu(T), T = {args.window:g} s", ylabel="mu (s)")
+        if arrays.get("bearing_age"):
+            plot_series(args.plots / "link.png", [(t, age, f"vehicle {v}") for v, (t, age) in sorted(arrays["bearing_age"].items())],
+                        title="Link quality: age of the oldest bearing used at each step", ylabel="s")
         if "observer" in arrays:
             t, err = arrays["observer"]
             plot_series(args.plots / "observer.png", [(t, err, "|zeta|")], title="Observer error (Theorem 1)", ylabel="m", log=True)

@@ -29,6 +29,7 @@ from bpe_mav.mavlink.codec import MAV_COMP_ID_AUTOPILOT1, Codec, signing_timesta
 from bpe_mav.mavlink.frames import GeodeticOrigin, enu_to_geodetic
 from bpe_mav.mavlink.transport import UdpLink
 from bpe_mav.record import foxglove
+from bpe_mav.record.mavlink import MAVLINK_RECORD_SCHEMA, mavlink_record
 from bpe_mav.record.writer import Recorder
 from bpe_mav.formation.scenario import LinkImpairment
 from sim.impairment import active, pipes
@@ -142,6 +143,9 @@ class Simulator:
         self.lockstep_timeouts = 0
         self.stop_requested = False
         self.frame = 0
+        self.motion = scenario.motion()
+        self.centroid0: np.ndarray | None = None
+        self.out_decoder = Codec(0, 0)  # to record what was sent, decoded
         self.recorder = self._open_recorder(record) if record else None
 
     # ------------------------------------------------------------ recording
@@ -162,6 +166,9 @@ class Simulator:
         for v in self.vehicles:
             rec.channel(f"/truth/vehicle_{v.index + 1}/location", "foxglove.LocationFix", foxglove.LOCATION_FIX)
         rec.channel("/sim/stats", "bpe_mav.SimStats", {"type": "object"})
+        rec.channel("/truth/metrics", "bpe_mav.FormationMetrics", METRICS_SCHEMA)
+        for topic in ("/mavlink/in", "/mavlink/out", "/mavlink/gcs_in"):
+            rec.channel(topic, "bpe_mav.MavlinkMessage", MAVLINK_RECORD_SCHEMA)
         return rec
 
     def _record(self, t: float) -> None:
@@ -184,6 +191,7 @@ class Simulator:
             "armed": [v.armed for v in self.vehicles],
             "modes": [v.mode_name for v in self.vehicles],
         })
+        self._record_metrics(t, ns)
         if self.frame % max(1, int(round(0.1 / self.dt))) == 0:  # the 3-D view at 10 Hz
             positions = self.pos_all.tolist()
             rec.write("/truth/poses", ns, foxglove.poses(ns, positions))
@@ -192,6 +200,29 @@ class Simulator:
                 rec.write(f"/truth/vehicle_{v.index + 1}/location", ns, foxglove.location(ns, *v.geo, f"vehicle_{v.index + 1}"))
         if self.frame % max(1, int(round(1.0 / self.dt))) == 0:
             rec.write("/sim/stats", ns, self.stats())
+
+    def _record_metrics(self, t: float, ns: int) -> None:
+        """|p~|, |delta| and the closest pair as plain scalars, from mission time 0 on (they plot
+        directly in Foxglove; ``analyze`` recomputes them from /truth/swarm)."""
+        t_m = t + (self.config.epoch_unix_us - self.config.mission_start_unix_us) / 1e6
+        if t_m < -1e-9:
+            return
+        p = self.scenario.from_enu(self.pos_all)
+        p_tilde = p - self.motion.positions(t_m)
+        if self.centroid0 is None:
+            self.centroid0 = p_tilde.mean(axis=0)
+        delta = p_tilde - self.centroid0
+        diff = p[:, None, :] - p[None, :, :]
+        dist = np.sqrt(np.einsum("ijk,ijk->ij", diff, diff))
+        np.fill_diagonal(dist, np.inf)
+        self.recorder.write("/truth/metrics", ns, {
+            "t_s": t_m, "p_tilde_norm": float(np.linalg.norm(p_tilde)), "delta_norm": float(np.linalg.norm(delta)),
+            "min_distance_m": float(dist.min()) if len(self.vehicles) > 1 else None})
+
+    def _record_mavlink(self, topic: str, msg, vehicle: int | None) -> None:
+        record = mavlink_record(msg)
+        record["vehicle"] = vehicle
+        self.recorder.write(topic, self._log_ns(self.now_s), record)
 
     def timing(self) -> dict:
         """Wall and CPU seconds after frame 0, and how late real-time frames started."""
@@ -313,6 +344,10 @@ class Simulator:
             batch.append(frame)
             size += len(frame)
         chunks.append(b"".join(batch))
+        if self.recorder is not None and link_index == OFFBOARD_LINK:
+            for data in chunks:
+                for msg in self.out_decoder.decode(data):
+                    self._record_mavlink("/mavlink/out", msg, v.index + 1)
         if link_index == GCS_LINK:
             for data in chunks:
                 self.gcs.send(data)
@@ -360,6 +395,8 @@ class Simulator:
             codec = self.codecs[v.index][OFFBOARD_LINK]
             for datagram in link.recv():
                 for msg in codec.decode(datagram):
+                    if self.recorder is not None:
+                        self._record_mavlink("/mavlink/in", msg, v.index + 1)
                     if msg.get_msgId() == SET_POSITION_TARGET_LOCAL_NED and v.addressed(msg.target_system, msg.target_component):
                         # the controller answered (lockstep counts it even if the network then loses it)
                         self.echo_ms[v.index] = msg.time_boot_ms
@@ -374,6 +411,8 @@ class Simulator:
     def _handle_gcs(self, link: UdpLink, t: float) -> None:
         for datagram in link.recv():
             for msg in self.gcs_decoder.decode(datagram):
+                if self.recorder is not None:
+                    self._record_mavlink("/mavlink/gcs_in", msg, None)
                 target = getattr(msg, "target_system", None)
                 if target is None:
                     continue
@@ -522,6 +561,12 @@ SWARM_STATE_SCHEMA = {
         "armed": {"type": "array", "items": {"type": "boolean"}},
         "modes": {"type": "array", "items": {"type": "string"}},
     },
+}
+METRICS_SCHEMA = {
+    "type": "object",
+    "description": "Convergence scalars at one frame (paper: p_tilde = p - p*, delta = p_tilde - centroid of p_tilde(0))",
+    "properties": {"t_s": {"type": "number", "description": "mission time (s)"}, "p_tilde_norm": {"type": "number"},
+                   "delta_norm": {"type": "number"}, "min_distance_m": {"type": ["number", "null"]}},
 }
 EVENT_SCHEMA = {
     "type": "object",

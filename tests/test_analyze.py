@@ -36,6 +36,13 @@ def test_recordings_open_in_foxglove_and_describe_themselves(run_dir):
         summary = make_reader(f).get_summary()
     schemas = {s.name for s in summary.schemas.values()}
     assert {"foxglove.PosesInFrame", "foxglove.SceneUpdate", "foxglove.LocationFix"} <= schemas
+    metrics = [m.data for m in read_messages(run_dir / "sim.mcap", ["/truth/metrics"])]
+    summary_js = json.loads((run_dir / "summary.json").read_text())
+    assert len(metrics) == 1501 and metrics[-1]["delta_norm"] == pytest.approx(summary_js["final_delta_norm"], rel=1e-6)
+    topics = {m.topic for m in read_messages(run_dir / "sim.mcap", ["/mavlink/in", "/mavlink/out"])}
+    assert topics == {"/mavlink/in", "/mavlink/out"}
+    step_in = next(read_messages(run_dir / "controller_2.mcap", ["/mavlink/in"])).data
+    assert bytes.fromhex(step_in["raw"])[0] == 0xFD and step_in["sysid"] == 2 and "fields" in step_in
     poses = next(read_messages(run_dir / "sim.mcap", ["/truth/poses"])).data
     assert poses["frame_id"] == "enu" and len(poses["poses"]) == 4 and set(poses["poses"][0]["position"]) == {"x", "y", "z"}
     graph = next(read_messages(run_dir / "sim.mcap", ["/truth/graph"])).data
@@ -60,7 +67,7 @@ def test_analyze_reports_the_run_as_the_offline_law_predicts(run_dir, configs, t
     assert 3.0 < meas["mu_min"] < des["mu_min"] + 0.05  # the measured bearings excite like the desired ones once converging
     obs = rep["observer"]
     assert obs["final_error_m"] < 0.2 * obs["initial_error_m"]  # Theorem 1 from bearings and commands alone
-    assert all((plots / f).stat().st_size > 10_000 for f in ("formation.png", "errors.png", "excitation.png", "observer.png"))
+    assert all((plots / f).stat().st_size > 10_000 for f in ("formation.png", "errors.png", "excitation.png", "observer.png", "link.png"))
     step_csv = next(csv.glob("controller_1__controller__step.csv")).read_text().splitlines()
     assert step_csv[0].startswith("log_time_ns,t_s,") and len(step_csv) > 1500
 
