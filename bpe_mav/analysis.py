@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from bpe_mav.errors import ConfigError
-from bpe_mav.formation.excitation import PE_TOLERANCE, bpe_margins, desired_excitation, edge_margins, window_integrals
+from bpe_mav.formation.excitation import PE_TOLERANCE, bpe_margins, edge_margins, window_integrals
 from bpe_mav.formation.metrics import Summary, summarize
 from bpe_mav.formation.observer import observer_error, run_observer
 from bpe_mav.formation.scenario import Scenario, parse_scenario

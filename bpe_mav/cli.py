@@ -363,7 +363,7 @@ def _process_stats(out: Path, n: int) -> dict:
 
 
 def cmd_analyze(args: argparse.Namespace) -> int:
-    from bpe_mav.analysis import analyze, write_csv, write_json
+    from bpe_mav.analysis import analyze, write_csv
     from bpe_mav.plots import plot_errors, plot_formation, plot_series
 
     report, arrays = analyze(args.paths, window_s=args.window)

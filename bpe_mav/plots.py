@@ -78,32 +78,25 @@ def plot_errors(
     title: str,
     reference: tuple[np.ndarray, np.ndarray, str] | None = None,
 ) -> Path:
-    """|p_tilde| and |delta| against time (Figs. 3 and 5); optional reference |delta| series."""
-    plt = _pyplot()
-    fig, ax = plt.subplots(figsize=(7, 4))
-    ax.semilogy(t_s, np.maximum(p_tilde_norm, 1e-16), label="|p~| = |p - p*|")
-    ax.semilogy(t_s, np.maximum(delta_norm, 1e-16), "--", label="|delta|")
+    """|p_tilde| and |delta| against time on a log axis (Figs. 3 and 5); optional reference series."""
+    series = [(t_s, p_tilde_norm, "|p~| = |p - p*|"), (t_s, delta_norm, "|delta|")]
     if reference is not None:
-        rt, rv, label = reference
-        ax.semilogy(rt, np.maximum(rv, 1e-16), ":", color="k", label=label)
-    ax.axhline(1e-2, color="0.7", lw=0.8)
-    ax.set_xlabel("t (s)")
-    ax.set_ylabel("norm (m)")
-    ax.set_title(title)
-    ax.grid(True, which="both", lw=0.3)
-    ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+        series.append(reference)
+    return plot_series(path, series, title=title, ylabel="norm (m)", log=True, threshold=1e-2)
 
 
-def plot_series(path: Path, series: list[tuple[np.ndarray, np.ndarray, str]], *, title: str, ylabel: str, log: bool = False) -> Path:
-    """Several named series against time (mu(T) over time, observer error, ...)."""
+def plot_series(
+    path: Path, series: list[tuple[np.ndarray, np.ndarray, str]], *, title: str, ylabel: str, log: bool = False,
+    threshold: float | None = None,
+) -> Path:
+    """Several named series against time (errors, mu(T) over time, observer error, bearing ages)."""
     plt = _pyplot()
     fig, ax = plt.subplots(figsize=(7, 4))
-    for t, y, label in series:
-        (ax.semilogy if log else ax.plot)(t, np.maximum(y, 1e-16) if log else y, label=label)
+    styles = ("-", "--", ":", "-.")
+    for k, (t, y, label) in enumerate(series):
+        (ax.semilogy if log else ax.plot)(t, np.maximum(y, 1e-16) if log else y, styles[k % 4] if log else "-", label=label)
+    if threshold is not None:
+        ax.axhline(threshold, color="0.7", lw=0.8)
     ax.set_xlabel("t (s)")
     ax.set_ylabel(ylabel)
     ax.set_title(title)
