@@ -141,6 +141,7 @@ class Controller:
         self.streams_ok = False
         self.stale_reported: set[int] = set()
         self.last_statustext = ""
+        self.saturated = False
         self.commands_sent = 0
         self.steps = 0
         self.saturated_steps = 0
@@ -360,6 +361,9 @@ class Controller:
         v = v_sat[0]
         self.steps += 1
         self.saturated_steps += int(sat[0])
+        if bool(sat[0]) != self.saturated:
+            self.saturated = bool(sat[0])
+            self.event(f"speed limit {'reached: command saturated' if self.saturated else 'no longer reached'}", logging.DEBUG)
         command = self._to_enu_velocity(v, fix)
         if self.recorder:
             self.recorder.write("/controller/step", self._log_ns(), {
@@ -511,6 +515,9 @@ class Controller:
                                 self._on_vehicle(msg)
                 self._maybe_finish()
                 self._bring_up(self._autopilot_now())
+        except BpeMavError as exc:
+            self.event(f"error: {exc}", logging.DEBUG)  # recorded; the command line prints it once
+            raise
         finally:
             self.close()
         return 0
