@@ -64,10 +64,6 @@ def truth_summary(truth: Truth, scenario: Scenario) -> Summary:
     return summarize(t, p, desired, np.zeros(p.shape[:2], dtype=bool))
 
 
-def write_json(path: Path, data: dict) -> None:
-    path.write_text(json.dumps(data, indent=1) + "\n", encoding="utf-8")
-
-
 # ---------------------------------------------------------------- loading a run
 
 

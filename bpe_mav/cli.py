@@ -293,7 +293,7 @@ def cmd_controller(args: argparse.Namespace) -> int:
 def cmd_run(args: argparse.Namespace) -> int:
     import time
 
-    from bpe_mav.analysis import load_truth, truth_summary, write_json
+    from bpe_mav.analysis import load_truth, truth_summary
     from bpe_mav.launcher import RunOptions, launch
 
     scenario = load_scenario(args.config)
@@ -330,7 +330,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         "offline_final_p_tilde_norm": float(predicted.p_tilde_norm[-1]),
     })
     data.update(_process_stats(out, scenario.n))
-    write_json(out / "summary.json", data)
+    _write_json(out / "summary.json", data)
     from bpe_mav.plots import plot_errors, plot_formation
 
     title = f"{scenario.name} (MAVLink, {mode})"
