@@ -91,7 +91,8 @@ class VehicleSpec:
 class StreamSchedule:
     """Per-link message intervals, quantised to the simulator's frames.
 
-    phase in [0, 1) shifts every stream slower than 25 Hz by that share of its interval,
+    phase in [0, 1) shifts every stream slower than 25 Hz (HEARTBEAT and SYSTEM_TIME aside)
+    by that share of its interval,
     so that many vehicles do not all send their 1 Hz and 5 Hz messages in the same frame
     (real autopilot instances are not in phase either).
     """
@@ -103,6 +104,9 @@ class StreamSchedule:
         self.next_s: dict[int, float] = {k: self._offset(k) for k in rates_hz}
 
     def _offset(self, msg_id: int) -> float:
+        # HEARTBEAT and SYSTEM_TIME go out at once: a client needs both before it can act
+        if msg_id in (HEARTBEAT, SYSTEM_TIME):
+            return 0.0
         interval = self.interval_s[msg_id]
         return self.phase * interval if interval > 0.04 else 0.0
 

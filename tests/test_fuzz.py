@@ -76,10 +76,14 @@ def test_hundred_thousand_hostile_datagrams_neither_crash_nor_stall_the_simulato
     s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     try:
         t0 = time.monotonic()
+        stats = sim.codecs[0][0].stats
         for k, p in enumerate(packets):
             s.sendto(p, ("127.0.0.1", port))
             if k % 500 == 499:
-                time.sleep(0.002)  # stay within the socket buffer: a drop here would not be the simulator's
+                # stay within the socket buffer (a drop there would not be the simulator's doing)
+                deadline = time.monotonic() + 5.0
+                while stats.packets_in < k - 1500 and time.monotonic() < deadline:
+                    time.sleep(0.001)
         sent_s = time.monotonic() - t0
         time.sleep(1.0)
         # still serving: a command gets its ACK, the stream goes on
@@ -102,3 +106,57 @@ def test_hundred_thousand_hostile_datagrams_neither_crash_nor_stall_the_simulato
     assert v.counters.by_type.get("HEARTBEAT", 0) >= kinds["mavlink1"]  # MAVLink 1 is still MAVLink: parsed, harmless
     print(f"{N} datagrams in {sent_s:.1f} s; malformed counted {st.malformed}, rejected {v.counters.setpoints_rejected}, "
           f"wrong target {v.counters.wrong_target}")
+
+
+def test_a_flooded_controller_keeps_flying_its_vehicle(configs, tmp_path):
+    """The same flood on a controller's two ports (its vehicle link and its neighbour port):
+    it keeps commanding its vehicle, answers only where the vehicle speaks from, and counts
+    the garbage."""
+    import subprocess
+    import sys
+
+    from bpe_mav.record.reader import read_metadata
+
+    base = free_port_block()
+    cfg = configs / "paper_2d_square.toml"
+    rec = tmp_path / "c1.mcap"
+    ctl = subprocess.Popen([sys.executable, "-m", "bpe_mav.cli", "controller", str(cfg), "--vehicle", "1",
+                            "--link", f"udpin:127.0.0.1:{base}", "--mission-start", "0", "--swarm-base-port", str(base + 20),
+                            "--record", str(rec)], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    sc = load_scenario(cfg)
+    now_us = int(time.time()) * 1_000_000
+    sim = Simulator(sc, SimConfig(start="paper", speedup=1.0, base_port=base, gcs_port=None, epoch_unix_us=now_us,
+                                  mission_start_unix_us=now_us))
+    th = threading.Thread(target=sim.run, daemon=True)
+    th.start()
+    rng = np.random.default_rng(5)
+    packets, kinds = corpus(rng, 20_000)
+    stranger = Codec(7, 1)  # well formed, from a system that is nobody's neighbour
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        deadline = time.monotonic() + 20.0
+        while sim.vehicles[0].counters.setpoints_applied <= 20 and time.monotonic() < deadline:
+            time.sleep(0.1)
+        applied_before = sim.vehicles[0].counters.setpoints_applied
+        assert applied_before > 20  # it flies (alone, so it holds)
+        for k, p in enumerate(packets):
+            if kinds and k % 7 in (3, 4, 5):  # hostile setpoints mean nothing to a controller: send a stranger's position
+                p = stranger.encode(m.MAVLink_global_position_int_message(k, 10, 20, 30, 0, 0, 0, 0, 0))
+            s.sendto(p, ("127.0.0.1", base))
+            s.sendto(p, ("127.0.0.1", base + 20))
+            if k % 250 == 249:
+                time.sleep(0.01)  # about 50,000 datagrams/s: a flood, within what the socket buffers hold
+        time.sleep(1.5)
+        applied_after = sim.vehicles[0].counters.setpoints_applied
+        assert ctl.poll() is None
+        assert applied_after - applied_before > 50  # still commanding its vehicle at 50 Hz through the flood
+    finally:
+        ctl.terminate()
+        _, err = ctl.communicate(timeout=20)
+        sim.request_stop()
+        th.join(10)
+        s.close()
+    assert ctl.returncode == 0 and "Traceback" not in err
+    stats = read_metadata(rec)["stats"]
+    bad = kinds["random"] + kinds["truncated"] + kinds["bitflip"]
+    assert int(stats["malformed"]) >= 2 * bad * 0.99  # on both ports

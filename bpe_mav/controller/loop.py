@@ -330,6 +330,11 @@ class Controller:
     def _command_velocity(self) -> np.ndarray | None:
         """ENU velocity to send for the latest own position, or None to send nothing."""
         fix, t = self.own_fix, self.own_time_s
+        if self.phase == "connect" and not self.cfg.lockstep and fix is not None and self.armed and self.profile is not None \
+                and self.custom_mode is not None and self.profile.is_offboard(self.custom_mode):
+            # already flying offboard in real time: hold it while we learn the time, before its
+            # setpoint-loss failsafe fires (in lockstep the simulator waits for us instead)
+            return self._hold(fix)
         if self.phase in ("connect", "passive") or fix is None:
             return None
         if t is None:
@@ -501,8 +506,11 @@ class Controller:
                                 self._log_mavlink("/mavlink/neighbours", msg)
                                 self._on_swarm(msg)
                     else:
-                        for data in s.recv():
+                        for data, addr in self._vehicle_datagrams(s):
                             msgs = self.codec.decode(data, stream=s.stream)
+                            if addr is not None and s.peer != addr and any(
+                                    m.get_srcSystem() == self.sysid and m.get_srcComponent() == MAV_COMP_ID_AUTOPILOT1 for m in msgs):
+                                s.peer = addr  # answer where our vehicle speaks from, never a stranger
                             # relay first (neighbours may be waiting), in one datagram per neighbour
                             relay = [msg.get_msgbuf() for msg in msgs if msg.get_msgId() in RELAYED
                                      and msg.get_srcSystem() == self.sysid and msg.get_srcComponent() == MAV_COMP_ID_AUTOPILOT1]
@@ -521,6 +529,12 @@ class Controller:
         finally:
             self.close()
         return 0
+
+    @staticmethod
+    def _vehicle_datagrams(link) -> list[tuple[bytes, tuple[str, int] | None]]:
+        if isinstance(link, UdpLink) and not link.fixed_peer:
+            return link.recv_from()
+        return [(data, None) for data in link.recv()]
 
     def close(self) -> None:
         if self.commanding and self.own_fix is not None:

@@ -1,6 +1,7 @@
 """Links from pymavlink-style connection strings, as small non-blocking socket wrappers.
 
-    udpin:HOST:PORT   listen on HOST:PORT, answer whoever sent last (PX4 SITL's 14540+i)
+    udpin:HOST:PORT   listen on HOST:PORT, answer whoever sent last (PX4 SITL's 14540+i;
+                      a controller narrows this to whoever sent its vehicle's messages)
     udp:HOST:PORT     same as udpin
     udpout:HOST:PORT  send to HOST:PORT from an ephemeral port, read replies there
     tcp:HOST:PORT     connect to a TCP server (ArduPilot SITL's 5760+10i), reconnecting
@@ -99,6 +100,15 @@ class UdpLink:
             self.stats.send_errors += 1
 
     def recv(self) -> list[bytes]:
+        """Datagrams waiting; a listening link (udpin) then answers the last sender."""
+        out = self.recv_from()
+        if out and not self.fixed_peer:
+            self.peer = out[-1][1]
+        return [data for data, _ in out]
+
+    def recv_from(self) -> list[tuple[bytes, tuple[str, int]]]:
+        """Datagrams waiting, with their senders; the peer is left to the caller to choose
+        (a controller follows only an address its vehicle's valid messages came from)."""
         out = []
         while True:
             try:
@@ -112,9 +122,7 @@ class UdpLink:
                 raise
             self.stats.bytes_in += len(data)
             self.last_sender = addr
-            if not self.fixed_peer:
-                self.peer = addr
-            out.append(data)
+            out.append((data, addr))
 
     def close(self) -> None:
         self.sock.close()
