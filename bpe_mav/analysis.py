@@ -35,7 +35,6 @@ class Truth:
 
     t_s: np.ndarray
     positions_m: np.ndarray
-    commanded: np.ndarray  # (N, n) bool: a velocity target was held
     frames: int
 
 
@@ -45,14 +44,13 @@ def load_truth(path: str | Path, scenario: Scenario) -> Truth:
     epoch = int(meta.get("epoch_unix_us", 0))
     start = int(meta.get("mission_start_unix_us", epoch))
     offset = (epoch - start) / 1e6
-    t, pos, cmd = [], [], []
+    t, pos = [], []
     for rec in read_messages(path, ["/truth/swarm"]):
         t.append(rec.data["t_s"] + offset)
         pos.append(rec.data["positions_m"])
-        cmd.append([c is not None for c in rec.data["commands_m_s"]])
     if not t:
-        return Truth(np.zeros(0), np.zeros((0, scenario.n, scenario.dimension)), np.zeros((0, scenario.n), bool), 0)
-    return Truth(np.array(t), scenario.from_enu(np.array(pos)), np.array(cmd), len(t))
+        return Truth(np.zeros(0), np.zeros((0, scenario.n, scenario.dimension)), 0)
+    return Truth(np.array(t), scenario.from_enu(np.array(pos)), len(t))
 
 
 def truth_summary(truth: Truth, scenario: Scenario) -> Summary:
@@ -207,11 +205,7 @@ def analyze(paths: list[Path], *, window_s: float = 10.0, every_s: float = 0.1) 
         truth = load_truth(run.sim, scenario)
         if truth.frames:
             summary = truth_summary(truth, scenario)
-            keep = np.arange(0, summary.t_s.size, max(1, int(round(every_s / (summary.t_s[1] - summary.t_s[0]))))) if summary.t_s.size > 1 else np.arange(summary.t_s.size)
-            data = summary.to_json()
-            for key in ("t_s", "p_tilde_norm", "delta_norm"):
-                data[key] = [data[key][i] for i in keep]
-            report.update(data)
+            report.update(summary.to_json(every_s))
             arrays["truth"] = truth
             arrays["summary"] = summary
         stats = None

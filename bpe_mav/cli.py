@@ -102,20 +102,8 @@ def cmd_check(args: argparse.Namespace) -> int:
 # ---------------------------------------------------------------- simulate
 
 
-def _sample_grid(t_s: np.ndarray, every_s: float) -> np.ndarray:
-    """Indices that keep one sample every ``every_s`` (at most), first and last included."""
-    dt = float(t_s[1] - t_s[0]) if t_s.size > 1 else every_s
-    stride = max(1, int(round(every_s / dt)))
-    idx = np.arange(0, t_s.size, stride)
-    return idx if idx[-1] == t_s.size - 1 else np.append(idx, t_s.size - 1)
-
-
 def summary_json(scenario: Scenario, summary: Summary, *, mode: str, extra: dict | None = None) -> dict:
-    keep = _sample_grid(summary.t_s, 0.1)
-    data = summary.to_json()
-    for key in ("t_s", "p_tilde_norm", "delta_norm"):
-        data[key] = [data[key][i] for i in keep]
-    data = {"scenario": scenario.name, "mode": mode, **data}
+    data = {"scenario": scenario.name, "mode": mode, **summary.to_json(0.1)}
     data["linearised_rate_per_s"] = linearised_rate(scenario.graph(), scenario.motion(), scenario.control.kp)
     if extra:
         data.update(extra)

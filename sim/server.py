@@ -317,9 +317,7 @@ class Simulator:
             ids = [HEARTBEAT, SYSTEM_TIME] + ([GLOBAL_POSITION_INT] if GLOBAL_POSITION_INT in v.streams[OFFBOARD_LINK].interval_s else [])
             codec = self.codecs[v.index][OFFBOARD_LINK]
             for msg in (v.build(i, t) for i in ids):
-                self.links[v.index].send(codec.encode(msg))
-                if msg.get_msgId() == GLOBAL_POSITION_INT:
-                    self.delivered_ms[v.index].add(msg.time_boot_ms)
+                self._deliver(v.index, codec.encode(msg), msg.time_boot_ms if msg.get_msgId() == GLOBAL_POSITION_INT else None)
 
     def _send(self, v: Vehicle, link_index: int, msgs: list) -> None:
         """Encode ``msgs`` (replies, re-published state) and send them."""
@@ -352,25 +350,26 @@ class Simulator:
             for data in chunks:
                 self.gcs.send(data)
             return
-        link = self.links[v.index]
         last = len(chunks) - 1
         for k, data in enumerate(chunks):
             gpi = gpi_ms if k == last else None
             if self.down is not None:
                 self.down[v.index].push((data, gpi), self.now_s)
-                continue
-            link.send(data)
-            if gpi is not None:
-                self.delivered_ms[v.index].add(gpi)
+            else:
+                self._deliver(v.index, data, gpi)
+
+    def _deliver(self, index: int, data: bytes, gpi_ms: int | None) -> None:
+        """Put a datagram on vehicle ``index``'s wire; note the position time it carries (lockstep)."""
+        self.links[index].send(data)
+        if gpi_ms is not None:
+            self.delivered_ms[index].add(gpi_ms)
 
     def _flush_downlink(self, t: float) -> None:
         if self.down is None:
             return
-        for v, pipe in zip(self.vehicles, self.down):
+        for i, pipe in enumerate(self.down):
             for data, gpi_ms in pipe.due(t):
-                self.links[v.index].send(data)
-                if gpi_ms is not None:
-                    self.delivered_ms[v.index].add(gpi_ms)
+                self._deliver(i, data, gpi_ms)
 
     def _apply_uplink(self, t: float) -> None:
         if self.up is None:

@@ -106,7 +106,7 @@ def test_mission_clock_puts_every_vehicle_on_one_timeline():
     assert clock.mission_time_s(1, 15_000) == pytest.approx(0.0)
     assert clock.mission_time_s(2, 910_000) == pytest.approx(0.0)
     assert clock.mission_time_s(3, 1) is None
-    assert clock.boot_ms(2, 2.5) == 912_500
+    assert clock.mission_time_s(2, 912_500) == pytest.approx(2.5)
     clock.observe(4, 0, 100)  # no GPS time yet: ignored
     assert not clock.knows(4)
 

@@ -117,12 +117,14 @@ class Summary:
     decay_rate_per_s: float | None
     saturated_fraction: float
 
-    def to_json(self) -> dict:
-        """A JSON-ready dict; agents 1-based, as in scenario files."""
+    def to_json(self, every_s: float = 0.1) -> dict:
+        """A JSON-ready dict; agents 1-based, as in scenario files. The series keep one
+        sample every ``every_s`` at most, first and last included."""
+        keep = sample_indices(self.t_s, every_s)
         return {
-            "t_s": self.t_s.tolist(),
-            "p_tilde_norm": self.p_tilde_norm.tolist(),
-            "delta_norm": self.delta_norm.tolist(),
+            "t_s": self.t_s[keep].tolist(),
+            "p_tilde_norm": self.p_tilde_norm[keep].tolist(),
+            "delta_norm": self.delta_norm[keep].tolist(),
             "final_p_tilde_norm": float(self.p_tilde_norm[-1]),
             "final_delta_norm": float(self.delta_norm[-1]),
             "centroid": self.centroid.tolist(),
@@ -134,6 +136,15 @@ class Summary:
             "decay_rate_per_s": self.decay_rate_per_s,
             "saturated_fraction": self.saturated_fraction,
         }
+
+
+def sample_indices(t_s: np.ndarray, every_s: float) -> np.ndarray:
+    """Indices keeping one sample every ``every_s`` (at most) of a uniform series, first and last included."""
+    if t_s.size < 2:
+        return np.arange(t_s.size)
+    stride = max(1, int(round(every_s / float(t_s[1] - t_s[0]))))
+    idx = np.arange(0, t_s.size, stride)
+    return idx if idx[-1] == t_s.size - 1 else np.append(idx, t_s.size - 1)
 
 
 def summarize(t_s: np.ndarray, positions_m: np.ndarray, desired_m: np.ndarray, saturated: np.ndarray) -> Summary:

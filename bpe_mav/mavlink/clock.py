@@ -30,10 +30,3 @@ class MissionClock:
         if off is None:
             return None
         return (int(time_boot_ms) * 1000 + off - self.start_us) / 1e6
-
-    def boot_ms(self, sysid: int, mission_time_s: float) -> int | None:
-        """The ``sysid`` time_boot_ms of a mission time (inverse of mission_time_s)."""
-        off = self._offset_us.get(sysid)
-        if off is None:
-            return None
-        return int(round((mission_time_s * 1e6 + self.start_us - off) / 1000))

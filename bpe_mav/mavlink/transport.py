@@ -60,7 +60,6 @@ class UdpLink:
         self.stats = LinkStats()
         self.peer = peer
         self.fixed_peer = peer is not None
-        self.last_sender: tuple[str, int] | None = None
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 21)
         try:
@@ -121,7 +120,6 @@ class UdpLink:
                     continue
                 raise
             self.stats.bytes_in += len(data)
-            self.last_sender = addr
             out.append((data, addr))
 
     def close(self) -> None:
