@@ -23,7 +23,7 @@ import numpy as np
 
 from bpe_mav.errors import ConfigError
 from bpe_mav.formation.excitation import PE_TOLERANCE, bpe_margins, edge_margins, window_integrals
-from bpe_mav.formation.metrics import Summary, summarize
+from bpe_mav.formation.metrics import Summary, separation_breaches, summarize
 from bpe_mav.formation.observer import observer_error, run_observer
 from bpe_mav.formation.scenario import Scenario, parse_scenario
 from bpe_mav.record.reader import is_complete, read_messages, read_metadata
@@ -70,7 +70,7 @@ class RunFiles:
     """The recordings of one run, found in a directory or given one by one."""
 
     sim: Path | None = None
-    controllers: dict[int, Path] = field(default_factory=dict)  # vehicle (1-based) -> file
+    controllers: dict[int, list[Path]] = field(default_factory=dict)  # vehicle (1-based) -> its files (more than one after a restart)
     notes: list[str] = field(default_factory=list)  # what is missing or cut short
 
 
@@ -90,7 +90,7 @@ def find_files(paths: list[Path]) -> RunFiles:
         if kind in ("sim", "log"):  # a converted telemetry log carries its truth like the simulator
             run.sim = f
         elif kind == "controller":
-            run.controllers[int(meta["vehicle"])] = f
+            run.controllers.setdefault(int(meta["vehicle"]), []).append(f)
         else:
             run.notes.append(f"{f}: not a bpe-mav recording (no run metadata); skipped")
             continue
@@ -100,15 +100,18 @@ def find_files(paths: list[Path]) -> RunFiles:
 
 
 def scenario_of(run: RunFiles) -> Scenario:
-    for f in ([run.sim] if run.sim else []) + list(run.controllers.values()):
+    for f in ([run.sim] if run.sim else []) + [f for fs in run.controllers.values() for f in fs]:
         meta = read_metadata(f).get("scenario", {})
         if meta.get("toml"):
             return parse_scenario(meta["toml"], meta.get("source", str(f)))
     raise ConfigError("none of the recordings carries its scenario")
 
 
-def load_steps(path: Path) -> list[dict]:
-    return [r.data for r in read_messages(path, ["/controller/step"])]
+def load_steps(paths: list[Path]) -> list[dict]:
+    """The control steps of one vehicle, from all its controllers' files, in time order."""
+    steps = [r.data for path in paths for r in read_messages(path, ["/controller/step"])]
+    steps.sort(key=lambda s: s["t_s"])
+    return steps
 
 
 # ---------------------------------------------------------------- the analysis
@@ -187,8 +190,13 @@ def excitation_over_time(scenario: Scenario, bearings: np.ndarray, dt_s: float, 
     }
 
 
-def analyze(paths: list[Path], *, window_s: float = 10.0, every_s: float = 0.1) -> tuple[dict, dict]:
-    """Everything ``bpe-mav analyze`` reports. Returns (JSON-ready report, arrays for plots)."""
+def analyze(paths: list[Path], *, window_s: float = 10.0, every_s: float = 0.1,
+            min_separation_m: float | None = None) -> tuple[dict, dict]:
+    """Everything ``bpe-mav analyze`` reports. Returns (JSON-ready report, arrays for plots).
+
+    min_separation_m: breach distance of the separation report (default: the scenario's
+    [safety], and no report when that is 0).
+    """
     run = find_files(paths)
     scenario = scenario_of(run)
     report: dict = {"scenario": scenario.name, "notes": list(run.notes)}
@@ -225,7 +233,8 @@ def analyze(paths: list[Path], *, window_s: float = 10.0, every_s: float = 0.1) 
         v: (np.array([s["t_s"] for s in st]), np.array([max([b["age_s"] for b in s["bearings"]], default=np.nan) for s in st]))
         for v, st in steps.items() if st}
     report["vehicles"] = [
-        {"vehicle": v, **vehicle_report(steps.get(v, []), read_metadata(run.controllers[v]).get("stats", {}) if v in run.controllers else {})}
+        {"vehicle": v, **vehicle_report(steps.get(v, []), read_metadata(run.controllers[v][0]).get("stats", {}) if v in run.controllers else {}),
+         "controller_files": len(run.controllers.get(v, []))}
         for v in range(1, scenario.n + 1)]
 
     # the time grid of the analysis: the controllers' steps (mission time), at the control rate
@@ -236,6 +245,9 @@ def analyze(paths: list[Path], *, window_s: float = 10.0, every_s: float = 0.1) 
     desired = excitation_over_time(scenario, _desired_bearings(scenario, np.arange(0.0, horizon + 1e-9, dt)), dt, window_s)
     report["excitation_desired"] = _compact(desired)
     arrays["excitation_desired"] = desired
+    limit = scenario.safety.min_separation_m if min_separation_m is None else min_separation_m
+    if limit > 0:
+        report["separation"] = _separation(run, truth, limit)
     if grid.size > 2 and steps:
         measured, missing_edges = measured_bearings(scenario, steps, grid)
         exc = excitation_over_time(scenario, measured, dt, window_s)
@@ -246,6 +258,17 @@ def analyze(paths: list[Path], *, window_s: float = 10.0, every_s: float = 0.1) 
         if truth is not None and truth.frames and not missing_edges:
             report["observer"], arrays["observer"] = _observer(scenario, steps, measured, grid, truth, dt)
     return report, arrays
+
+
+def _separation(run: RunFiles, truth, limit: float) -> dict:
+    """Every breach of the minimum separation in the ground truth, and what the controllers saw."""
+    out: dict = {"min_separation_m": limit}
+    if truth is not None and truth.frames:
+        keep = truth.t_s >= -1e-9
+        out["breaches"] = separation_breaches(truth.t_s[keep], truth.positions_m[keep], limit)
+    seen = [r.data for fs in run.controllers.values() for f in fs for r in read_messages(f, ["/controller/separation"])]
+    out["controller_reports"] = sorted(seen, key=lambda d: (d["t_s"], d["vehicle"]))
+    return out
 
 
 def _desired_bearings(scenario: Scenario, t: np.ndarray) -> np.ndarray:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import math
 import sys
 from pathlib import Path
 from typing import Sequence
@@ -202,6 +203,15 @@ def _impairment_argv(args: argparse.Namespace) -> list[str]:
     return out
 
 
+def _link_spec(args: argparse.Namespace, scenario: Scenario):
+    """The scenario's [link] with the impairment flags given on the command line applied."""
+    from dataclasses import replace
+
+    flags = {"loss": args.loss, "latency_s": args.latency, "jitter_s": args.jitter, "duplicate": args.duplicate,
+             "reorder": args.reorder, "seed": args.seed}
+    return replace(scenario.link, **{k: v for k, v in flags.items() if v is not None})
+
+
 def cmd_sim(args: argparse.Namespace) -> int:
     import time
 
@@ -223,10 +233,7 @@ def cmd_sim(args: argparse.Namespace) -> int:
 
     from bpe_mav.mavlink.codec import load_key
 
-    flags = {"loss": args.loss, "latency_s": args.latency, "jitter_s": args.jitter, "duplicate": args.duplicate,
-             "reorder": args.reorder, "seed": args.seed}
-    spec = replace(scenario.link, **{k: v for k, v in flags.items() if v is not None})
-    cfg = replace(cfg, impairment=spec, signing_key=load_key(args.key_file) if args.key_file else None)
+    cfg = replace(cfg, impairment=_link_spec(args, scenario), signing_key=load_key(args.key_file) if args.key_file else None)
     sim = Simulator(scenario, cfg, record=args.record)
     install_signal_handlers(sim)
     mode = "lockstep" if cfg.lockstep else f"real time x{cfg.speedup:g}"
@@ -262,7 +269,7 @@ def cmd_controller(args: argparse.Namespace) -> int:
         swarm_hosts=tuple(args.swarm_hosts.split(",")) if args.swarm_hosts else (),
         swarm_base_port=args.swarm_base_port, connect_timeout_s=args.connect_timeout,
         takeoff=not args.no_takeoff, signing_key=load_key(args.key_file) if args.key_file else None,
-        telemetry_rate_hz=args.telemetry_rate,
+        telemetry_rate_hz=args.telemetry_rate, stamp_bearings=not args.naive_bearings,
     )
     ctl = Controller(scenario, cfg, record=args.record)
     signal.signal(signal.SIGTERM, ctl.request_stop)
@@ -293,6 +300,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         duration_s=duration, flavour=args.flavour, start=args.start, bringup_s=bringup,
         base_port=args.base_port, swarm_base_port=args.swarm_base_port, gcs_port=args.gcs_port or None,
         sim_args=tuple(_impairment_argv(args)), sign=args.sign,
+        controller_args=("--naive-bearings",) if args.naive_bearings else (), restart=args.restart,
     )
     mode = "lockstep" if opts.lockstep else f"real time x{opts.speedup:g}"
     print(f"{scenario.name}: {scenario.n} {args.flavour} vehicles, {mode}, {duration:g} s"
@@ -304,16 +312,22 @@ def cmd_run(args: argparse.Namespace) -> int:
         raise ConfigError(f"{out / 'sim.mcap'}: no ground truth was recorded")
     summary = truth_summary(truth, scenario)
     rate = scenario.control.rate_hz
+    link = _link_spec(args, scenario)
+    # mean round trip, position down and command up; the simulator delivers on its frames
+    delay = 2 * math.ceil(round((link.latency_s + link.jitter_s / 2) * rate, 6)) / rate
     offline = simulate_sampled(scenario.graph(), scenario.motion(), scenario.initial_positions(), kp=scenario.control.kp,
-                               rate_hz=rate, duration_s=duration, max_speed_m_s=scenario.control.max_speed_m_s)
+                               rate_hz=rate, duration_s=duration, max_speed_m_s=scenario.control.max_speed_m_s,
+                               delay_s=delay, stamp_bearings=not args.naive_bearings)
     predicted = summarize(offline.t_s, offline.positions_m, offline.desired_m, offline.saturated)
     speed = truth.t_s[-1] - truth.t_s[0]
     print(f"MAVLink run ({facts['wall_s']:.1f} s wall, {speed / facts['wall_s']:.1f}x real time):")
     print_summary(summary, linearised_rate(scenario.graph(), scenario.motion(), scenario.control.kp))
-    print(f"offline sampled law at {rate:g} Hz: |delta| {predicted.delta_norm[-1]:.4g} m, |p~| {predicted.p_tilde_norm[-1]:.4g} m, "
+    print(f"offline sampled law at {rate:g} Hz" + (f" with {delay:g} s delay" if delay else "") + f": |delta| {predicted.delta_norm[-1]:.4g} m, |p~| {predicted.p_tilde_norm[-1]:.4g} m, "
           f"time to 1e-2 {predicted.time_to_delta if predicted.time_to_delta is not None else 'not reached'}")
     data = summary_json(scenario, summary, mode=f"mavlink {mode}", extra={
         "flavour": args.flavour, "start": args.start, "wall_s": facts["wall_s"],
+        "controller_restarts": facts["controller_restarts"], "deaths": facts["deaths"],
+        "offline_delay_s": delay, "naive_bearings": args.naive_bearings,
         "offline_final_delta_norm": float(predicted.delta_norm[-1]),
         "offline_final_p_tilde_norm": float(predicted.p_tilde_norm[-1]),
     })
@@ -339,9 +353,11 @@ def _process_stats(out: Path, n: int) -> dict:
         stats = rec.data
     vehicles = []
     for i in range(n):
-        ctl = read_metadata(out / f"controller_{i + 1}.mcap").get("stats", {})
+        files = [out / f"controller_{i + 1}.mcap", *sorted(out.glob(f"controller_{i + 1}.r*.mcap"))]
+        per_file = [read_metadata(f).get("stats", {}) for f in files]  # a killed controller's file has none
+        ctl = per_file[-1]
         sim_v = stats["vehicles"][i] if stats else {}
-        vehicles.append({"vehicle": i + 1, "commands_sent": int(ctl.get("commands_sent", 0)),
+        vehicles.append({"vehicle": i + 1, "commands_sent": sum(int(st.get("commands_sent", 0)) for st in per_file),
                          "latency_p50_ms": float(ctl.get("latency_p50_ms", "nan")),
                          "latency_p99_ms": float(ctl.get("latency_p99_ms", "nan")), **{f"sim_{k}": v for k, v in sim_v.items() if k != "sysid"}})
     return {"vehicles": vehicles, "lockstep_timeouts": stats.get("lockstep_timeouts") if stats else None}
@@ -354,7 +370,7 @@ def cmd_analyze(args: argparse.Namespace) -> int:
     from bpe_mav.analysis import analyze, write_csv
     from bpe_mav.plots import plot_errors, plot_formation, plot_series
 
-    report, arrays = analyze(args.paths, window_s=args.window)
+    report, arrays = analyze(args.paths, window_s=args.window, min_separation_m=args.min_separation)
     sc = arrays["scenario"]
     print(f"{sc.name}: {sc.n} vehicles")
     for note in report["notes"]:
@@ -371,6 +387,15 @@ def cmd_analyze(args: argparse.Namespace) -> int:
         if exc and exc.get("available"):
             verdict = "BPE" if exc["bpe"] else f"NOT BPE (not exciting: {', '.join(exc['not_exciting']) or 'none alone'})"
             print(f"  excitation of the {label}: mu({exc['window_s']:g} s) >= {exc['mu_min']:.4g} s, {verdict}")
+    if "separation" in report:
+        sep = report["separation"]
+        breaches = sep.get("breaches")
+        if breaches is not None:
+            print(f"  separation below {sep['min_separation_m']:g} m: {len(breaches)} breach(es)"
+                  + "".join(f"\n    vehicles {b['pair'][0]}-{b['pair'][1]}: {b['start_s']:.2f} s to "
+                            + (f"{b['end_s']:.2f} s" if b["end_s"] is not None else "the end") + f", closest {b['min_distance_m']:.3g} m"
+                            for b in breaches))
+        print(f"  controllers reported {len(sep['controller_reports'])} breach(es)")
     if "observer" in report:
         ob = report["observer"]
         print(f"  observer (Theorem 1) from bearings and commands alone: error {ob['initial_error_m']:.3g} -> {ob['final_error_m']:.3g} m")
@@ -456,7 +481,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--rate", type=_positive, metavar="HZ", help="frame rate (default: the scenario's control rate)")
     p.add_argument("--duration", type=_positive, metavar="S", help="stop after S simulated seconds (default: run until Ctrl-C)")
     p.add_argument("--base-port", type=_port, default=14540, metavar="P", help="vehicle i streams to P+i (default 14540)")
-    p.add_argument("--controller-host", default="127.0.0.1", metavar="HOST", help="where the controllers listen (default 127.0.0.1)")
+    p.add_argument("--controller-host", default="127.0.0.1", metavar="HOST", help="where the controllers listen: one host, or one per vehicle, comma-separated (default 127.0.0.1)")
     p.add_argument("--gcs-host", default="127.0.0.1", metavar="HOST")
     p.add_argument("--gcs-port", type=_port, default=14550, metavar="P", help="ground-station stream of every vehicle (0: off; default 14550)")
     p.add_argument("--epoch-us", type=int, metavar="US", help="Unix time of frame 0 in microseconds (default: now)")
@@ -486,6 +511,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--record", type=Path, metavar="PATH", help="write this controller's MCAP file")
     p.add_argument("--key-file", type=Path, metavar="PATH", help="MAVLink 2 signing key (64 hex digits)")
     p.add_argument("--telemetry-rate", type=_positive, metavar="HZ", help="position stream rate to ask for (default: the control rate; steps stay at the control rate)")
+    p.add_argument("--naive-bearings", action="store_true", help="pair each bearing with p*_ij at the command's time instead of the bearing's (the paper's law used naively; for comparison)")
     p.set_defaults(func=cmd_controller)
 
     p = sub.add_parser("run", help="fly a scenario through MAVLink: simulator + one controller per vehicle")
@@ -502,6 +528,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--swarm-base-port", type=_port, default=15540, metavar="P")
     p.add_argument("--gcs-port", type=_port, default=14550, metavar="P", help="0: no ground-station stream")
     p.add_argument("--sign", action="store_true", help="create a signing key in the output directory; every process signs and verifies")
+    p.add_argument("--naive-bearings", action="store_true", help="controllers pair bearings with the current p*_ij (for comparison)")
+    p.add_argument("--restart", action="store_true", help="start a controller that dies again (default: a death stops the run)")
     _add_impairment_flags(p)
     p.set_defaults(func=cmd_run)
 
@@ -511,6 +539,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", type=Path, metavar="PATH")
     p.add_argument("--plots", type=Path, metavar="DIR")
     p.add_argument("--csv", type=Path, metavar="DIR", help="one CSV per channel")
+    p.add_argument("--min-separation", type=_non_negative, metavar="M", help="report every pair closer than M metres (default: the scenario's [safety])")
     p.set_defaults(func=cmd_analyze)
 
     p = sub.add_parser("convert", help="a telemetry log (.tlog) as MCAP, for analyze")

@@ -2,8 +2,10 @@
 
 Starts the controllers (they wait for their vehicle's HEARTBEAT), then the simulator;
 relays the simulator's progress; when the simulator ends, stops every controller
-(SIGTERM, then SIGKILL after a grace period). A child that dies early, or Ctrl-C,
-stops everything; children also die with the launcher (PR_SET_PDEATHSIG), so no
+(SIGTERM, then SIGKILL after a grace period). A controller that dies early is
+reported (exit code or signal); with ``restart`` it is started again after
+RESTART_DELAY_S, recording to a new file (controller_I.rK.mcap), and otherwise the run stops. The simulator dying, or
+Ctrl-C, stops everything; children also die with the launcher (PR_SET_PDEATHSIG), so no
 process is orphaned. Leaves in the output directory every process's MCAP file and log,
 ``summary.json`` and the plots.
 """
@@ -24,6 +26,8 @@ from bpe_mav.errors import BpeMavError
 
 log = logging.getLogger("bpe_mav.run")
 
+RESTART_DELAY_S = 2.0  # wall seconds between a controller's death and its restart (no restart storm)
+
 
 class RunError(BpeMavError, RuntimeError):
     """A process of the run failed."""
@@ -43,6 +47,7 @@ class RunOptions:
     swarm_base_port: int = 15540
     gcs_port: int | None = 14550
     sign: bool = False
+    restart: bool = False  # start a controller again when it dies
     sim_args: tuple[str, ...] = ()
     controller_args: tuple[str, ...] = ()
 
@@ -84,6 +89,16 @@ def _stop(procs: list[subprocess.Popen], grace_s: float = 5.0) -> None:
             p.wait()
 
 
+def describe_exit(code: int) -> str:
+    """'exited with code 3' or 'was killed by SIGKILL'."""
+    if code < 0:
+        try:
+            return f"was killed by {signal.Signals(-code).name}"
+        except ValueError:
+            return f"was killed by signal {-code}"
+    return f"exited with code {code}"
+
+
 def launch(n: int, opts: RunOptions, *, epoch_unix_us: int, progress=print) -> dict:
     """Run the swarm; returns process facts (exit codes, wall time). Raises RunError on failure."""
     out = opts.out
@@ -96,15 +111,20 @@ def launch(n: int, opts: RunOptions, *, epoch_unix_us: int, progress=print) -> d
         key.write_text(os.urandom(32).hex() + "\n")
         key.chmod(0o600)
         key_args = ["--key-file", str(key)]
-    controllers = []
-    for i in range(n):
+    def start_controller(i: int, generation: int) -> subprocess.Popen:
+        name = f"controller_{i + 1}" + (f".r{generation}" if generation else "")
         args = py + ["controller", str(opts.config), "--vehicle", str(i + 1),
                      "--link", f"udpin:127.0.0.1:{opts.base_port + i}", "--mission-start-us", str(mission_start),
-                     "--swarm-base-port", str(opts.swarm_base_port), "--record", str(out / f"controller_{i + 1}.mcap"),
+                     "--swarm-base-port", str(opts.swarm_base_port), "--record", str(out / f"{name}.mcap"),
                      *key_args, *opts.controller_args]
         if opts.lockstep:
             args.append("--lockstep")
-        controllers.append(_spawn(args, out / f"controller_{i + 1}.log"))
+        return _spawn(args, out / f"{name}.log")
+
+    controllers = [start_controller(i, 0) for i in range(n)]
+    restarts = [0] * n
+    deaths: list[str] = []
+    due: dict[int, float] = {}  # controller index -> when to restart it
     sim_args = py + ["sim", str(opts.config), "--flavour", opts.flavour, "--start", opts.start,
                      "--duration", str(opts.duration_s + opts.bringup_s), "--base-port", str(opts.base_port),
                      "--epoch-us", str(epoch_unix_us), "--mission-start-us", str(mission_start), "--record", str(out / "sim.mcap"), "--progress", "10",
@@ -128,8 +148,21 @@ def launch(n: int, opts: RunOptions, *, epoch_unix_us: int, progress=print) -> d
             for i, c in enumerate(controllers):
                 code = c.poll()
                 if code is not None:
-                    logp = out / f"controller_{i + 1}.log"
-                    raise RunError(f"controller {i + 1} exited with code {code}: {_last_line(logp)} (log: {logp})")
+                    name = f"controller_{i + 1}" + (f".r{restarts[i]}" if restarts[i] else "")
+                    logp = out / f"{name}.log"
+                    what = f"controller {i + 1} {describe_exit(code)}"
+                    last = _last_line(logp)
+                    if not opts.restart:
+                        raise RunError(f"{what}: {last or 'no message'} (log: {logp})")
+                    if i not in due:
+                        deaths.append(what)
+                        progress(f"  {what}{': ' + last if last and code > 0 else ''}; restarting it in {RESTART_DELAY_S:g} s ({name}.mcap kept)")
+                        due[i] = time.monotonic() + RESTART_DELAY_S
+                    elif time.monotonic() >= due[i]:
+                        del due[i]
+                        restarts[i] += 1
+                        controllers[i] = start_controller(i, restarts[i])
+                        everything[1 + i] = controllers[i]
             time.sleep(0.05)
         if sim.returncode != 0:
             raise RunError(f"the simulator exited with code {sim.returncode}: {_last_line(out / 'sim.log')} (log: {out / 'sim.log'})")
@@ -141,4 +174,5 @@ def launch(n: int, opts: RunOptions, *, epoch_unix_us: int, progress=print) -> d
         _stop(everything)
         raise
     _stop(controllers)
-    return {"wall_s": wall, "controller_exit_codes": [c.returncode for c in controllers]}
+    return {"wall_s": wall, "controller_exit_codes": [c.returncode for c in controllers],
+            "controller_restarts": restarts, "deaths": deaths}

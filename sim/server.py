@@ -23,7 +23,8 @@ from pathlib import Path
 
 import numpy as np
 
-from bpe_mav.formation.scenario import Scenario
+from bpe_mav.errors import ConfigError
+from bpe_mav.formation.scenario import LinkImpairment, Scenario
 from bpe_mav.mavlink.autopilot import PROFILES
 from bpe_mav.mavlink.codec import MAV_COMP_ID_AUTOPILOT1, Codec, signing_timestamp
 from bpe_mav.mavlink.frames import GeodeticOrigin, enu_to_geodetic
@@ -31,7 +32,6 @@ from bpe_mav.mavlink.transport import UdpLink
 from bpe_mav.record import foxglove
 from bpe_mav.record.mavlink import MAVLINK_RECORD_SCHEMA, mavlink_record
 from bpe_mav.record.writer import Recorder
-from bpe_mav.formation.scenario import LinkImpairment
 from sim.impairment import active, pipes
 from sim.vehicle import GLOBAL_POSITION_INT, HEARTBEAT, LOCAL_POSITION_NED, SYSTEM_TIME, Vehicle, VehicleSpec
 
@@ -69,7 +69,7 @@ class SimConfig:
     rate_hz: float | None = None
     duration_s: float | None = None
     base_port: int = 14540
-    controller_host: str = "127.0.0.1"
+    controller_host: str = "127.0.0.1"  # or one host per vehicle, comma-separated
     gcs_host: str = "127.0.0.1"
     gcs_port: int | None = 14550
     epoch_unix_us: int = 0
@@ -120,7 +120,11 @@ class Simulator:
             for pair in self.codecs:
                 for c in pair:
                     c.set_signing_timestamp(signing_timestamp(config.epoch_unix_us / 1e6))
-        self.links = [UdpLink(f"sim vehicle {v.sysid}", bind=None, peer=(config.controller_host, config.base_port + v.index)) for v in self.vehicles]
+        hosts = config.controller_host.split(",")
+        if len(hosts) not in (1, len(self.vehicles)):
+            raise ConfigError(f"--controller-host: {len(hosts)} hosts for {len(self.vehicles)} vehicles (give one, or one per vehicle)")
+        self.links = [UdpLink(f"sim vehicle {v.sysid}", bind=None, peer=(hosts[v.index % len(hosts)], config.base_port + v.index))
+                      for v in self.vehicles]
         self.gcs = None
         if config.gcs_port and len(self.vehicles) > 255:
             log.warning("%d vehicles but MAVLink has 255 system ids: the ground-station stream is off", len(self.vehicles))
@@ -136,7 +140,8 @@ class Simulator:
         self.run_wall_s = 0.0
         self.run_cpu_s = 0.0
         self.participating: set[int] = set()
-        self.echo_ms: list[int | None] = [None] * len(self.vehicles)  # last echo heard (before impairment)
+        self.echo_ms: list[int | None] = [None] * len(self.vehicles)  # newest echo heard (before impairment)
+        self.newest_ms = [-1] * len(self.vehicles)  # newest position time delivered to each vehicle
         self.delivered_ms: list[set[int]] = [set() for _ in self.vehicles]  # GPI times delivered this frame
         self.down, self.up = pipes(config.impairment, len(self.vehicles)) if active(config.impairment) else (None, None)
         self.now_s = 0.0
@@ -363,6 +368,7 @@ class Simulator:
         self.links[index].send(data)
         if gpi_ms is not None:
             self.delivered_ms[index].add(gpi_ms)
+            self.newest_ms[index] = max(self.newest_ms[index], gpi_ms)
 
     def _flush_downlink(self, t: float) -> None:
         if self.down is None:
@@ -397,8 +403,11 @@ class Simulator:
                     if self.recorder is not None:
                         self._record_mavlink("/mavlink/in", msg, v.index + 1)
                     if msg.get_msgId() == SET_POSITION_TARGET_LOCAL_NED and v.addressed(msg.target_system, msg.target_component):
-                        # the controller answered (lockstep counts it even if the network then loses it)
-                        self.echo_ms[v.index] = msg.time_boot_ms
+                        # the controller answered (lockstep counts it even if the network then loses it);
+                        # the newest position answered counts, and only one that was delivered
+                        echo, prev = msg.time_boot_ms, self.echo_ms[v.index]
+                        if echo <= self.newest_ms[v.index]:
+                            self.echo_ms[v.index] = echo if prev is None else max(prev, echo)
                         if self.config.lockstep:
                             self.participating.add(v.index)
                     if self.up is not None:
@@ -422,8 +431,10 @@ class Simulator:
     # ------------------------------------------------------------ clock
 
     def _answered(self, t: float) -> set[int]:
-        """Vehicles that echoed a position delivered to them this frame."""
-        return {i for i, (echo, got) in enumerate(zip(self.echo_ms, self.delivered_ms)) if echo is not None and echo in got}
+        """Vehicles that answered the positions delivered to them this frame."""
+        # an echo of the newest position delivered, or of a newer one (a position that the link
+        # reordered behind a newer one is not answered again)
+        return {i for i, (echo, got) in enumerate(zip(self.echo_ms, self.delivered_ms)) if echo is not None and got and echo >= max(got)}
 
     def _awaited(self) -> set[int]:
         """Participating vehicles that were delivered a position this frame (a lost one is not waited for)."""

@@ -441,7 +441,7 @@ class Vehicle:
     def _on_timesync(self, msg, t_s: float, link: int) -> list:
         if msg.tc1 != 0:
             return []
-        return [m.MAVLink_timesync_message(int(self.unix_us(t_s) * 1000), msg.ts1)]
+        return [m.MAVLink_timesync_message(int(round(t_s * 1e9)), msg.ts1)]  # boot time in ns, as PX4 and ArduPilot
 
     # ------------------------------------------------------------ physics
 

@@ -2,13 +2,15 @@
 links over real UDP, frames, mission clock, position fusion, autopilot encodings."""
 
 import struct
+import time
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 from bpe_mav.mavlink.autopilot import ARDUPILOT, PX4, profile_for
 from bpe_mav.mavlink.clock import MissionClock
-from bpe_mav.mavlink.codec import Codec, mavlink as m
+from bpe_mav.mavlink.codec import Codec, mavlink as m, signing_timestamp
 from bpe_mav.mavlink.frames import GeodeticOrigin, enu_to_geodetic, enu_to_ned, geodetic_to_enu, ned_to_enu
 from bpe_mav.mavlink.position import SharedPosition
 from bpe_mav.mavlink.transport import LinkError, open_link
@@ -185,3 +187,27 @@ def test_scalar_enu_frame_matches_the_array_conversion():
     for _ in range(50):
         lat, lon, alt = o.lat_deg + rng.normal(scale=0.01), o.lon_deg + rng.normal(scale=0.01), o.alt_m + rng.normal(scale=50)
         assert np.allclose(frame.to_enu(lat, lon, alt), geodetic_to_enu(lat, lon, alt, o), atol=1e-6)
+
+
+CORPUS = Path(__file__).parent / "corpus"
+
+
+def test_packets_that_found_bugs_stay_harmless():
+    """tests/corpus: every packet that once broke something. A forged signed packet must
+    neither be accepted nor keep its (future) timestamp: the genuine stream it imitates
+    goes on being accepted."""
+    key = bytes(range(1, 33))
+    genuine = Codec(2, 1, signing_key=key)
+    genuine.set_signing_timestamp(signing_timestamp(time.time()))
+    rx = Codec(1, 191, signing_key=key)
+    frames = [bytes.fromhex(line) for line in (CORPUS / "signing_forged_future_timestamp.hex").read_text().splitlines()
+              if line and not line.startswith("#")]
+    assert frames
+    position = m.MAVLink_global_position_int_message(1000, 473977420, 85455940, 498000, 10000, 0, 0, 0, 0)
+    assert len(rx.decode(genuine.encode(position))) == 1
+    for frame in frames:
+        assert rx.decode(frame) == []
+    for _ in range(3):
+        got = rx.decode(genuine.encode(position))
+        assert len(got) == 1 and got[0].lat == 473977420
+    assert rx.stats.bad_signature == len(frames) and rx.stats.messages_in == 4

@@ -14,7 +14,14 @@ HEARTBEAT. It
    its neighbours, makes bearings from the latest neighbour positions, runs the law
    (eq. ui) with p*_ij at the bearings' measurement times and the exact desired
    increment as feedforward, saturates, and sends one SET_POSITION_TARGET_LOCAL_NED
-   whose time_boot_ms echoes the position it answers (the simulator's lockstep).
+   whose time_boot_ms echoes the position it answers (the simulator's lockstep);
+5. once a second, just before a command, sends TIMESYNC with ts1 = the boot time of the
+   position that command answers; the autopilot's reply carries in tc1 its boot time
+   when the message arrived, so tc1 - ts1 is the lag from a position to the moment its
+   command takes effect (both PX4 and ArduPilot answer in boot-time nanoseconds). The
+   desired velocity (feedforward) is taken at that moment, not at the position's time:
+   over a laggy link a stale feedforward is a standing disturbance that the slow
+   bearing feedback cannot remove.
 
 A pilot who takes the vehicle out of GUIDED / OFFBOARD ends the commanding: the
 controller keeps listening and recording but sends no more setpoints.
@@ -25,13 +32,16 @@ from __future__ import annotations
 import json
 import logging
 import select
+import socket
+import statistics
 import time
+from collections import deque
 from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
 
-from bpe_mav.controller.neighbours import NeighbourTable
+from bpe_mav.controller.neighbours import REBOOT_STEP_MS, NeighbourTable
 from bpe_mav.errors import BpeMavError
 from bpe_mav.formation.control import agent_velocity, saturate
 from bpe_mav.formation.scenario import Scenario
@@ -50,6 +60,11 @@ log = logging.getLogger("bpe_mav.controller")
 MAV_CMD_NAV_TAKEOFF, MAV_CMD_DO_SET_MODE, MAV_CMD_COMPONENT_ARM_DISARM = 22, 176, 400
 MAV_CMD_SET_MESSAGE_INTERVAL = 511
 GLOBAL_POSITION_INT_ID, LOCAL_POSITION_NED_ID, SYSTEM_TIME_ID = 33, 32, 2
+PACE_STEPS, PACE_MIN = 100, 0.97  # lockstep: a neighbour in pace less often than this is not waited for
+MIN_WAIT_S = 0.1
+GATHER_SAMPLES = 256  # lockstep: recent times to gather every neighbour's position
+LEAD_SAMPLES = 5  # command lags kept; the median is used
+MAX_LEAD_S = 2.0  # a longer lag is a stale reply, not a link
 RELAYED = (SYSTEM_TIME_ID, LOCAL_POSITION_NED_ID, GLOBAL_POSITION_INT_ID)  # what neighbours need of our vehicle
 ALTITUDE_GAIN = 1.0  # 1/s, vertical hold of 2-D formations
 
@@ -89,6 +104,7 @@ class ControllerConfig:
     takeoff: bool = True
     signing_key: bytes | None = None
     telemetry_rate_hz: float | None = None  # position streams asked for (default: the control rate)
+    stamp_bearings: bool = True  # p*_ij at each bearing's measurement time; False: at the command's time (naive)
 
 
 class Controller:
@@ -108,7 +124,7 @@ class Controller:
         self.clock = MissionClock(config.mission_start_unix_us)
         self.table = NeighbourTable(self.neighbours, self.clock)
         self.positions: dict[int, np.ndarray] = {}  # neighbour index -> scenario coordinates
-        self.fused = {j: SharedPosition() for j in (self.index, *self.neighbours)}
+        self.fused = {j: SharedPosition() for j in range(scenario.n)}
         key = config.signing_key
         self.codec = Codec(self.sysid, MAV_COMP_ID_ONBOARD_COMPUTER, signing_key=key)
         self.swarm_codec = Codec(self.sysid, MAV_COMP_ID_ONBOARD_COMPUTER, signing_key=key)
@@ -117,7 +133,16 @@ class Controller:
         self.link = open_link(config.link)
         hosts = config.swarm_hosts or ("127.0.0.1",) * scenario.n
         self.swarm = UdpLink("swarm", bind=("0.0.0.0", config.swarm_base_port + self.index), peer=None)
-        self.peers = [(hosts[j], config.swarm_base_port + j) for j in self.neighbours]
+        self.safety = scenario.safety
+        # with the separation monitor on, every controller hears every vehicle (n^2 relays)
+        heard = range(scenario.n) if self.safety.min_separation_m > 0 else self.neighbours
+        ips = {h: socket.gethostbyname(h) for h in set(hosts)}
+        self.swarm_addresses = [(ips[hosts[j]], config.swarm_base_port + j) for j in range(scenario.n)]  # where each controller sends from
+        self.peers = [self.swarm_addresses[j] for j in heard if j != self.index]
+        self.spoofed = 0  # swarm messages from the wrong address or for a system that is not a neighbour
+        self.spoof_reported = False
+        self.others: dict[int, tuple[float, np.ndarray]] = {}  # non-neighbour -> (mission time, position), for the monitor
+        self.breached: set[int] = set()
         self.profile: AutopilotProfile | None = PROFILES[config.autopilot] if config.autopilot else None
         # vehicle state from its messages
         self.heartbeat_wall: float | None = None
@@ -131,8 +156,10 @@ class Controller:
         self.phase = "connect"
         self.phase_wall = 0.0  # autopilot seconds when the phase began
         self.commanding = False
-        self.pending: tuple[int, float, float] | None = None  # (time_boot_ms, wall deadline, wall received) of a step waiting for neighbours
-        self.expected: set[int] = set(self.neighbours)
+        # a step waiting for neighbours: (time_boot_ms, wall deadline, wall received, neighbours awaited)
+        self.pending: tuple[int, float, float, set[int]] | None = None
+        self.step_t_s: float | None = None  # own mission time of the latest step started
+        self.reordered = 0  # own positions older than one already had
         self.stop_requested = False
         self.link_lost = False
         self.last_heartbeat_sent = 0.0
@@ -148,6 +175,15 @@ class Controller:
         self.latencies: list[float] = []  # newest input (own or neighbour position) -> command sent
         self.fix_wall: dict[int, float] = {}  # wall time each neighbour's latest position arrived
         self.last_step_ms: int | None = None
+        self.gather_s: deque[float] = deque(maxlen=GATHER_SAMPLES)
+        self.wait_timeouts = 0  # lockstep steps that went on without a neighbour
+        self.pace = {j: deque(maxlen=PACE_STEPS) for j in self.neighbours}  # was j's position of our last instant here by our next?
+        self.pace_count = {j: 0 for j in self.neighbours}
+        self.wait_s = config.lockstep_wait_s  # current lockstep wait (see _lockstep_wait)
+        self.lead_s = 0.0  # measured lag from a position's time to its command taking effect
+        self.lead_samples: deque[float] = deque(maxlen=LEAD_SAMPLES)
+        self.timesync_sent: set[int] = set()
+        self.last_timesync_ms: int | None = None
         self.recorder = self._open_recorder(record) if record else None
 
     # ------------------------------------------------------------ recording
@@ -161,6 +197,7 @@ class Controller:
         rec.channel("/controller/step", "bpe_mav.ControlStep", STEP_SCHEMA)
         rec.channel("/controller/events", "bpe_mav.Event", {"type": "object"})
         rec.channel("/controller/neighbour_fix", "bpe_mav.NeighbourFix", {"type": "object"})
+        rec.channel("/controller/separation", "bpe_mav.SeparationBreach", {"type": "object"})
         for topic in ("/mavlink/in", "/mavlink/out", "/mavlink/neighbours"):
             rec.channel(topic, "bpe_mav.MavlinkMessage", MAVLINK_RECORD_SCHEMA)
         return rec
@@ -212,6 +249,9 @@ class Controller:
             return
         kind = msg.get_type()
         if kind == "GLOBAL_POSITION_INT":
+            if self.own_fix is not None and 0 < self.own_fix.time_boot_ms - msg.time_boot_ms < REBOOT_STEP_MS:
+                self.reordered += 1  # overtaken by a newer one on the link: too late to act on
+                return
             fix = position_fix(msg, self.frame)
             self.own_fix = replace(fix, enu_m=self.fused[self.index].on_global(fix.time_boot_ms, fix.enu_m, (msg.lat, msg.lon, msg.alt)))
             self.relative_alt_m = self.own_fix.relative_alt_m
@@ -223,6 +263,8 @@ class Controller:
             self.clock.observe(self.sysid, msg.time_unix_usec, msg.time_boot_ms)
         elif kind == "HEARTBEAT":
             self._on_heartbeat(msg)
+        elif kind == "TIMESYNC":
+            self._on_timesync(msg)
         elif kind == "COMMAND_ACK":
             self.acks[msg.command] = msg.result
             if msg.result not in (0, 5):
@@ -258,9 +300,42 @@ class Controller:
                 self._set_phase("passive")
         self.armed, self.custom_mode = armed, mode
 
-    def _on_swarm(self, msg) -> None:
+    def _on_timesync(self, msg) -> None:
+        """TIMESYNC reply (tc1 != 0) to one of our requests: one sample of the command lag."""
+        if msg.tc1 == 0 or msg.ts1 not in self.timesync_sent:
+            return  # the autopilot's own request, or not ours
+        self.timesync_sent.discard(msg.ts1)
+        lag = (msg.tc1 - msg.ts1) * 1e-9
+        if 0.0 <= lag <= MAX_LEAD_S:
+            self.lead_samples.append(lag)
+            self.lead_s = statistics.median(self.lead_samples)
+
+    def _timesync(self, boot_ms: int) -> None:
+        """Once a second of vehicle time: TIMESYNC(tc1 = 0, ts1 = boot time of the position just answered)."""
+        if self.last_timesync_ms is not None and 0 <= boot_ms - self.last_timesync_ms < 1000:
+            return
+        self.last_timesync_ms = boot_ms
+        ts1 = boot_ms * 1_000_000
+        if len(self.timesync_sent) > 10:
+            self.timesync_sent.clear()  # replies lost: forget them
+        self.timesync_sent.add(ts1)
+        self._send(mavlink.MAVLink_timesync_message(0, ts1))
+
+    def _on_swarm(self, msg, addr: tuple[str, int]) -> None:
+        """A vehicle's message relayed by its controller, which sends only from its own
+        swarm port: anything claiming that sysid from another address is a spoof, dropped."""
         src = msg.get_srcSystem() - 1
-        if src not in self.neighbours or msg.get_srcComponent() != MAV_COMP_ID_AUTOPILOT1:
+        if not 0 <= src < self.scenario.n or src == self.index or msg.get_srcComponent() != MAV_COMP_ID_AUTOPILOT1:
+            self.spoofed += 1
+            return
+        if addr != self.swarm_addresses[src]:
+            self.spoofed += 1
+            if not self.spoof_reported:
+                self.spoof_reported = True
+                self.event(f"message claiming system {src + 1} from {addr[0]}:{addr[1]}, not its controller's "
+                           f"{self.swarm_addresses[src][0]}:{self.swarm_addresses[src][1]}: dropped (counted in stats)", logging.WARNING)
+            return
+        if src not in self.neighbours and self.safety.min_separation_m <= 0:
             return
         kind = msg.get_type()
         if kind == "SYSTEM_TIME":
@@ -270,6 +345,11 @@ class Controller:
         elif kind == "GLOBAL_POSITION_INT":
             fix = position_fix(msg, self.frame)
             fix = replace(fix, enu_m=self.fused[src].on_global(fix.time_boot_ms, fix.enu_m, (msg.lat, msg.lon, msg.alt)))
+            if src not in self.neighbours:
+                t_src = self.clock.mission_time_s(src + 1, fix.time_boot_ms)
+                if t_src is not None:
+                    self.others[src] = (t_src, self.scenario.from_enu(fix.enu_m))
+                return
             if self.table.update(src, fix):
                 self.fix_wall[src] = time.monotonic()
                 self.positions[src] = self.scenario.from_enu(fix.enu_m)
@@ -288,12 +368,51 @@ class Controller:
             if self.pending[0] == time_boot_ms:
                 return  # the same instant again (lockstep start-up): keep waiting for it
             self._finish_step()  # a newer own position: answer the old one now
-        wait = 0.0
+        elif time_boot_ms == self.last_step_ms:
+            return  # a duplicate of a position already answered
+        t_prev, self.step_t_s = self.step_t_s, self.own_time_s
+        wait, expected = 0.0, set()
         if self.cfg.lockstep:
-            # the first step waits for every neighbour, so that no vehicle starts on partial data
-            wait = self.cfg.lockstep_wait_s if self.steps else max(self.cfg.lockstep_wait_s, self.cfg.connect_timeout_s)
-        self.pending = (time_boot_ms, now + wait, now)
+            if self.steps and t_prev is not None:
+                # wait for the neighbours that keep pace: whose position of our previous instant
+                # is already here, as it was in nearly all recent steps. Over a lossy or jittery
+                # link it is not, and waiting for them would only stall the swarm: then the
+                # latest position there is, stamped with its time, is used.
+                for j in self.neighbours:
+                    ok = self._heard_since(j, t_prev)
+                    q = self.pace[j]
+                    if len(q) == q.maxlen:
+                        self.pace_count[j] -= q[0]
+                    q.append(ok)
+                    self.pace_count[j] += ok
+                    if ok and (len(q) < 20 or self.pace_count[j] >= PACE_MIN * len(q)):
+                        expected.add(j)
+                wait = self._lockstep_wait()
+            else:
+                # the first step waits for every neighbour, so that no vehicle starts on partial data
+                expected = set(self.neighbours)
+                wait = max(self.cfg.lockstep_wait_s, self.cfg.connect_timeout_s)
+        self.pending = (time_boot_ms, now + wait, now, expected)
         self._maybe_finish()
+
+    def _lockstep_wait(self) -> float:
+        """How long to wait for the neighbours' positions of an instant.
+
+        A neighbour that kept pace so far but whose position of this instant the link lost
+        never sends it, and the simulator waits for us meanwhile, so such a loss costs the
+        whole wait. So the wait follows how long gathering takes: three times its recent
+        99th percentile plus 5 ms, at least MIN_WAIT_S (a loaded machine can hold a relay up
+        for tens of milliseconds), at most ``lockstep_wait_s``. A relay that arrives at all
+        arrives within that, so the run stays as deterministic as its link.
+        """
+        if len(self.gather_s) >= 32 and self.steps % 32 == 0:
+            p99 = float(np.percentile(np.fromiter(self.gather_s, float), 99))
+            self.wait_s = min(self.cfg.lockstep_wait_s, max(MIN_WAIT_S, 3.0 * p99 + 0.005))
+        return self.wait_s
+
+    def _heard_since(self, j: int, t: float) -> bool:
+        t_j = self.table.mission_time_s(j)
+        return t_j is not None and t_j >= t - 1e-6
 
     def _caught_up(self) -> set[int]:
         """Neighbours whose latest position is at least as recent as our own."""
@@ -308,19 +427,24 @@ class Controller:
     def _maybe_finish(self) -> None:
         if self.pending is None:
             return
-        if self.cfg.lockstep and time.monotonic() < self.pending[1] and self.phase == "fly" and self.own_time_s is not None:
-            if not self.expected <= self._caught_up():
-                return
+        if self.cfg.lockstep and self.phase == "fly" and self.own_time_s is not None:
+            now = time.monotonic()
+            expected = self.pending[3]
+            if now < self.pending[1]:
+                if not expected <= self._caught_up():
+                    return
+                if expected and self.steps:
+                    self.gather_s.append(now - self.pending[2])
+            elif expected - self._caught_up():
+                self.wait_timeouts += 1
         self._finish_step()
 
     def _finish_step(self) -> None:
-        boot_ms, _, received_wall = self.pending
+        boot_ms, _, received_wall, _ = self.pending
         self.pending = None
-        if self.cfg.lockstep and self.phase == "fly":
-            # wait next time only for the neighbours that kept up this time
-            self.expected = self._caught_up()
         velocity = self._command_velocity()
         if velocity is not None:
+            self._timesync(boot_ms)  # first, so it arrives with the command, not a frame after it (lockstep)
             self._send(velocity_target(velocity, boot_ms, self.sysid))
             self.commands_sent += 1
             self.last_step_ms = boot_ms
@@ -339,11 +463,13 @@ class Controller:
             return None
         if t is None:
             return np.zeros(3) if self.phase != "fly" else None
-        if self.phase != "fly":
+        if self.phase not in ("fly", "hold"):
             return self._bring_up_velocity(fix)
         p_i = self.scenario.from_enu(fix.enu_m)
-        if t < 0.0:
-            return self._hold(fix)  # before the mission starts, hold
+        if self.safety.min_separation_m > 0:
+            self._monitor_separation(p_i, t)
+        if t < 0.0 or self.phase == "hold":
+            return self._hold(fix)  # before the mission starts, or after a separation breach
         bearings, stale = self.table.bearings(p_i, t, self.positions, self.cfg.neighbour_timeout_s)
         fresh = {b.index for b in bearings}
         for j in stale:
@@ -355,10 +481,15 @@ class Controller:
                 self.stale_reported.discard(j)
                 self.event(f"neighbour {j + 1} back")
         p_star_i = self.motion.positions(t)[self.index]
-        feedforward = (self.motion.positions(t + self.dt)[self.index] - p_star_i) / self.dt
+        t_apply = t + self.lead_s  # when this command takes effect on the vehicle
+        p_star_apply = self.motion.positions(t_apply)
+        feedforward = (self.motion.positions(t_apply + self.dt)[self.index] - p_star_apply[self.index]) / self.dt
         if bearings:
             g = np.array([b.g for b in bearings])
-            rel = np.array([self.motion.positions(b.t_neighbour_s)[b.index] - p_star_i for b in bearings])
+            if self.cfg.stamp_bearings:
+                rel = np.array([self.motion.positions(b.t_neighbour_s)[b.index] - p_star_i for b in bearings])
+            else:
+                rel = np.array([p_star_apply[b.index] - p_star_apply[self.index] for b in bearings])
             v = agent_velocity(g, rel, feedforward, kp=self.kp)
         else:
             v = np.zeros(self.scenario.dimension)  # no fresh neighbour: hold
@@ -374,11 +505,37 @@ class Controller:
             self.recorder.write("/controller/step", self._log_ns(), {
                 "t_s": t, "time_boot_ms": fix.time_boot_ms, "position_m": p_i.tolist(),
                 "desired_position_m": p_star_i.tolist(), "feedforward_m_s": feedforward.tolist(),
-                "command_enu_m_s": command.tolist(), "saturated": bool(sat[0]),
+                "command_enu_m_s": command.tolist(), "saturated": bool(sat[0]), "command_lead_s": self.lead_s,
                 "bearings": [{"vehicle": b.index + 1, "g": b.g.tolist(), "age_s": b.age_s} for b in bearings],
                 "stale": [j + 1 for j in stale],
             })
         return command
+
+    def _monitor_separation(self, p_i: np.ndarray, t: float) -> None:
+        """Minimum-separation monitor (Assumption 3) over every vehicle heard recently.
+
+        Distances are used here only, never by the law. A new breach is an event and a
+        record on /controller/separation; with [safety] hold the vehicle holds from then on.
+        """
+        heard = [(j, self.table.mission_time_s(j), self.positions.get(j)) for j in self.neighbours]
+        heard += [(j, tj, pj) for j, (tj, pj) in self.others.items()]
+        limit = self.safety.min_separation_m
+        for j, t_j, p_j in heard:
+            if t_j is None or p_j is None or t - t_j > self.cfg.neighbour_timeout_s:
+                continue
+            dist = float(np.linalg.norm(p_j - p_i))
+            if dist < limit and j not in self.breached:
+                self.breached.add(j)
+                self.event(f"separation breach: vehicle {j + 1} is {dist:.3g} m away (minimum {limit:g} m)"
+                           + ("; holding" if self.safety.hold else ""), logging.WARNING)
+                if self.recorder:
+                    self.recorder.write("/controller/separation", self._log_ns(), {
+                        "t_s": t, "vehicle": self.sysid, "other": j + 1, "distance_m": dist, "min_separation_m": limit})
+                if self.safety.hold and self.phase == "fly":
+                    self._set_phase("hold")
+            elif dist >= limit and j in self.breached:
+                self.breached.discard(j)
+                self.event(f"separation restored: vehicle {j + 1} is {dist:.3g} m away")
 
     def _to_enu_velocity(self, v: np.ndarray, fix) -> np.ndarray:
         if self.scenario.dimension == 3:
@@ -501,10 +658,10 @@ class Controller:
                     ready = []
                 for s in ready:
                     if s is self.swarm:
-                        for datagram in s.recv():
+                        for datagram, addr in s.recv_from():
                             for msg in self.swarm_codec.decode(datagram):
                                 self._log_mavlink("/mavlink/neighbours", msg)
-                                self._on_swarm(msg)
+                                self._on_swarm(msg, addr)
                     else:
                         for data, addr in self._vehicle_datagrams(s):
                             msgs = self.codec.decode(data, stream=s.stream)
@@ -554,7 +711,8 @@ class Controller:
         return {
             "cpu_s": time.process_time(), "max_rss_kb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss,
             "commands_sent": self.commands_sent, "steps": self.steps, "saturated_steps": self.saturated_steps,
-            "neighbour_fixes": self.table.fixes_in, "malformed": self.codec.stats.malformed + self.swarm_codec.stats.malformed,
+            "neighbour_fixes": self.table.fixes_in, "lockstep_wait_timeouts": self.wait_timeouts, "spoofed": self.spoofed, "reordered_positions": self.reordered,
+            "lockstep_wait_ms": self._lockstep_wait() * 1e3, "malformed": self.codec.stats.malformed + self.swarm_codec.stats.malformed,
             "bad_signature": self.codec.stats.bad_signature + self.swarm_codec.stats.bad_signature,
             "unsigned_rejected": self.codec.stats.unsigned_rejected + self.swarm_codec.stats.unsigned_rejected,
             "latency_p50_ms": float(np.percentile(lat, 50) * 1e3), "latency_p99_ms": float(np.percentile(lat, 99) * 1e3),
@@ -572,6 +730,7 @@ STEP_SCHEMA = {
         "feedforward_m_s": {"type": "array", "items": {"type": "number"}},
         "command_enu_m_s": {"type": "array", "items": {"type": "number"}},
         "saturated": {"type": "boolean"},
+        "command_lead_s": {"type": "number", "description": "measured lag from the position's time to the command taking effect (TIMESYNC); the feedforward is taken that much later"},
         "bearings": {"type": "array", "items": {"type": "object"}},
         "stale": {"type": "array", "items": {"type": "integer"}},
     },

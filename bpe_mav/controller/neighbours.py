@@ -15,6 +15,8 @@ import numpy as np
 from bpe_mav.mavlink.clock import MissionClock
 from bpe_mav.mavlink.translate import PositionFix
 
+REBOOT_STEP_MS = 2000  # time_boot_ms going back further than this is a reboot, not a late packet
+
 
 @dataclass(frozen=True, slots=True)
 class Bearing:
@@ -46,7 +48,7 @@ class NeighbourTable:
     def update(self, index: int, fix: PositionFix) -> bool:
         """Keep ``fix`` if it is newer than what we have; True when kept."""
         old = self.latest.get(index)
-        if old is not None and fix.time_boot_ms <= old.time_boot_ms and fix.time_boot_ms + 10_000 > old.time_boot_ms:
+        if old is not None and fix.time_boot_ms <= old.time_boot_ms and fix.time_boot_ms + REBOOT_STEP_MS > old.time_boot_ms:
             return False  # older or duplicate (a large step back means the vehicle rebooted)
         self.latest[index] = fix
         self.fixes_in += 1

@@ -77,6 +77,43 @@ def min_distance(positions_m: np.ndarray) -> tuple[float, float, tuple[int, int]
     return best
 
 
+def separation_breaches(t_s: np.ndarray, positions_m: np.ndarray, min_separation_m: float) -> list[dict]:
+    """Every interval in which a pair of agents is closer than ``min_separation_m``.
+
+    Returns one entry per breach, in time order: the pair (1-based), when it began and
+    ended (the last sample below; None if it lasts to the end) and the closest distance.
+    """
+    n = positions_m.shape[1]
+    iu, ju = np.triu_indices(n, k=1)
+    out = []
+    chunk = max(1, 2_000_000 // max(1, iu.size))
+    below_prev = np.zeros(iu.size, dtype=bool)
+    open_: dict[int, dict] = {}
+    for s in range(0, positions_m.shape[0], chunk):
+        diff = positions_m[s : s + chunk, iu] - positions_m[s : s + chunk, ju]
+        dist = np.sqrt(np.einsum("tpd,tpd->tp", diff, diff))
+        below = dist < min_separation_m
+        if not below.any() and not below_prev.any():
+            continue
+        for k in range(dist.shape[0]):
+            now = below[k]
+            for p in np.flatnonzero(now & ~below_prev):
+                open_[int(p)] = {"pair": [int(iu[p]) + 1, int(ju[p]) + 1], "start_s": float(t_s[s + k]), "end_s": None,
+                                 "min_distance_m": float(dist[k, p])}
+            for p in np.flatnonzero(now):
+                e = open_[int(p)]
+                e["min_distance_m"] = min(e["min_distance_m"], float(dist[k, p]))
+                e["end_s"] = float(t_s[s + k])
+            for p in np.flatnonzero(~now & below_prev):
+                out.append(open_.pop(int(p)))
+            below_prev = now
+    for e in open_.values():
+        e["end_s"] = None
+        out.append(e)
+    out.sort(key=lambda e: (e["start_s"], e["pair"]))
+    return out
+
+
 def linearised_rate(graph: Graph, motion: SimilarityMotion, kp: float) -> float:
     """Decay rate of delta predicted by linearising about the desired formation (1/s).
 

@@ -77,6 +77,19 @@ class LinkImpairment:
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
+class Safety:
+    """[safety]: the minimum-separation monitor (Assumption 3: agents never meet).
+
+    min_separation_m: a pair of vehicles closer than this is a breach (0: no monitor).
+    hold: on a breach, each controller that sees it holds its vehicle (zero velocity)
+    until the run ends; otherwise the breach is only recorded.
+    """
+
+    min_separation_m: float = 0.0
+    hold: bool = False
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
 class Scenario:
     """A whole scenario file, validated."""
 
@@ -91,6 +104,7 @@ class Scenario:
     site: Site
     link: LinkImpairment
     source: str
+    safety: Safety = Safety()
     text: str = ""  # the TOML it was parsed from, stored in recordings so they describe themselves
 
     @property
@@ -158,6 +172,7 @@ class Scenario:
             },
             "link": {"loss": self.link.loss, "latency_s": self.link.latency_s, "jitter_s": self.link.jitter_s,
                      "duplicate": self.link.duplicate, "reorder": self.link.reorder, "seed": self.link.seed},
+            "safety": {"min_separation_m": self.safety.min_separation_m, "hold": self.safety.hold},
             "source": self.source,
         }
 
@@ -241,6 +256,12 @@ def _probability(value: Any, key: str) -> float:
 def _integer(value: Any, key: str) -> int:
     if isinstance(value, bool) or not isinstance(value, int):
         raise _Bad(key, f"must be an integer, got {value!r}")
+    return value
+
+
+def _boolean(value: Any, key: str) -> bool:
+    if not isinstance(value, bool):
+        raise _Bad(key, f"must be true or false, got {value!r}")
     return value
 
 
@@ -373,6 +394,10 @@ def parse_scenario(text: str, source: str = "<scenario>") -> Scenario:
         seed=lt.get("seed", _integer, 0),
     )
     lt.done()
+
+    sf = top.table("safety", required=False)
+    safety = Safety(min_separation_m=sf.get("min_separation_m", _non_negative, 0.0), hold=sf.get("hold", _boolean, False))
+    sf.done()
     top.done()
 
     edges = []
@@ -409,6 +434,7 @@ def parse_scenario(text: str, source: str = "<scenario>") -> Scenario:
         control=control,
         site=site,
         link=link,
+        safety=safety,
         source=source,
         text=text,
     )

@@ -7,6 +7,7 @@ counted and dropped, never raised.
 
 from __future__ import annotations
 
+import hashlib
 import struct
 from dataclasses import dataclass, field
 
@@ -69,6 +70,33 @@ class Codec:
             s.sign_outgoing = True
             s.allow_unsigned_callback = None
             s.timestamp = 1  # 10 us units since 2015-01-01; see set_signing_timestamp
+            self.mav.check_signature = self._check_signature  # pymavlink's keeps forged timestamps
+
+    def _check_signature(self, msgbuf: bytearray, src_system: int, src_component: int) -> bool:
+        """MAVLink 2 signature check: the hash first, then the timestamp.
+
+        A packet is accepted when sha256(key + frame without the signature)[:6] matches
+        and its 48-bit timestamp is newer than the last accepted one of its stream (link
+        id, sysid, compid), or, for a new stream, at most a minute behind ours. Only an
+        accepted packet moves the stream's timestamp. pymavlink 2.4.50 stores the timestamp
+        before comparing the hash, so one forged packet with a far-future timestamp and a
+        wrong signature locked every later genuine packet of that stream out (found by
+        tests/test_security.py; the packet is kept in tests/corpus/).
+        """
+        sig = self.mav.signing
+        digest = hashlib.sha256(sig.secret_key + bytes(msgbuf[:-6])).digest()[:6]
+        if digest != bytes(msgbuf[-6:]):
+            return False
+        timestamp = int.from_bytes(msgbuf[-12:-6], "little")
+        key = (msgbuf[-13], src_system, src_component)
+        last = sig.stream_timestamps.get(key)
+        if last is not None and timestamp <= last:
+            return False  # a replay, or older than what the stream already sent
+        if last is None and timestamp + 6000 * 1000 < sig.timestamp:
+            return False  # a new stream more than a minute in the past
+        sig.stream_timestamps[key] = timestamp
+        sig.timestamp = max(sig.timestamp, timestamp)
+        return True
 
     @property
     def sysid(self) -> int:
