@@ -30,7 +30,7 @@ from bpe_mav.mavlink.codec import MAV_COMP_ID_AUTOPILOT1, Codec, signing_timesta
 from bpe_mav.mavlink.frames import GeodeticOrigin, enu_to_geodetic
 from bpe_mav.mavlink.transport import UdpLink
 from bpe_mav.record import foxglove
-from bpe_mav.record.mavlink import MAVLINK_RECORD_SCHEMA, mavlink_record
+from bpe_mav.record.mavlink import MAVLINK_RECORD_SCHEMA, frame_records, mavlink_record
 from bpe_mav.record.writer import Recorder
 from sim.impairment import active, pipes
 from sim.vehicle import GLOBAL_POSITION_INT, HEARTBEAT, LOCAL_POSITION_NED, SYSTEM_TIME, Vehicle, VehicleSpec
@@ -44,6 +44,31 @@ MAX_BATCH = 1400  # bytes of MAVLink frames per datagram
 GPI_PAYLOAD = np.dtype([("time_boot_ms", "<u4"), ("lat", "<i4"), ("lon", "<i4"), ("alt", "<i4"), ("relative_alt", "<i4"),
                         ("vx", "<i2"), ("vy", "<i2"), ("vz", "<i2"), ("hdg", "<u2")])
 LPN_PAYLOAD = np.dtype([("time_boot_ms", "<u4"), ("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("vx", "<f4"), ("vy", "<f4"), ("vz", "<f4")])
+
+
+PER_VEHICLE_TOPICS = 16  # up to this many vehicles, each has its own LocationFix topic
+
+
+class LatenessHistogram:
+    """How late real-time frames start, in 0.1 ms bins up to 10 s: fixed memory however long the run."""
+
+    BIN_S, BINS = 1e-4, 100_000
+
+    def __init__(self) -> None:
+        self.counts = np.zeros(self.BINS + 1, dtype=np.int64)
+        self.max_ms = 0.0
+
+    def add(self, late_s: float) -> None:
+        late_s = max(0.0, late_s)
+        self.counts[min(int(late_s / self.BIN_S), self.BINS)] += 1
+        self.max_ms = max(self.max_ms, late_s * 1e3)
+
+    def percentile_ms(self, q: float) -> float:
+        total = int(self.counts.sum())
+        if total == 0:
+            return 0.0
+        k = int(np.searchsorted(np.cumsum(self.counts), q / 100 * total))
+        return min(k * self.BIN_S * 1e3, self.max_ms)
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -136,7 +161,11 @@ class Simulator:
             self.selector.register(link.sock, selectors.EVENT_READ, v)
         if self.gcs is not None:
             self.selector.register(self.gcs.sock, selectors.EVENT_READ, None)
-        self.lateness_s: list[float] = []
+        self.lateness = LatenessHistogram()
+        # one map topic per vehicle in small swarms; one for all in large ones, because every
+        # chunk of the recording keeps an index entry per topic in memory until it is closed
+        n = len(self.vehicles)
+        self.location_topics = [f"/truth/vehicle_{i + 1}/location" for i in range(n)] if n <= PER_VEHICLE_TOPICS else ["/truth/locations"]
         self.run_wall_s = 0.0
         self.run_cpu_s = 0.0
         self.participating: set[int] = set()
@@ -168,8 +197,8 @@ class Simulator:
         rec.channel("/sim/events", "bpe_mav.Event", EVENT_SCHEMA)
         rec.channel("/truth/poses", "foxglove.PosesInFrame", foxglove.POSES_IN_FRAME)
         rec.channel("/truth/graph", "foxglove.SceneUpdate", foxglove.SCENE_UPDATE)
-        for v in self.vehicles:
-            rec.channel(f"/truth/vehicle_{v.index + 1}/location", "foxglove.LocationFix", foxglove.LOCATION_FIX)
+        for topic in self.location_topics:
+            rec.channel(topic, "foxglove.LocationFix", foxglove.LOCATION_FIX)
         rec.channel("/sim/stats", "bpe_mav.SimStats", {"type": "object"})
         rec.channel("/truth/metrics", "bpe_mav.FormationMetrics", METRICS_SCHEMA)
         for topic in ("/mavlink/in", "/mavlink/out", "/mavlink/gcs_in"):
@@ -201,8 +230,9 @@ class Simulator:
             positions = self.pos_all.tolist()
             rec.write("/truth/poses", ns, foxglove.poses(ns, positions))
             rec.write("/truth/graph", ns, foxglove.graph_lines(ns, positions, self.scenario.edges))
+            topics = self.location_topics
             for v in self.vehicles:
-                rec.write(f"/truth/vehicle_{v.index + 1}/location", ns, foxglove.location(ns, *v.geo, f"vehicle_{v.index + 1}"))
+                rec.write(topics[v.index % len(topics)], ns, foxglove.location(ns, *v.geo, f"vehicle_{v.index + 1}"))
         if self.frame % max(1, int(round(1.0 / self.dt))) == 0:
             rec.write("/sim/stats", ns, self.stats())
 
@@ -231,10 +261,9 @@ class Simulator:
 
     def timing(self) -> dict:
         """Wall and CPU seconds after frame 0, and how late real-time frames started."""
-        late = np.array(self.lateness_s) * 1e3 if self.lateness_s else np.zeros(1)
+        late = self.lateness
         return {"frames": self.frame, "wall_s": self.run_wall_s, "cpu_s": self.run_cpu_s,
-                "lateness_p50_ms": float(np.percentile(late, 50)), "lateness_p99_ms": float(np.percentile(late, 99)),
-                "lateness_max_ms": float(late.max())}
+                "lateness_p50_ms": late.percentile_ms(50), "lateness_p99_ms": late.percentile_ms(99), "lateness_max_ms": late.max_ms}
 
     def _log_ns(self, t: float) -> int:
         return self.config.epoch_unix_us * 1000 + int(round(t * 1e9))
@@ -348,9 +377,11 @@ class Simulator:
             size += len(frame)
         chunks.append(b"".join(batch))
         if self.recorder is not None and link_index == OFFBOARD_LINK:
+            ns = self._log_ns(self.now_s)
             for data in chunks:
-                for msg in self.out_decoder.decode(data):
-                    self._record_mavlink("/mavlink/out", msg, v.index + 1)
+                for record in frame_records(data, self.out_decoder):
+                    record["vehicle"] = v.index + 1
+                    self.recorder.write("/mavlink/out", ns, record)
         if link_index == GCS_LINK:
             for data in chunks:
                 self.gcs.send(data)
@@ -504,7 +535,7 @@ class Simulator:
                 t = self.frame * dt
                 self.now_s = t
                 if not cfg.lockstep and self.frame:
-                    self.lateness_s.append(time.monotonic() - (wall0 + self.frame * dt / cfg.speedup))
+                    self.lateness.add(time.monotonic() - (wall0 + self.frame * dt / cfg.speedup))
                 for delivered in self.delivered_ms:
                     delivered.clear()
                 if cfg.lockstep:

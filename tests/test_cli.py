@@ -80,3 +80,19 @@ def test_bad_flag_values_are_rejected_by_argparse(configs):
 def test_every_entry_point_answers_help(argv):
     proc = subprocess.run([sys.executable, "-m", "bpe_mav.cli", *argv], capture_output=True, text=True, timeout=60)
     assert proc.returncode == 0 and "usage: bpe-mav" in proc.stdout
+
+
+@pytest.mark.parametrize("args,message", [
+    (["controller", "{cfg}", "--vehicle", "1", "--mission-start", "0", "--swarm-hosts", "a,b"],
+     "--swarm-hosts: 2 hosts for 4 vehicles"),
+    (["controller", "{cfg}", "--vehicle", "1", "--mission-start", "0", "--swarm-hosts", "a.invalid,b,c,d"],
+     "--swarm-hosts: cannot resolve"),
+    (["sim", "{cfg}", "--controller-host", "127.0.0.1,127.0.0.2", "--duration", "1"],
+     "--controller-host: 2 hosts for 4 vehicles"),
+])
+def test_wrong_host_lists_get_one_line(configs, args, message):
+    cfg = str(configs / "paper_2d_square.toml")
+    proc = subprocess.run([sys.executable, "-m", "bpe_mav.cli", *[a.replace("{cfg}", cfg) for a in args]],
+                          capture_output=True, text=True, timeout=60)
+    assert proc.returncode != 0 and message in proc.stderr and "Traceback" not in proc.stderr
+    assert len(proc.stderr.strip().splitlines()) == 1

@@ -130,7 +130,7 @@ def test_a_flooded_controller_keeps_flying_its_vehicle(configs, tmp_path):
     th = threading.Thread(target=sim.run, daemon=True)
     th.start()
     rng = np.random.default_rng(5)
-    packets, kinds = corpus(rng, 20_000)
+    packets, kinds = corpus(rng, N // 2)  # on each of the two ports
     stranger = Codec(7, 1)  # well formed, from a system that is nobody's neighbour
     s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     try:
@@ -144,8 +144,8 @@ def test_a_flooded_controller_keeps_flying_its_vehicle(configs, tmp_path):
                 p = stranger.encode(m.MAVLink_global_position_int_message(k, 10, 20, 30, 0, 0, 0, 0, 0))
             s.sendto(p, ("127.0.0.1", base))
             s.sendto(p, ("127.0.0.1", base + 20))
-            if k % 250 == 249:
-                time.sleep(0.01)  # about 50,000 datagrams/s: a flood, within what the socket buffers hold
+            if k % 100 == 99:
+                time.sleep(0.01)  # up to 20,000 datagrams/s: a flood, within what the socket buffers hold
         time.sleep(1.5)
         applied_after = sim.vehicles[0].counters.setpoints_applied
         assert ctl.poll() is None
@@ -160,3 +160,5 @@ def test_a_flooded_controller_keeps_flying_its_vehicle(configs, tmp_path):
     stats = read_metadata(rec)["stats"]
     bad = kinds["random"] + kinds["truncated"] + kinds["bitflip"]
     assert int(stats["malformed"]) >= 2 * bad * 0.99  # on both ports
+    strangers = sum(1 for k in range(len(packets)) if k % 7 in (3, 4, 5))
+    assert int(stats["spoofed"]) >= 0.99 * strangers  # positions of a system that is no neighbour, on the neighbour port

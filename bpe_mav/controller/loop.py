@@ -60,9 +60,8 @@ log = logging.getLogger("bpe_mav.controller")
 MAV_CMD_NAV_TAKEOFF, MAV_CMD_DO_SET_MODE, MAV_CMD_COMPONENT_ARM_DISARM = 22, 176, 400
 MAV_CMD_SET_MESSAGE_INTERVAL = 511
 GLOBAL_POSITION_INT_ID, LOCAL_POSITION_NED_ID, SYSTEM_TIME_ID = 33, 32, 2
-PACE_STEPS, PACE_MIN = 100, 0.97  # lockstep: a neighbour in pace less often than this is not waited for
-MIN_WAIT_S = 0.1
-GATHER_SAMPLES = 256  # lockstep: recent times to gather every neighbour's position
+PACE_STEPS, PACE_MIN = 100, 0.99  # lockstep: a neighbour in pace less often than this is not waited for
+TRACK_STEPS = 64  # own positions kept to pair with late neighbour fixes (over a second at 50 Hz)
 LEAD_SAMPLES = 5  # command lags kept; the median is used
 MAX_LEAD_S = 2.0  # a longer lag is a stale reply, not a link
 RELAYED = (SYSTEM_TIME_ID, LOCAL_POSITION_NED_ID, GLOBAL_POSITION_INT_ID)  # what neighbours need of our vehicle
@@ -99,7 +98,7 @@ class ControllerConfig:
     connect_timeout_s: float = 30.0
     link_lost_s: float = 3.0
     neighbour_timeout_s: float = 0.5
-    lockstep_wait_s: float = 0.25
+    lockstep_wait_s: float = 0.1  # a loaded machine can hold a relay up for tens of ms
     arm_timeout_s: float = 120.0
     takeoff: bool = True
     signing_key: bytes | None = None
@@ -132,15 +131,21 @@ class Controller:
             self.codec.set_signing_timestamp(signing_timestamp(time.time()))
         self.link = open_link(config.link)
         hosts = config.swarm_hosts or ("127.0.0.1",) * scenario.n
+        if len(hosts) != scenario.n:
+            raise BpeMavError(f"--swarm-hosts: {len(hosts)} hosts for {scenario.n} vehicles (give one per vehicle, in order)")
         self.swarm = UdpLink("swarm", bind=("0.0.0.0", config.swarm_base_port + self.index), peer=None)
         self.safety = scenario.safety
         # with the separation monitor on, every controller hears every vehicle (n^2 relays)
         heard = range(scenario.n) if self.safety.min_separation_m > 0 else self.neighbours
-        ips = {h: socket.gethostbyname(h) for h in set(hosts)}
+        try:
+            ips = {h: socket.gethostbyname(h) for h in set(hosts)}
+        except OSError as exc:
+            raise BpeMavError(f"--swarm-hosts: cannot resolve {hosts}: {exc}") from None
         self.swarm_addresses = [(ips[hosts[j]], config.swarm_base_port + j) for j in range(scenario.n)]  # where each controller sends from
         self.peers = [self.swarm_addresses[j] for j in heard if j != self.index]
         self.spoofed = 0  # swarm messages from the wrong address or for a system that is not a neighbour
         self.spoof_reported = False
+        self.track: deque[tuple[float, np.ndarray]] = deque(maxlen=TRACK_STEPS)  # own (mission time, position)
         self.others: dict[int, tuple[float, np.ndarray]] = {}  # non-neighbour -> (mission time, position), for the monitor
         self.breached: set[int] = set()
         self.profile: AutopilotProfile | None = PROFILES[config.autopilot] if config.autopilot else None
@@ -175,11 +180,9 @@ class Controller:
         self.latencies: list[float] = []  # newest input (own or neighbour position) -> command sent
         self.fix_wall: dict[int, float] = {}  # wall time each neighbour's latest position arrived
         self.last_step_ms: int | None = None
-        self.gather_s: deque[float] = deque(maxlen=GATHER_SAMPLES)
         self.wait_timeouts = 0  # lockstep steps that went on without a neighbour
         self.pace = {j: deque(maxlen=PACE_STEPS) for j in self.neighbours}  # was j's position of our last instant here by our next?
         self.pace_count = {j: 0 for j in self.neighbours}
-        self.wait_s = config.lockstep_wait_s  # current lockstep wait (see _lockstep_wait)
         self.lead_s = 0.0  # measured lag from a position's time to its command taking effect
         self.lead_samples: deque[float] = deque(maxlen=LEAD_SAMPLES)
         self.timesync_sent: set[int] = set()
@@ -387,28 +390,13 @@ class Controller:
                     self.pace_count[j] += ok
                     if ok and (len(q) < 20 or self.pace_count[j] >= PACE_MIN * len(q)):
                         expected.add(j)
-                wait = self._lockstep_wait()
+                wait = self.cfg.lockstep_wait_s
             else:
                 # the first step waits for every neighbour, so that no vehicle starts on partial data
                 expected = set(self.neighbours)
                 wait = max(self.cfg.lockstep_wait_s, self.cfg.connect_timeout_s)
         self.pending = (time_boot_ms, now + wait, now, expected)
         self._maybe_finish()
-
-    def _lockstep_wait(self) -> float:
-        """How long to wait for the neighbours' positions of an instant.
-
-        A neighbour that kept pace so far but whose position of this instant the link lost
-        never sends it, and the simulator waits for us meanwhile, so such a loss costs the
-        whole wait. So the wait follows how long gathering takes: three times its recent
-        99th percentile plus 5 ms, at least MIN_WAIT_S (a loaded machine can hold a relay up
-        for tens of milliseconds), at most ``lockstep_wait_s``. A relay that arrives at all
-        arrives within that, so the run stays as deterministic as its link.
-        """
-        if len(self.gather_s) >= 32 and self.steps % 32 == 0:
-            p99 = float(np.percentile(np.fromiter(self.gather_s, float), 99))
-            self.wait_s = min(self.cfg.lockstep_wait_s, max(MIN_WAIT_S, 3.0 * p99 + 0.005))
-        return self.wait_s
 
     def _heard_since(self, j: int, t: float) -> bool:
         t_j = self.table.mission_time_s(j)
@@ -433,8 +421,6 @@ class Controller:
             if now < self.pending[1]:
                 if not expected <= self._caught_up():
                     return
-                if expected and self.steps:
-                    self.gather_s.append(now - self.pending[2])
             elif expected - self._caught_up():
                 self.wait_timeouts += 1
         self._finish_step()
@@ -470,7 +456,8 @@ class Controller:
             self._monitor_separation(p_i, t)
         if t < 0.0 or self.phase == "hold":
             return self._hold(fix)  # before the mission starts, or after a separation breach
-        bearings, stale = self.table.bearings(p_i, t, self.positions, self.cfg.neighbour_timeout_s)
+        self._remember(t, p_i)
+        bearings, stale = self.table.bearings(self._own_at, t, self.positions, self.cfg.neighbour_timeout_s)
         fresh = {b.index for b in bearings}
         for j in stale:
             if j not in self.stale_reported:
@@ -486,8 +473,8 @@ class Controller:
         feedforward = (self.motion.positions(t_apply + self.dt)[self.index] - p_star_apply[self.index]) / self.dt
         if bearings:
             g = np.array([b.g for b in bearings])
-            if self.cfg.stamp_bearings:
-                rel = np.array([self.motion.positions(b.t_neighbour_s)[b.index] - p_star_i for b in bearings])
+            if self.cfg.stamp_bearings:  # p*_ij at the bearing's instant
+                rel = np.array([np.subtract(*self.motion.positions(b.t_neighbour_s)[[b.index, self.index]]) for b in bearings])
             else:
                 rel = np.array([p_star_apply[b.index] - p_star_apply[self.index] for b in bearings])
             v = agent_velocity(g, rel, feedforward, kp=self.kp)
@@ -510,6 +497,30 @@ class Controller:
                 "stale": [j + 1 for j in stale],
             })
         return command
+
+    def _remember(self, t: float, p: np.ndarray) -> None:
+        """Keep our own recent track (mission time, scenario position) for _own_at."""
+        track = self.track
+        if track and t <= track[-1][0]:
+            if t == track[-1][0]:
+                track.pop()  # the same instant again
+            else:
+                track.clear()  # time went back: a reboot
+        track.append((t, p))
+
+    def _own_at(self, t: float) -> np.ndarray:
+        """Our own position at mission time ``t``: interpolated on the recent track (under a
+        zero-order hold the track is piecewise linear), the latest one if ``t`` is newer,
+        the oldest kept if it is older."""
+        track = self.track
+        if t >= track[-1][0]:
+            return track[-1][1]
+        for k in range(len(track) - 1, 0, -1):
+            t0, p0 = track[k - 1]
+            if t0 <= t:
+                t1, p1 = track[k]
+                return p0 + (p1 - p0) * ((t - t0) / (t1 - t0))
+        return track[0][1]
 
     def _monitor_separation(self, p_i: np.ndarray, t: float) -> None:
         """Minimum-separation monitor (Assumption 3) over every vehicle heard recently.
@@ -712,7 +723,7 @@ class Controller:
             "cpu_s": time.process_time(), "max_rss_kb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss,
             "commands_sent": self.commands_sent, "steps": self.steps, "saturated_steps": self.saturated_steps,
             "neighbour_fixes": self.table.fixes_in, "lockstep_wait_timeouts": self.wait_timeouts, "spoofed": self.spoofed, "reordered_positions": self.reordered,
-            "lockstep_wait_ms": self._lockstep_wait() * 1e3, "malformed": self.codec.stats.malformed + self.swarm_codec.stats.malformed,
+ "malformed": self.codec.stats.malformed + self.swarm_codec.stats.malformed,
             "bad_signature": self.codec.stats.bad_signature + self.swarm_codec.stats.bad_signature,
             "unsigned_rejected": self.codec.stats.unsigned_rejected + self.swarm_codec.stats.unsigned_rejected,
             "latency_p50_ms": float(np.percentile(lat, 50) * 1e3), "latency_p99_ms": float(np.percentile(lat, 99) * 1e3),

@@ -8,6 +8,7 @@ distance is dropped here, before the control law sees anything.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -61,11 +62,15 @@ class NeighbourTable:
         return self.clock.mission_time_s(fix.sysid, fix.time_boot_ms)
 
     def bearings(
-        self, own_position: np.ndarray, t_own_s: float, positions_of: dict[int, np.ndarray], timeout_s: float
+        self, own_at: Callable[[float], np.ndarray], t_own_s: float, positions_of: dict[int, np.ndarray], timeout_s: float
     ) -> tuple[list[Bearing], list[int]]:
         """Bearings to every neighbour fresher than ``timeout_s``; returns (bearings, stale indices).
 
-        positions_of: neighbour index -> its position in scenario coordinates (d,).
+        Each bearing is the direction between the two vehicles at the neighbour's fix time
+        t_j: own_at(t_j) gives our own position then (the caller keeps its recent track),
+        so both ends of the bearing belong to one instant, as a synchronised sensor would
+        see it, however late the neighbour's position came. positions_of: neighbour
+        index -> its position in scenario coordinates (d,).
         """
         out, stale = [], []
         for j in self.neighbours:
@@ -73,7 +78,7 @@ class NeighbourTable:
             if t_j is None or j not in positions_of or t_own_s - t_j > timeout_s:
                 stale.append(j)
                 continue
-            rel = positions_of[j] - own_position
+            rel = positions_of[j] - own_at(t_j)
             dist = float(np.sqrt(rel @ rel))
             if dist < 1e-6:
                 stale.append(j)

@@ -32,3 +32,44 @@ def mavlink_record(msg, raw: bytes | None = None) -> dict:
         "fields": {name: _plain(getattr(msg, name)) for name in msg.get_fieldnames()},
         "raw": bytes(buf).hex() if buf is not None else "",
     }
+
+
+def frame_records(data: bytes, decoder) -> list[dict]:
+    """The JSON form of every MAVLink 2 frame in a datagram we built ourselves.
+
+    Frames of the high-rate messages (``codec.FAST_IDS``: fixed-size, no arrays or
+    strings) are unpacked straight from their payload, without pymavlink's message
+    objects or a CRC check (we made them); any other frame goes through ``decoder``
+    (a ``Codec``). Gives the same records as ``mavlink_record``.
+    """
+    out: list[dict] = []
+    k, n = 0, len(data)
+    while k + 12 <= n and data[k] == 0xFD:
+        length, incompat = data[k + 1], data[k + 2]
+        end = k + 12 + length + (13 if incompat & 1 else 0)
+        msgid = data[k + 7] | data[k + 8] << 8 | data[k + 9] << 16
+        fast = FAST_LAYOUT.get(msgid)
+        frame = data[k:end]
+        if fast is None:
+            out += [mavlink_record(m, frame) for m in decoder.decode(frame)]
+        else:
+            name, unpacker, fieldnames = fast
+            payload = data[k + 10:k + 10 + length]
+            values = unpacker.unpack(payload + bytes(unpacker.size - length))
+            out.append({"type": name, "msgid": msgid, "sysid": data[k + 5], "compid": data[k + 6],
+                        "fields": {f: (None if v != v else v) for f, v in zip(fieldnames, values)}, "raw": frame.hex()})
+        k = end
+    return out
+
+
+def _fast_layout() -> dict:
+    from bpe_mav.mavlink.codec import FAST_IDS, mavlink
+
+    out = {}
+    for i in FAST_IDS:
+        cls = mavlink.mavlink_map[i]
+        out[i] = (cls.msgname, cls.unpacker, tuple(cls.ordered_fieldnames))
+    return out
+
+
+FAST_LAYOUT = _fast_layout()

@@ -15,9 +15,13 @@ import time
 from pathlib import Path
 from typing import Any
 
+import orjson
 from mcap.writer import CompressionType, Writer
 
 from bpe_mav.errors import BpeMavError
+
+
+_ORJSON = orjson.OPT_SERIALIZE_NUMPY | orjson.OPT_NON_STR_KEYS  # numpy values as numbers, NaN as null
 
 
 class RecordingError(BpeMavError, OSError):
@@ -41,7 +45,9 @@ class Recorder:
             self._file = open(self.path, "wb")
         except OSError as exc:
             raise RecordingError(f"{self.path}: cannot create recording: {exc.strerror or exc}") from None
-        self._writer = Writer(self._file, compression=CompressionType.ZSTD, chunk_size=1 << 20)
+        # 4 MiB chunks: the flush closes one every second anyway, and each chunk leaves an index
+        # entry per channel in memory until the file is closed (about 5 KiB with 100 vehicles)
+        self._writer = Writer(self._file, compression=CompressionType.ZSTD, chunk_size=4 << 20)
         self._writer.start(profile=profile, library="bpe-mav")
         self._channels: dict[str, int] = {}
         self._schemas: dict[str, int] = {}
@@ -70,7 +76,7 @@ class Recorder:
     def write(self, topic: str, log_time_ns: int, payload: dict[str, Any] | bytes) -> None:
         """Append one message (a dict, or JSON already encoded) to a registered topic."""
         cid = self._channels[topic]
-        data = payload if isinstance(payload, bytes) else json.dumps(payload, separators=(",", ":")).encode()
+        data = payload if isinstance(payload, bytes) else orjson.dumps(payload, option=_ORJSON)
         seq = self._seq[cid] = self._seq[cid] + 1
         self._writer.add_message(cid, log_time=int(log_time_ns), data=data, publish_time=time.time_ns(), sequence=seq)
         self.messages += 1
