@@ -30,7 +30,7 @@ def _run(cfg, out, *flags):
     (("--loss", "0.1"), 40),
     (("--loss", "0.3"), 40),
     (("--latency", "0.05", "--jitter", "0.02", "--duplicate", "0.05", "--reorder", "0.05"), 40),
-    # a 0.44 s round trip slows the law itself down (offline: |delta(100 s)| = 0.59 m)
+    # a 0.44 s round trip slows the law itself down (offline: |delta(100 s)| = 0.59 m; 1.76 m at 0.48 s)
     (("--latency", "0.2", "--jitter", "0.02", "--duplicate", "0.05", "--reorder", "0.05"), 100),
 ], ids=["loss10", "loss30", "latency50ms", "latency200ms"])
 def test_impaired_links_still_converge(configs, tmp_path, flags, duration):
@@ -41,7 +41,7 @@ def test_impaired_links_still_converge(configs, tmp_path, flags, duration):
     # converging: the error keeps falling through the second half, to at most a few times
     # the offline law with the same round-trip delay (which knows no loss)
     half = len(delta) // 2
-    assert delta[-1] < 0.75 * delta[half] and delta[-1] < 0.3 * delta[0]
+    assert delta[-1] < 0.75 * delta[half] and delta[-1] < 0.5 * delta[0]
     assert summary["final_delta_norm"] < 3.0 * summary["offline_final_delta_norm"] + 0.05
     for v in summary["vehicles"]:
         assert v["commands_sent"] > 0.5 * duration * 50

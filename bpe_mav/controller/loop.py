@@ -473,8 +473,9 @@ class Controller:
         feedforward = (self.motion.positions(t_apply + self.dt)[self.index] - p_star_apply[self.index]) / self.dt
         if bearings:
             g = np.array([b.g for b in bearings])
-            if self.cfg.stamp_bearings:  # p*_ij at the bearing's instant
-                rel = np.array([np.subtract(*self.motion.positions(b.t_neighbour_s)[[b.index, self.index]]) for b in bearings])
+            if self.cfg.stamp_bearings:  # p*_ij at the instants of the bearing's two ends
+                rel = np.array([self.motion.positions(b.t_neighbour_s)[b.index] - self.motion.positions(b.t_self_s)[self.index]
+                                for b in bearings])
             else:
                 rel = np.array([p_star_apply[b.index] - p_star_apply[self.index] for b in bearings])
             v = agent_velocity(g, rel, feedforward, kp=self.kp)

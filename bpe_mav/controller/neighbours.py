@@ -23,14 +23,15 @@ REBOOT_STEP_MS = 2000  # time_boot_ms going back further than this is a reboot, 
 class Bearing:
     """A measured bearing to neighbour ``index`` (0-based agent).
 
-    g: (d,) unit vector. t_neighbour_s, t_own_s: mission times of the two positions it
-    was made from. age_s: own time minus the neighbour's.
+    g: (d,) unit vector, from our position at t_self_s to the neighbour's at
+    t_neighbour_s. t_own_s: the step's own fix time. age_s: t_own_s - t_neighbour_s.
     """
 
     index: int
     g: np.ndarray
     t_neighbour_s: float
     t_own_s: float
+    t_self_s: float  # the instant of our own end of the bearing (t_neighbour_s, or t_own_s if that is older)
 
     @property
     def age_s(self) -> float:
@@ -78,10 +79,11 @@ class NeighbourTable:
             if t_j is None or j not in positions_of or t_own_s - t_j > timeout_s:
                 stale.append(j)
                 continue
-            rel = positions_of[j] - own_at(t_j)
+            t_self = min(t_j, t_own_s)  # a fix newer than our own is paired with our latest
+            rel = positions_of[j] - own_at(t_self)
             dist = float(np.sqrt(rel @ rel))
             if dist < 1e-6:
                 stale.append(j)
                 continue
-            out.append(Bearing(j, rel / dist, t_j, t_own_s))
+            out.append(Bearing(j, rel / dist, t_j, t_own_s, t_self))
         return out, stale
