@@ -49,3 +49,20 @@ def bpe_mav(*args: str, timeout: float = 300.0, check: bool = True) -> subproces
 
 def run_args(base: int) -> list[str]:
     return ["--base-port", str(base), "--swarm-base-port", str(base + 20), "--gcs-port", "0"]
+
+
+def pid_of(*needles: str) -> int:
+    """The pid of the one process whose command line holds every needle (from /proc)."""
+    from pathlib import Path
+
+    found = []
+    for d in Path("/proc").iterdir():
+        if d.name.isdigit():
+            try:
+                cmd = (d / "cmdline").read_bytes().split(b"\0")
+            except OSError:
+                continue
+            if all(n.encode() in cmd for n in needles):
+                found.append(int(d.name))
+    assert len(found) == 1, f"{needles}: {found}"
+    return found[0]

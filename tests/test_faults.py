@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import bpe_mav, free_port_block, run_args
+from conftest import bpe_mav, free_port_block, pid_of, run_args
 
 from bpe_mav.analysis import load_truth, truth_summary
 from bpe_mav.config import load_scenario
@@ -115,21 +115,6 @@ def test_separation_monitor_holds_the_vehicles_when_asked(configs, tmp_path):
 # ---------------------------------------------------------------- dead processes
 
 
-def _pid_of(*needles: str) -> int:
-    """The pid of the one process whose command line holds every needle."""
-    found = []
-    for d in Path("/proc").iterdir():
-        if d.name.isdigit():
-            try:
-                cmd = (d / "cmdline").read_bytes().split(b"\0")
-            except OSError:
-                continue
-            if all(n.encode() in cmd for n in needles):
-                found.append(int(d.name))
-    assert len(found) == 1, f"{needles}: {found}"
-    return found[0]
-
-
 def _wait_for(path: Path, timeout_s: float = 20.0) -> None:
     deadline = time.monotonic() + timeout_s
     while not path.exists() or path.stat().st_size < 1000:
@@ -150,7 +135,7 @@ def test_a_killed_controller_is_reported_restarted_and_rejoins(configs, tmp_path
     try:
         _wait_for(out / "sim.mcap")
         time.sleep(8.0)
-        os.kill(_pid_of("controller", f"udpin:127.0.0.1:{base + 1}"), signal.SIGKILL)
+        os.kill(pid_of("controller", f"udpin:127.0.0.1:{base + 1}"), signal.SIGKILL)
         stdout, stderr = launcher.communicate(timeout=120)
     finally:
         if launcher.poll() is None:

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import free_port_block, run_args
+from conftest import free_port_block, pid_of, run_args
 
 from bpe_mav.analysis import load_truth, truth_summary
 from bpe_mav.config import load_scenario
@@ -45,18 +45,6 @@ def _udp_ports_of(pid: int) -> set[int]:
         if cols[9] in inodes:
             ports.add(int(cols[1].split(":")[1], 16))
     return ports
-
-
-def _pid_of(*needles: str) -> int:
-    for d in Path("/proc").iterdir():
-        if d.name.isdigit():
-            try:
-                cmd = (d / "cmdline").read_bytes().split(b"\0")
-            except OSError:
-                continue
-            if all(n.encode() in cmd for n in needles):
-                return int(d.name)
-    raise AssertionError(f"no process with {needles}")
 
 
 class Sniffer:
@@ -110,7 +98,7 @@ def _attack(base: int, n: int, swarm_base: int, report: dict, signed: bool) -> N
     """What a foreign process on the host tries: with signing on, forged and replayed
     commands to every vehicle; always, neighbour positions under false sysids to every
     controller (from its own address, so unsigned they fail the address check)."""
-    sim_pid = _pid_of("sim", "--base-port", str(base))
+    sim_pid = pid_of("sim", "--base-port", str(base))
     sniffer = Sniffer()
     try:
         deadline = time.monotonic() + 20

@@ -46,20 +46,19 @@ def bind_block(n: int, base: int) -> list[socket.socket]:
     return socks
 
 
-def scale(n: int, seconds: float, base: int) -> dict:
-    socks = bind_block(n, base)
+def load_generator(sim: subprocess.Popen, socks: list[socket.socket], frames: list[bytes], *,
+                   every_s: float | None = None, on_every=None) -> tuple[list[int], list[int]]:
+    """Until ``sim`` exits: read everything each vehicle sends and answer each with its
+    setpoint frame at 20 Hz; call ``on_every(elapsed_s)`` every ``every_s``. Returns the
+    datagrams received and the setpoints sent, per vehicle."""
     sel = selectors.DefaultSelector()
     for i, s in enumerate(socks):
         sel.register(s, selectors.EVENT_READ, i)
+    n = len(socks)
     peers: list[tuple | None] = [None] * n
-    codecs = [Codec(sysid_of(i), 191) for i in range(n)]
-    frames = [codecs[i].encode(velocity_target(np.array([0.5, 0.0, 0.0]), 0, sysid_of(i))) for i in range(n)]
-    stats_path = Path(tempfile.mkdtemp()) / "stats.json"
-    sim = subprocess.Popen([sys.executable, "-m", "bpe_mav.cli", "sim", "--count", str(n), "--speedup", "1",
-                            "--duration", str(seconds), "--base-port", str(base), "--gcs-port", "0", "--stats", str(stats_path)],
-                           stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, cwd=ROOT)
-    received = 0
-    next_send = time.monotonic()
+    received, sent = [0] * n, [0] * n
+    t0 = time.monotonic()
+    next_send, next_call = t0, t0 + (every_s or 1e18)
     while sim.poll() is None:
         for key, _ in sel.select(0.005):
             s = key.fileobj
@@ -68,7 +67,7 @@ def scale(n: int, seconds: float, base: int) -> dict:
                     _, addr = s.recvfrom(65535)
                 except BlockingIOError:
                     break
-                received += 1
+                received[key.data] += 1
                 peers[key.data] = addr
         now = time.monotonic()
         if now >= next_send:
@@ -76,6 +75,23 @@ def scale(n: int, seconds: float, base: int) -> dict:
             for i, addr in enumerate(peers):
                 if addr is not None:
                     socks[i].sendto(frames[i], addr)
+                    sent[i] += 1
+        if now >= next_call:
+            next_call += every_s
+            on_every(now - t0)
+    sel.close()
+    return received, sent
+
+
+def scale(n: int, seconds: float, base: int) -> dict:
+    socks = bind_block(n, base)
+    codecs = [Codec(sysid_of(i), 191) for i in range(n)]
+    frames = [codecs[i].encode(velocity_target(np.array([0.5, 0.0, 0.0]), 0, sysid_of(i))) for i in range(n)]
+    stats_path = Path(tempfile.mkdtemp()) / "stats.json"
+    sim = subprocess.Popen([sys.executable, "-m", "bpe_mav.cli", "sim", "--count", str(n), "--speedup", "1",
+                            "--duration", str(seconds), "--base-port", str(base), "--gcs-port", "0", "--stats", str(stats_path)],
+                           stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, cwd=ROOT)
+    received = sum(load_generator(sim, socks, frames)[0])
     for s in socks:
         s.close()
     st = json.loads(stats_path.read_text())

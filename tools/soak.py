@@ -18,12 +18,9 @@ from __future__ import annotations
 
 import argparse
 import json
-import selectors
-import socket
 import subprocess
 import sys
 import tempfile
-import time
 from collections import Counter
 from pathlib import Path
 
@@ -37,6 +34,9 @@ from bpe_mav.mavlink.translate import velocity_target  # noqa: E402
 from bpe_mav.record.reader import is_complete, read_messages  # noqa: E402
 from sim.vehicle import sysid_of  # noqa: E402
 
+sys.path.insert(0, str(ROOT / "tools"))
+from bench_sim import bind_block, load_generator  # noqa: E402
+
 
 def rss_mib(pid: int) -> float:
     for line in Path(f"/proc/{pid}/status").read_text().splitlines():
@@ -46,51 +46,22 @@ def rss_mib(pid: int) -> float:
 
 
 def soak(n: int, seconds: float, base: int, out: Path) -> dict:
-    socks = []
-    for i in range(n):
-        s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
-        s.bind(("127.0.0.1", base + i))
-        s.setblocking(False)
-        socks.append(s)
-    sel = selectors.DefaultSelector()
-    for i, s in enumerate(socks):
-        sel.register(s, selectors.EVENT_READ, i)
-    peers: list[tuple | None] = [None] * n
+    socks = bind_block(n, base)
     frames = [Codec(sysid_of(i), 191).encode(velocity_target(np.array([0.2, 0.0, 0.0]), 0, sysid_of(i))) for i in range(n)]
     record, stats_path = out / "soak.mcap", out / "stats.json"
     sim = subprocess.Popen([sys.executable, "-m", "bpe_mav.cli", "sim", "--count", str(n), "--speedup", "1",
                             "--duration", str(seconds), "--base-port", str(base), "--gcs-port", "0",
                             "--record", str(record), "--stats", str(stats_path)],
                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, cwd=ROOT)
-    received = [0] * n
-    sent = [0] * n
     memory: list[tuple[float, float]] = []
-    t0 = time.monotonic()
-    next_send, next_sample = t0, t0 + 10.0
-    while sim.poll() is None:
-        for key, _ in sel.select(0.005):
-            s = key.fileobj
-            while True:
-                try:
-                    _, addr = s.recvfrom(65535)
-                except BlockingIOError:
-                    break
-                received[key.data] += 1
-                peers[key.data] = addr
-        now = time.monotonic()
-        if now >= next_send:
-            next_send += 0.05  # 20 Hz
-            for i, addr in enumerate(peers):
-                if addr is not None:
-                    socks[i].sendto(frames[i], addr)
-                    sent[i] += 1
-        if now >= next_sample:
-            next_sample += 10.0
-            try:
-                memory.append((now - t0, rss_mib(sim.pid)))
-            except OSError:
-                pass
+
+    def sample(elapsed_s: float) -> None:
+        try:
+            memory.append((elapsed_s, rss_mib(sim.pid)))
+        except OSError:
+            pass
+
+    received, sent = load_generator(sim, socks, frames, every_s=10.0, on_every=sample)
     for s in socks:
         s.close()
     st = json.loads(stats_path.read_text())
