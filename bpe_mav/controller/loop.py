@@ -98,7 +98,7 @@ class ControllerConfig:
     connect_timeout_s: float = 30.0
     link_lost_s: float = 3.0
     neighbour_timeout_s: float = 0.5
-    lockstep_wait_s: float = 0.1  # a loaded machine can hold a relay up for tens of ms
+    lockstep_wait_s: float = 0.25  # this VM stalls processes for up to ~100 ms under load
     arm_timeout_s: float = 120.0
     takeoff: bool = True
     signing_key: bytes | None = None
