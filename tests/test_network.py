@@ -76,7 +76,7 @@ def hosts():
         h.close()
 
 
-def _fly(hosts: Hosts, cfg, out, duration_s: float) -> tuple[np.ndarray, dict]:
+def _fly(hosts: Hosts, cfg, out, duration_s: float, *, lockstep: bool) -> tuple[np.ndarray, dict]:
     py = [sys.executable, "-m", "bpe_mav.cli"]
     a, b = hosts.addr["a"], hosts.addr["b"]
     where = ["a", "a", "b", "b"]
@@ -85,11 +85,13 @@ def _fly(hosts: Hosts, cfg, out, duration_s: float) -> tuple[np.ndarray, dict]:
     mission_start = int(time.time() * 1e6) + 3_000_000
     ctls = [hosts.popen(where[i], py + ["controller", str(cfg), "--vehicle", str(i + 1), "--link", f"udpin:0.0.0.0:{14540 + i}",
                                         "--mission-start-us", str(mission_start), "--swarm-hosts", swarm_hosts,
-                                        "--record", str(out / f"controller_{i + 1}.mcap")], open(out / f"controller_{i + 1}.log", "w"))
+                                        "--record", str(out / f"controller_{i + 1}.mcap"), *(["--lockstep"] if lockstep else [])],
+                         open(out / f"controller_{i + 1}.log", "w"))
             for i in range(4)]
     try:
         time.sleep(0.5)
-        sim = hosts.popen("sim", py + ["sim", str(cfg), "--speedup", "1", "--duration", str(duration_s + 3), "--controller-host",
+        clock = ["--lockstep"] if lockstep else ["--speedup", "1"]
+        sim = hosts.popen("sim", py + ["sim", str(cfg), *clock, "--duration", str(duration_s + 3), "--controller-host",
                                        ",".join([a, a, b, b]), "--gcs-port", "0", "--epoch-us", str(mission_start - 3_000_000),
                                        "--mission-start-us", str(mission_start), "--record", str(out / "sim.mcap")],
                           open(out / "sim.log", "w"))
@@ -102,8 +104,8 @@ def _fly(hosts: Hosts, cfg, out, duration_s: float) -> tuple[np.ndarray, dict]:
     sc = load_scenario(cfg)
     summary = truth_summary(load_truth(out / "sim.mcap", sc), sc)
     stats = {i: read_metadata(out / f"controller_{i + 1}.mcap")["stats"] for i in range(4)}
-    sim_stats = [r.data for r in read_messages(out / "sim.mcap", ["/sim/stats"])][-1]["vehicles"]
-    return summary.delta_norm, {"controllers": stats, "vehicles": sim_stats}
+    sim_stats = [r.data for r in read_messages(out / "sim.mcap", ["/sim/stats"])][-1]
+    return summary.delta_norm, {"controllers": stats, "vehicles": sim_stats["vehicles"], "timing": sim_stats["timing"]}
 
 
 def test_swarm_flies_across_separate_hosts_through_a_shaped_network(configs, tmp_path, hosts):
@@ -112,20 +114,23 @@ def test_swarm_flies_across_separate_hosts_through_a_shaped_network(configs, tmp
     off = simulate_sampled(sc.graph(), sc.motion(), sc.initial_positions(), kp=sc.control.kp, rate_hz=50.0, duration_s=20.0)
     predicted = truth_summary_of(off)
 
-    clean, _ = _fly(hosts, cfg, tmp_path / "clean", 20.0)
-    # the swarm on three hosts flies as on one: real time, so within a few per cent of the law
-    assert clean[-1] == pytest.approx(predicted[-1], rel=0.1)
+    # the swarm on three hosts flies as on one: in lockstep, the offline law at every second (as on loopback)
+    clean, _ = _fly(hosts, cfg, tmp_path / "clean", 20.0, lockstep=True)
+    every_second = np.arange(0, 1001, 50)
+    assert np.abs(clean[every_second] - predicted[every_second]).max() < 2e-3
 
     # now every host's egress through a token bucket just under the traffic it offers
     for h in ("sim", "a", "b"):
         hosts.shape(h, "160kbit", 60)
-    shaped, st = _fly(hosts, cfg, tmp_path / "shaped", 20.0)
+    shaped, st = _fly(hosts, cfg, tmp_path / "shaped", 20.0, lockstep=False)
     sent = sum(int(c["commands_sent"]) for c in st["controllers"].values())
     applied = sum(v["setpoints_applied"] for v in st["vehicles"])
     print(f"shaped network: {sent - applied} of {sent} setpoints lost; |delta(20 s)| {shaped[-1]:.3f} m "
           f"(clean {clean[-1]:.3f}, law {predicted[-1]:.3f})")
     assert applied < sent  # the shaper did drop packets
-    assert shaped[-1] < 0.3 * shaped[0] and shaped[-1] < 2.0 * predicted[-1] + 0.05
+    fresh = [v["frames_fresh"] / max(v["frames_offboard"], 1) for v in st["vehicles"]]
+    why = f"fresh setpoints per frame {fresh}, sim tick lateness {st['timing']}"
+    assert shaped[-1] < 0.3 * shaped[0] and shaped[-1] < 2.0 * predicted[-1] + 0.05, why
     assert applied > 0.5 * 4 * 20 * 50
 
 
