@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import gc
 import logging
+import math
 import selectors
 import signal
 import time
@@ -32,18 +33,17 @@ from bpe_mav.mavlink.transport import UdpLink
 from bpe_mav.record import foxglove
 from bpe_mav.record.mavlink import MAVLINK_RECORD_SCHEMA, frame_records, mavlink_record
 from bpe_mav.record.writer import Recorder
+from bpe_mav.mavlink.bulk import frame_rows
+from sim import telemetry
 from sim.impairment import active, pipes
-from sim.vehicle import GLOBAL_POSITION_INT, HEARTBEAT, LOCAL_POSITION_NED, SYSTEM_TIME, Vehicle, VehicleSpec
+from sim.telemetry import COLUMN, GLOBAL_POSITION_INT, HEARTBEAT, STREAMABLE, SYSTEM_TIME, Fleet, Streams
+from sim.vehicle import ARDUPILOT_DEFAULT_HZ, FRESH_S, GCS_DEFAULT_HZ, PX4_DEFAULT_HZ, Vehicle, VehicleSpec
 
 log = logging.getLogger("bpe_mav.sim")
 
 OFFBOARD_LINK, GCS_LINK = 0, 1
 SET_POSITION_TARGET_LOCAL_NED = 84
-MAX_BATCH = 1400  # bytes of MAVLink frames per datagram
-# payload layouts (MAVLink wire order) of the two position messages, built for all vehicles at once
-GPI_PAYLOAD = np.dtype([("time_boot_ms", "<u4"), ("lat", "<i4"), ("lon", "<i4"), ("alt", "<i4"), ("relative_alt", "<i4"),
-                        ("vx", "<i2"), ("vy", "<i2"), ("vz", "<i2"), ("hdg", "<u2")])
-LPN_PAYLOAD = np.dtype([("time_boot_ms", "<u4"), ("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("vx", "<f4"), ("vy", "<f4"), ("vz", "<f4")])
+MAX_BATCH = 1400  # bytes of MAVLink frames per datagram (all streams of one frame take under 450)
 
 
 PER_VEHICLE_TOPICS = 16  # up to this many vehicles, each has its own LocationFix topic
@@ -120,6 +120,10 @@ class Simulator:
         airborne = config.start == "paper"
         ready = config.ready_s if config.ready_s is not None else (40.0 if config.flavour == "ardupilot" else 5.0)
         spawn = scenario.to_enu(scenario.initial_positions())
+        phases = (np.arange(scenario.n) * 0.6180339887) % 1.0  # golden-ratio spread of the vehicles' stream phases
+        by_default = self.profile.streams_by_default
+        self.streams = [Streams(PX4_DEFAULT_HZ if by_default else ARDUPILOT_DEFAULT_HZ, phases),
+                        Streams(GCS_DEFAULT_HZ if by_default else ARDUPILOT_DEFAULT_HZ, phases)]  # OFFBOARD_LINK, GCS_LINK
         self.vehicles: list[Vehicle] = []
         for i in range(scenario.n):
             home = (float(spawn[i, 0]), float(spawn[i, 1]), 0.0)
@@ -128,17 +132,23 @@ class Simulator:
                 airborne=airborne, ready_s=ready, velocity_tau_s=config.velocity_tau_s,
                 max_speed_m_s=config.max_speed_m_s, max_accel_m_s2=config.max_accel_m_s2,
             )
-            self.vehicles.append(Vehicle(i, self.profile, spec, links=2, gcs_link=GCS_LINK, epoch_unix_us=config.epoch_unix_us))
+            self.vehicles.append(Vehicle(i, self.profile, spec, streams=self.streams, describe=self.describe))
         # every vehicle's state lives in two arrays; each Vehicle holds row views of them
-        self.pos_all = np.array([v.pos for v in self.vehicles])
-        self.vel_all = np.zeros_like(self.pos_all)
+        n = len(self.vehicles)
+        self.pos_all, self.vel_all = np.zeros((n, 3)), np.zeros((n, 3))
+        self.setpoint_all = np.zeros((n, 7))  # Vehicle.setpoint rows
+        self.frames_all = np.zeros((n, 2), dtype=np.int64)  # Vehicle.frames rows
         for i, v in enumerate(self.vehicles):
-            v.pos, v.vel = self.pos_all[i], self.vel_all[i]
+            v.bind(self.pos_all[i], self.vel_all[i], self.setpoint_all[i], self.frames_all[i])
         homes = np.array([v.home for v in self.vehicles])
         self.homes = homes
-        lat, lon, alt = enu_to_geodetic(homes, self.origin)
-        for v, a, b, c in zip(self.vehicles, lat, lon, alt):
-            v.home_geo = (float(a), float(b), float(c))
+        self.home_geo = np.column_stack(enu_to_geodetic(homes, self.origin))
+        for v, geo in zip(self.vehicles, self.home_geo.tolist()):
+            v.home_geo = tuple(geo)
+        self.geo = np.column_stack(enu_to_geodetic(self.pos_all, self.origin))
+        self.ready_s = np.array([v.spec.ready_s for v in self.vehicles])
+        self.sysids = np.array([v.sysid for v in self.vehicles])
+        self.bulk_messages_out = np.zeros((2, len(self.vehicles)), dtype=np.int64)  # frames sent by _publish, per link
         self.codecs = [[Codec(v.sysid, MAV_COMP_ID_AUTOPILOT1, signing_key=config.signing_key, link_id=k) for k in range(2)]
                        for v in self.vehicles]
         if config.signing_key is not None:
@@ -170,7 +180,7 @@ class Simulator:
         self.run_cpu_s = 0.0
         self.participating: set[int] = set()
         self.echo_ms: list[int | None] = [None] * len(self.vehicles)  # newest echo heard (before impairment)
-        self.newest_ms = [-1] * len(self.vehicles)  # newest position time delivered to each vehicle
+        self.newest_ms = np.full(len(self.vehicles), -1, dtype=np.int64)  # newest position time delivered to each vehicle
         self.delivered_ms: list[set[int]] = [set() for _ in self.vehicles]  # GPI times delivered this frame
         self.down, self.up = pipes(config.impairment, len(self.vehicles)) if active(config.impairment) else (None, None)
         self.now_s = 0.0
@@ -231,8 +241,8 @@ class Simulator:
             rec.write("/truth/poses", ns, foxglove.poses(ns, positions))
             rec.write("/truth/graph", ns, foxglove.graph_lines(ns, positions, self.scenario.edges))
             topics = self.location_topics
-            for v in self.vehicles:
-                rec.write(topics[v.index % len(topics)], ns, foxglove.location(ns, *v.geo, f"vehicle_{v.index + 1}"))
+            for i, geo in enumerate(self.geo.tolist()):
+                rec.write(topics[i % len(topics)], ns, foxglove.location(ns, *geo, f"vehicle_{i + 1}"))
         if self.frame % max(1, int(round(1.0 / self.dt))) == 0:
             rec.write("/sim/stats", ns, self.stats())
 
@@ -277,12 +287,12 @@ class Simulator:
                  "setpoints_ignored": v.counters.setpoints_ignored, "setpoints_rejected": v.counters.setpoints_rejected,
                  "wrong_target": v.counters.wrong_target, "commands": v.counters.commands,
                  "failsafes": v.counters.failsafes,
-                 "frames_offboard": v.counters.frames_offboard, "frames_fresh": v.counters.frames_fresh,
+                 "frames_offboard": int(v.frames[0]), "frames_fresh": int(v.frames[1]),
                  "malformed": self.codecs[v.index][0].stats.malformed + self.codecs[v.index][1].stats.malformed,
                  "bad_signature": self.codecs[v.index][0].stats.bad_signature,
                  "unsigned_rejected": self.codecs[v.index][0].stats.unsigned_rejected,
                  "messages_in": self.codecs[v.index][0].stats.messages_in,
-                 "messages_out": self.codecs[v.index][0].stats.messages_out}
+                 "messages_out": self.codecs[v.index][0].stats.messages_out + int(self.bulk_messages_out[OFFBOARD_LINK, v.index])}
                 for v in self.vehicles
             ],
             "gcs_malformed": self.gcs_decoder.stats.malformed,
@@ -293,53 +303,94 @@ class Simulator:
 
     # ------------------------------------------------------------ I/O
 
-    def _refresh_geo(self, t: float) -> None:
-        """Geodetic positions of all vehicles, and this frame's position payloads, at once."""
-        lat, lon, alt = enu_to_geodetic(self.pos_all, self.origin)
-        for v, a, b, c in zip(self.vehicles, lat.tolist(), lon.tolist(), alt.tolist()):
-            v.geo = (a, b, c)
-        n = len(self.vehicles)
-        boot_ms = int(round(t * 1000)) & 0xFFFFFFFF
-        rel = self.pos_all - self.homes
-        ned_v = self.vel_all[:, [1, 0, 2]] * np.array([1.0, 1.0, -1.0])
-        gpi = np.zeros(n, dtype=GPI_PAYLOAD)
-        gpi["time_boot_ms"] = boot_ms
-        gpi["lat"] = np.round(lat * 1e7)
-        gpi["lon"] = np.round(lon * 1e7)
-        gpi["alt"] = np.round(alt * 1000)
-        gpi["relative_alt"] = np.round(rel[:, 2] * 1000)
-        cm = np.clip(np.round(ned_v * 100), -32768, 32767)
-        gpi["vx"], gpi["vy"], gpi["vz"] = cm[:, 0], cm[:, 1], cm[:, 2]
-        lpn = np.zeros(n, dtype=LPN_PAYLOAD)
-        lpn["time_boot_ms"] = boot_ms
-        lpn["x"], lpn["y"], lpn["z"] = rel[:, 1], rel[:, 0], -rel[:, 2]
-        lpn["vx"], lpn["vy"], lpn["vz"] = ned_v[:, 0], ned_v[:, 1], ned_v[:, 2]
-        g, p = gpi.tobytes(), lpn.tobytes()
-        self.position_payloads = ([g[28 * i:28 * i + 28] for i in range(n)], [p[28 * i:28 * i + 28] for i in range(n)], boot_ms)
+    def _fleet(self, t: float) -> Fleet:
+        return Fleet(t, self.config.epoch_unix_us, self.pos_all, self.vel_all, self.homes, self.geo, self.home_geo,
+                     self.ready_s, self.vehicles)
+
+    def describe(self, index: int, msg_id: int, t: float):
+        """Vehicle ``index``'s message ``msg_id`` now, as a pymavlink message (replies, the start-up gate)."""
+        return telemetry.message(msg_id, telemetry.payloads(msg_id, self._fleet(t), np.array([index]))[0])
 
     def _publish(self, t: float) -> None:
-        gpi_payloads, lpn_payloads, boot_ms = self.position_payloads
-        for v in self.vehicles:
-            for link_index in (OFFBOARD_LINK, GCS_LINK):
-                if link_index == GCS_LINK and self.gcs is None:
-                    continue
-                ids = v.due_ids(t, link_index)
-                if not ids:
-                    continue
-                codec = self.codecs[v.index][link_index]
-                frames, gpi_ms = [], None
-                for mid in ids:
-                    frame = None
-                    if mid == GLOBAL_POSITION_INT:
-                        frame, gpi_ms = codec.frame(mid, gpi_payloads[v.index]), boot_ms
-                    elif mid == LOCAL_POSITION_NED:
-                        frame = codec.frame(mid, lpn_payloads[v.index])
-                    if frame is None:  # other messages, or signing: through pymavlink
-                        frame = codec.encode(v.build(mid, t))
-                    frames.append(frame)
-                self._send_frames(v, link_index, frames, gpi_ms)
-            v.heartbeat_now = False
+        """Every vehicle's due streams, one datagram per vehicle and link.
+
+        The messages are packed and framed for the whole fleet at once (sim/telemetry.py,
+        bpe_mav/mavlink/bulk.py); only the sending is per vehicle. Signed links go
+        through pymavlink, one message at a time.
+        """
+        self.geo = np.column_stack(enu_to_geodetic(self.pos_all, self.origin))
+        fleet = self._fleet(t)
+        beat = [i for i, v in enumerate(self.vehicles) if v.heartbeat_now]  # a mode or arming change: HEARTBEAT now
+        for i in beat:
+            self.vehicles[i].heartbeat_now = False
+        gpi_ms = int(round(t * 1000)) & 0xFFFFFFFF
+        for link_index in (OFFBOARD_LINK, GCS_LINK):
+            if link_index == GCS_LINK and self.gcs is None:
+                continue
+            due = self.streams[link_index].due(t)
+            due[beat, COLUMN[HEARTBEAT]] = True
+            senders = np.flatnonzero(due.any(axis=1))
+            if not senders.size:
+                continue
+            codecs = [self.codecs[i][link_index] for i in senders.tolist()]
+            per_message = [(mid, rows, telemetry.payloads(mid, fleet, rows))
+                           for mid, rows in ((mid, np.flatnonzero(due[:, k])) for k, mid in enumerate(STREAMABLE)) if rows.size]
+            has_gpi = due[:, COLUMN[GLOBAL_POSITION_INT]]
+            if self.config.signing_key is not None:
+                order = {i: [] for i in senders.tolist()}
+                for mid, rows, pl in per_message:
+                    for r, row in zip(rows.tolist(), pl):
+                        order[r].append((mid, row))
+                for i, codec in zip(senders.tolist(), codecs):
+                    frames = [codec.encode(telemetry.message(mid, row)) for mid, row in order[i]]
+                    self._send_frames(self.vehicles[i], link_index, frames, gpi_ms if has_gpi[i] else None)
+                continue
+            datagrams = self._frame_fleet(per_message, senders, codecs, self.sysids)
+            self.bulk_messages_out[link_index] += due.sum(axis=1)
+            if link_index == GCS_LINK:
+                send = self.gcs.sock.sendto
+                peer = self.gcs.peer
+                for data in datagrams:
+                    send(data, peer)
+            elif self.down is None and self.recorder is None and not self.config.lockstep:
+                for i, data in zip(senders.tolist(), datagrams):  # the hot loop: one syscall per vehicle
+                    link = self.links[i]
+                    try:
+                        link.sock.sendto(data, link.peer)
+                    except OSError:
+                        link.stats.send_errors += 1
+                self.newest_ms[has_gpi] = np.maximum(self.newest_ms[has_gpi], gpi_ms)
+            else:
+                for i, data in zip(senders.tolist(), datagrams):
+                    self._send_frames(self.vehicles[i], link_index, [data], gpi_ms if has_gpi[i] else None)
         self._flush_downlink(t)
+
+    @staticmethod
+    def _frame_fleet(per_message: list, senders: np.ndarray, codecs: list, sysids: np.ndarray) -> list[bytes]:
+        """One datagram per sender: its due messages framed back to back in STREAMABLE order,
+        numbered on from each codec's sequence counter (which is advanced)."""
+        n = len(sysids)
+        seq = np.zeros(n, dtype=np.int64)
+        seq[senders] = [c.mav.seq for c in codecs]
+        count = np.zeros(n, dtype=np.int64)  # frames so far, per vehicle
+        used = np.zeros(n, dtype=np.int64)  # bytes so far, per vehicle
+        framed = []
+        for mid, rows, pl in per_message:
+            frames, sizes = frame_rows(mid, pl, (seq[rows] + count[rows]) & 0xFF, sysids[rows], MAV_COMP_ID_AUTOPILOT1)
+            framed.append((rows, frames, sizes, used[rows]))
+            count[rows] += 1
+            used[rows] += sizes
+        start = np.zeros(n + 1, dtype=np.int64)
+        np.cumsum(used, out=start[1:])
+        flat = np.empty(int(start[-1]), dtype=np.uint8)
+        for rows, frames, sizes, before in framed:
+            width = frames.shape[1]
+            keep = np.arange(width) < sizes[:, None]
+            flat[((start[rows] + before)[:, None] + np.arange(width))[keep]] = frames[keep]
+        for c, k in zip(codecs, ((seq[senders] + count[senders]) & 0xFF).tolist()):
+            c.mav.seq = k
+        buf = flat.tobytes()
+        return [buf[a:b] for a, b in zip(start[senders].tolist(), start[senders + 1].tolist())]
 
     def _republish(self, t: float) -> None:
         """Send the current frame's time and position again (lockstep start-up gate).
@@ -348,9 +399,9 @@ class Simulator:
         latency nothing would arrive while simulated time stands still.
         """
         for v in self.vehicles:
-            ids = [HEARTBEAT, SYSTEM_TIME] + ([GLOBAL_POSITION_INT] if GLOBAL_POSITION_INT in v.streams[OFFBOARD_LINK].interval_s else [])
+            ids = [HEARTBEAT, SYSTEM_TIME] + ([GLOBAL_POSITION_INT] if self.streams[OFFBOARD_LINK].enabled(v.index, GLOBAL_POSITION_INT) else [])
             codec = self.codecs[v.index][OFFBOARD_LINK]
-            for msg in (v.build(i, t) for i in ids):
+            for msg in (self.describe(v.index, i, t) for i in ids):
                 self._deliver(v.index, codec.encode(msg), msg.time_boot_ms if msg.get_msgId() == GLOBAL_POSITION_INT else None)
 
     def _send(self, v: Vehicle, link_index: int, msgs: list) -> None:
@@ -429,7 +480,7 @@ class Simulator:
                 continue
             link = self.links[v.index]
             codec = self.codecs[v.index][OFFBOARD_LINK]
-            for datagram in link.recv():
+            for datagram in link.recv(limit=1):  # epoll reports the socket again while more wait
                 for msg in codec.decode(datagram):
                     if self.recorder is not None:
                         self._record_mavlink("/mavlink/in", msg, v.index + 1)
@@ -516,6 +567,50 @@ class Simulator:
                 return
             self._poll(remaining - 0.001, t)
 
+    # ------------------------------------------------------------ physics
+
+    def _step(self, dt: float, t: float) -> None:
+        """Advance every vehicle by ``dt`` from ``t``.
+
+        Vehicles cruising on fresh setpoints (or none yet) are stepped together, with the
+        arithmetic of ``Vehicle.step``; the rest, and any that would come near the ground,
+        through ``Vehicle.step`` itself, one by one.
+        """
+        cfg = self.config
+        sp, pos, vel = self.setpoint_all, self.pos_all, self.vel_all
+        age = t - sp[:, 6]
+        cruising = np.fromiter((v.cruising for v in self.vehicles), dtype=bool, count=len(self.vehicles))
+        fresh = age <= self.profile.setpoint_timeout_s + 1e-9  # NaN (no setpoint yet) compares False
+        rows = np.flatnonzero(cruising & (fresh | np.isnan(age)))  # no failsafe to run
+        f = fresh[rows]
+        target = np.zeros((len(rows), 3))
+        use_pos = f & ~np.isnan(sp[rows, 3])
+        use_vel = f & ~np.isnan(sp[rows, 0])
+        target[use_pos] = sp[rows[use_pos], 3:6] - pos[rows[use_pos]]
+        target[use_vel] += sp[rows[use_vel], 0:3]
+        if cfg.max_speed_m_s is not None:
+            speed = np.sqrt(np.einsum("ij,ij->i", target, target))
+            over = speed > cfg.max_speed_m_s
+            target[over] *= (cfg.max_speed_m_s / speed[over])[:, None]
+        v0 = vel[rows]
+        new = v0 + (target - v0) * (1.0 - math.exp(-dt / cfg.velocity_tau_s)) if cfg.velocity_tau_s > 0 else target
+        if cfg.max_accel_m_s2 is not None:
+            dv = new - v0
+            mag = np.sqrt(np.einsum("ij,ij->i", dv, dv))
+            over = mag > cfg.max_accel_m_s2 * dt
+            new[over] = v0[over] + dv[over] * (cfg.max_accel_m_s2 * dt / mag[over])[:, None]
+        moved = pos[rows] + dt * new
+        keep = moved[:, 2] > self.homes[rows, 2] + 0.1  # clear of the ground: nothing else changes
+        done = rows[keep]
+        vel[done] = new[keep]
+        pos[done] = moved[keep]
+        self.frames_all[done, 0] += 1
+        self.frames_all[done, 1] += age[done] <= FRESH_S + 1e-9
+        rest = np.ones(len(self.vehicles), dtype=bool)
+        rest[done] = False
+        for i in np.flatnonzero(rest).tolist():
+            self.vehicles[i].step(dt, t)
+
     # ------------------------------------------------------------ run
 
     def request_stop(self, *_: object) -> None:
@@ -542,7 +637,6 @@ class Simulator:
                     self._poll(0.0, t)  # whatever arrived meanwhile (it also applies the due uplink)
                 else:
                     self._apply_uplink(t)
-                self._refresh_geo(t)
                 self._publish(t)
                 if cfg.lockstep:
                     self._await_answers(t, first=self.frame == 0)
@@ -554,8 +648,7 @@ class Simulator:
                     next_progress += cfg.progress_every_s
                 if cfg.duration_s is not None and t + 1e-9 >= cfg.duration_s:
                     break
-                for v in self.vehicles:
-                    v.step(dt, t)
+                self._step(dt, t)
                 self.frame += 1
                 if started is None:
                     started = (time.monotonic(), time.process_time())

@@ -6,33 +6,37 @@ for ArduPilot until requested), COMMAND_LONG / COMMAND_INT with exactly one
 COMMAND_ACK each, arming refused until the position estimate is ready, velocity
 targets honoured only in OFFBOARD / GUIDED (ArduPilot: only once airborne), and the
 setpoint-loss failsafe (PX4: Hold after 1 s; ArduPilot: brake after 3 s, staying in
-GUIDED). Everything is in simulation time; the vehicle does no I/O: ``handle`` and
-``due`` return messages for the server to send.
+GUIDED). Everything is in simulation time; the vehicle does no I/O: ``handle`` returns
+the replies for the server to send, and the server streams the telemetry of the whole
+fleet at once (sim/telemetry.py).
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from bpe_mav.mavlink.autopilot import (
-    MAV_FRAME_BODY_NED,
-    MAV_FRAME_LOCAL_NED,
-    MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
-    MAV_MODE_FLAG_SAFETY_ARMED,
-    AutopilotProfile,
-)
+from bpe_mav.mavlink.autopilot import MAV_FRAME_BODY_NED, MAV_FRAME_LOCAL_NED, AutopilotProfile
 from bpe_mav.mavlink.codec import mavlink as m
-from bpe_mav.mavlink.frames import ned_to_enu
+from sim.telemetry import (
+    ATTITUDE,
+    EXTENDED_SYS_STATE,
+    GLOBAL_POSITION_INT,
+    GPS_RAW_INT,
+    HEARTBEAT,
+    HOME_POSITION,
+    LOCAL_POSITION_NED,
+    STREAMABLE,
+    SYS_STATUS,
+    SYSTEM_TIME,
+    VFR_HUD,
+    Streams,
+)
 
-# MAVLink ids of the streams a vehicle can send.
-HEARTBEAT, SYS_STATUS, SYSTEM_TIME = 0, 1, 2
-GPS_RAW_INT, ATTITUDE, LOCAL_POSITION_NED, GLOBAL_POSITION_INT = 24, 30, 32, 33
-VFR_HUD, AUTOPILOT_VERSION, HOME_POSITION, EXTENDED_SYS_STATE = 74, 148, 242, 245
-STREAMABLE = (HEARTBEAT, SYS_STATUS, SYSTEM_TIME, GPS_RAW_INT, ATTITUDE, LOCAL_POSITION_NED,
-              GLOBAL_POSITION_INT, VFR_HUD, HOME_POSITION, EXTENDED_SYS_STATE)
+AUTOPILOT_VERSION = 148
 REQUESTABLE = STREAMABLE + (AUTOPILOT_VERSION,)
 
 # Default stream rates (Hz) on an onboard/offboard link.
@@ -55,10 +59,6 @@ MAV_CMD_NAV_LAND, MAV_CMD_NAV_TAKEOFF, MAV_CMD_DO_SET_MODE = 21, 22, 176
 MAV_CMD_COMPONENT_ARM_DISARM, MAV_CMD_GET_HOME_POSITION = 400, 410
 MAV_CMD_SET_MESSAGE_INTERVAL, MAV_CMD_REQUEST_MESSAGE, MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES = 511, 512, 520
 FORCE_MAGIC = 21196
-ON_GROUND, IN_AIR, TAKEOFF, LANDING = 1, 2, 3, 4
-# SYS_STATUS sensor bits (CLIENTS.md): gyro, accel, mag, baro, GPS, RC, pre-arm check; geofence in health
-SENSORS = 0x1 | 0x2 | 0x4 | 0x8 | 0x20 | 0x10000 | 0x10000000
-PREARM_BIT, GEOFENCE_BIT = 0x10000000, 0x100000
 FRESH_S = 0.1  # a setpoint this recent counts as on time (two periods at 20 Hz)
 MAX_ABS_SETPOINT = 1000.0  # ArduPilot rejects NaN or components over 1000 m/s
 
@@ -88,57 +88,6 @@ class VehicleSpec:
     disarm_on_ground_s: float = 10.0
 
 
-class StreamSchedule:
-    """Per-link message intervals, quantised to the simulator's frames.
-
-    phase in [0, 1) shifts every stream slower than 25 Hz (HEARTBEAT and SYSTEM_TIME aside)
-    by that share of its interval,
-    so that many vehicles do not all send their 1 Hz and 5 Hz messages in the same frame
-    (real autopilot instances are not in phase either).
-    """
-
-    def __init__(self, rates_hz: dict[int, float], phase: float = 0.0) -> None:
-        self.defaults = dict(rates_hz)
-        self.phase = phase
-        self.interval_s: dict[int, float] = {k: 1.0 / v for k, v in rates_hz.items()}
-        self.next_s: dict[int, float] = {k: self._offset(k) for k in rates_hz}
-
-    def _offset(self, msg_id: int) -> float:
-        # HEARTBEAT and SYSTEM_TIME go out at once: a client needs both before it can act
-        if msg_id in (HEARTBEAT, SYSTEM_TIME):
-            return 0.0
-        interval = self.interval_s[msg_id]
-        return self.phase * interval if interval > 0.04 else 0.0
-
-    def set_interval(self, msg_id: int, interval_us: float, now_s: float) -> None:
-        """MAV_CMD_SET_MESSAGE_INTERVAL semantics: -1 disables, 0 restores the default."""
-        if interval_us < 0:
-            self.interval_s.pop(msg_id, None)
-            self.next_s.pop(msg_id, None)
-            return
-        if interval_us == 0:
-            if msg_id not in self.defaults:
-                self.interval_s.pop(msg_id, None)
-                self.next_s.pop(msg_id, None)
-                return
-            self.interval_s[msg_id] = 1.0 / self.defaults[msg_id]
-        else:
-            self.interval_s[msg_id] = interval_us * 1e-6
-        self.next_s[msg_id] = now_s
-
-    def due(self, now_s: float) -> list[int]:
-        out: list[int] = []
-        if not self.next_s or now_s + 1e-9 < min(self.next_s.values()):
-            return out
-        for msg_id, nxt in self.next_s.items():
-            if now_s + 1e-9 >= nxt:
-                out.append(msg_id)
-                step = self.interval_s[msg_id]
-                nxt += step
-                self.next_s[msg_id] = nxt if nxt > now_s + 1e-9 else now_s + step
-        return out
-
-
 @dataclass(slots=True)
 class VehicleCounters:
     setpoints_applied: int = 0
@@ -148,8 +97,6 @@ class VehicleCounters:
     commands: int = 0
     unsupported: int = 0
     failsafes: int = 0
-    frames_offboard: int = 0  # frames armed in OFFBOARD / GUIDED
-    frames_fresh: int = 0  # ... of which with a setpoint at most FRESH_S old
     by_type: dict[str, int] = field(default_factory=dict)
 
 
@@ -162,37 +109,66 @@ def sysid_of(index: int) -> int:
 class Vehicle:
     """Truth and autopilot state of one vehicle (sysid = index + 1, compid 1)."""
 
-    def __init__(self, index: int, profile: AutopilotProfile, spec: VehicleSpec, *, links: int, gcs_link: int | None, epoch_unix_us: int) -> None:
+    def __init__(self, index: int, profile: AutopilotProfile, spec: VehicleSpec, *, streams: list[Streams],
+                 describe: Callable[[int, int, float], m.MAVLink_message]) -> None:
         self.index = index
         self.sysid = sysid_of(index)
         self.profile = profile
         self.spec = spec
-        self.epoch_unix_us = epoch_unix_us
         self.home = np.array(spec.home_enu_m, dtype=float)
         self.pos = np.array(spec.spawn_enu_m, dtype=float)
         self.vel = np.zeros(3)
-        self.geo = (0.0, 0.0, 0.0)  # lat_deg, lon_deg, alt_m, refreshed by the server each frame
-        self.home_geo = (0.0, 0.0, 0.0)
+        self.home_geo = (0.0, 0.0, 0.0)  # lat_deg, lon_deg, alt_m, set by the server
         self.armed = spec.airborne
         self.custom_mode = profile.modes[profile.offboard if spec.airborne else profile.boot]
         self._mode_name = profile.mode_name(self.custom_mode)
         self.airborne = spec.airborne
         self.takeoff_alt: float | None = None  # ENU z target
         self.armed_on_ground_since: float | None = None
-        self.sp_velocity: np.ndarray | None = None  # ENU m/s
-        self.sp_position: np.ndarray | None = None  # ENU m
-        self.sp_time_s: float | None = 0.0 if spec.airborne else None
+        # the last setpoint: ENU velocity (3), ENU position (3), its time; NaN where absent.
+        # A row of the fleet's array once the server binds it (sim.server: Simulator._step)
+        self.setpoint = np.full(7, np.nan)
+        if spec.airborne:
+            self.setpoint[6] = 0.0
+        self.frames = np.zeros(2, dtype=np.int64)  # frames armed in OFFBOARD / GUIDED, of which with a fresh setpoint
         self.sp_stale = False
         self.heartbeat_now = False
-        defaults = PX4_DEFAULT_HZ if profile.streams_by_default else ARDUPILOT_DEFAULT_HZ
-        gcs_defaults = GCS_DEFAULT_HZ if profile.streams_by_default else ARDUPILOT_DEFAULT_HZ
-        phase = (index * 0.6180339887) % 1.0  # golden-ratio spread of the vehicles' stream phases
-        self.streams = [StreamSchedule(gcs_defaults if k == gcs_link else defaults, phase) for k in range(links)]
+        self.streams = streams  # one per link, shared by the fleet (sim/telemetry.py)
+        self.describe = describe  # (index, msg_id, t_s) -> the streamed message of this vehicle now
         self.params = self._default_params()
         self.counters = VehicleCounters()
         self.events: list[str] = []
 
     # ------------------------------------------------------------ state
+
+    def bind(self, pos: np.ndarray, vel: np.ndarray, setpoint: np.ndarray, frames: np.ndarray) -> None:
+        """Keep the state in rows of the fleet's arrays (the server steps them all at once)."""
+        for name, row in (("pos", pos), ("vel", vel), ("setpoint", setpoint), ("frames", frames)):
+            row[:] = getattr(self, name)
+            setattr(self, name, row)
+
+    @property
+    def sp_velocity(self) -> np.ndarray | None:
+        """ENU m/s of the last setpoint, if it set a velocity."""
+        v = self.setpoint[0:3]
+        return None if v[0] != v[0] else v
+
+    @property
+    def sp_position(self) -> np.ndarray | None:
+        """ENU m of the last setpoint, if it set a position."""
+        p = self.setpoint[3:6]
+        return None if p[0] != p[0] else p
+
+    @property
+    def sp_time_s(self) -> float | None:
+        t = self.setpoint[6]
+        return None if t != t else float(t)
+
+    @property
+    def cruising(self) -> bool:
+        """Armed and flying in OFFBOARD / GUIDED, neither taking off nor landing: the state in
+        which the server steps the vehicle with the rest of the fleet at once."""
+        return self.armed and self.airborne and self.takeoff_alt is None and self.profile.is_offboard(self.custom_mode)
 
     @property
     def offboard(self) -> bool:
@@ -345,7 +321,7 @@ class Vehicle:
         mid = _as_int(p1)
         if mid not in STREAMABLE or p2 != p2:
             return DENIED
-        self.streams[link].set_interval(mid, p2, t_s)
+        self.streams[link].set_interval(self.index, mid, p2, t_s)
         return ACCEPTED
 
     def _on_set_mode(self, msg, t_s: float, link: int) -> list:
@@ -364,15 +340,17 @@ class Vehicle:
         use_pos = (mask & 0x7) != 0x7
         use_vel = (mask & 0x38) != 0x38
         values = (msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz)
+        # every component finite (a NaN or an infinity makes the sum non-finite) and at most the limit
         if msg.coordinate_frame not in (MAV_FRAME_LOCAL_NED, MAV_FRAME_BODY_NED) or not (use_pos or use_vel) \
-                or not all(math.isfinite(v) and abs(v) <= MAX_ABS_SETPOINT for v in values):
+                or not math.isfinite(sum(values)) or max(map(abs, values)) > MAX_ABS_SETPOINT:
             self.counters.setpoints_rejected += 1
             return []
-        self.sp_time_s = t_s
         self.sp_stale = False
-        # BODY_NED: this point mass keeps yaw 0, so body axes are the local NED axes
-        self.sp_velocity = ned_to_enu(np.array([msg.vx, msg.vy, msg.vz])) if use_vel else None
-        self.sp_position = self.home + ned_to_enu(np.array([msg.x, msg.y, msg.z])) if use_pos else None
+        # BODY_NED: this point mass keeps yaw 0, so body axes are the local NED axes; NED -> ENU
+        nan = math.nan
+        h = self.home
+        self.setpoint[:] = (msg.vy if use_vel else nan, msg.vx, -msg.vz,
+                            h[0] + msg.y if use_pos else nan, h[1] + msg.x, h[2] - msg.z, t_s)
         if self.armed and self.offboard and (self.airborne or not self.profile.needs_takeoff):
             self.counters.setpoints_applied += 1
         else:
@@ -430,7 +408,7 @@ class Vehicle:
             return []
         for mid in DATA_STREAMS.get(msg.req_stream_id, ()):
             rate = msg.req_message_rate
-            self.streams[link].set_interval(mid, 1e6 / rate if msg.start_stop and rate > 0 else -1, t_s)
+            self.streams[link].set_interval(self.index, mid, 1e6 / rate if msg.start_stop and rate > 0 else -1, t_s)
         return []
 
     def _on_ping(self, msg, t_s: float, link: int) -> list:
@@ -453,9 +431,9 @@ class Vehicle:
         timeout = self.profile.setpoint_timeout_s
         fresh = self.sp_time_s is not None and t_s - self.sp_time_s <= timeout + 1e-9
         if self.armed and self.offboard:
-            self.counters.frames_offboard += 1
+            self.frames[0] += 1
             if self.sp_time_s is not None and t_s - self.sp_time_s <= FRESH_S + 1e-9:
-                self.counters.frames_fresh += 1
+                self.frames[1] += 1
         if self.armed and self.offboard and self.sp_time_s is not None and not fresh and not self.sp_stale:
             self.sp_stale = True
             self.counters.failsafes += 1
@@ -518,73 +496,13 @@ class Vehicle:
 
     # ------------------------------------------------------------ output
 
-    def unix_us(self, t_s: float) -> int:
-        return self.epoch_unix_us + int(round(t_s * 1e6))
-
-    def due_ids(self, t_s: float, link: int) -> list[int]:
-        """Ids of the messages due on ``link`` at ``t_s``, in sending order."""
-        ids = self.streams[link].due(t_s)
-        if self.heartbeat_now and HEARTBEAT not in ids:
-            ids.append(HEARTBEAT)
-        # SYSTEM_TIME first, so a fresh client can time the positions at once; the local
-        # position before the global one (a controller steps on GLOBAL_POSITION_INT)
-        if len(ids) > 1:
-            ids.sort(key=_SEND_ORDER.__getitem__)
-        return ids
-
-
     def build(self, msg_id: int, t_s: float) -> m.MAVLink_message:
-        """The message ``msg_id`` describing the state at time ``t_s``."""
-        boot_ms = int(round(t_s * 1000)) & 0xFFFFFFFF
-        lat, lon, alt = self.geo
-        ve, vn, vu = self.vel.tolist()
-        n, e, d = vn, ve, -vu
-        rel = (self.pos - self.home).tolist()
-        if msg_id == HEARTBEAT:
-            base = MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (MAV_MODE_FLAG_SAFETY_ARMED if self.armed else 0)
-            if self.profile.name == "ardupilot":
-                base |= 80 | (8 if self.offboard else 0)  # stabilize + manual input flags, guided
-            return m.MAVLink_heartbeat_message(2, self.profile.autopilot, base, self.custom_mode, 4 if self.armed else 3, 3)
-        if msg_id == GLOBAL_POSITION_INT:
-            return m.MAVLink_global_position_int_message(
-                boot_ms, round(lat * 1e7), round(lon * 1e7), round(alt * 1000), round(rel[2] * 1000),
-                _cm(n), _cm(e), _cm(d), 0)
-        if msg_id == LOCAL_POSITION_NED:
-            return m.MAVLink_local_position_ned_message(boot_ms, rel[1], rel[0], -rel[2], n, e, d)
-        if msg_id == SYSTEM_TIME:
-            return m.MAVLink_system_time_message(self.unix_us(t_s), boot_ms)
-        if msg_id == SYS_STATUS:
-            health = SENSORS | GEOFENCE_BIT
-            if not self.ready(t_s):
-                health &= ~PREARM_BIT
-            return m.MAVLink_sys_status_message(SENSORS, SENSORS, health, 100, 12600, -1, 100, 0, 0, 0, 0, 0, 0)
-        if msg_id == EXTENDED_SYS_STATE:
-            landed = (TAKEOFF if self.takeoff_alt is not None else LANDING if self.mode_name in ("LAND", "AUTO.LAND") and self.airborne
-                      else IN_AIR if self.airborne else ON_GROUND)
-            return m.MAVLink_extended_sys_state_message(0, landed)
-        if msg_id == ATTITUDE:
-            return m.MAVLink_attitude_message(boot_ms, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
-        if msg_id == GPS_RAW_INT:
-            speed = math.hypot(n, e)
-            return m.MAVLink_gps_raw_int_message(
-                self.unix_us(t_s), 3, int(round(lat * 1e7)), int(round(lon * 1e7)), int(round(alt * 1000)),
-                80, 120, int(round(speed * 100)), 0, 12)
-        if msg_id == VFR_HUD:
-            return m.MAVLink_vfr_hud_message(0.0, math.hypot(n, e), 0, 50 if self.armed else 0, alt, -d)
-        if msg_id == HOME_POSITION:
-            hlat, hlon, halt = self.home_geo
-            return m.MAVLink_home_position_message(
-                int(round(hlat * 1e7)), int(round(hlon * 1e7)), int(round(halt * 1000)), 0.0, 0.0, 0.0,
-                [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, self.unix_us(t_s))
+        """The message ``msg_id`` describing this vehicle at time ``t_s`` (a reply to a request)."""
         if msg_id == AUTOPILOT_VERSION:
             caps = 4 | 8 | 128 | 8192 | 2  # MISSION_INT, COMMAND_INT, SET_POSITION_TARGET_LOCAL_NED, MAVLINK2, PARAM_FLOAT
             version = (1 << 24) | (14 << 16) | 255 if self.profile.name == "px4" else (4 << 24) | (5 << 16) | 255
             return m.MAVLink_autopilot_version_message(caps, version, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0, self.sysid)
-        raise KeyError(msg_id)
-
-
-_SEND_ORDER = {HEARTBEAT: 0, SYSTEM_TIME: 1, SYS_STATUS: 2, EXTENDED_SYS_STATE: 3, ATTITUDE: 4, GPS_RAW_INT: 5,
-               VFR_HUD: 6, HOME_POSITION: 7, AUTOPILOT_VERSION: 8, LOCAL_POSITION_NED: 9, GLOBAL_POSITION_INT: 10}
+        return self.describe(self.index, msg_id, t_s)
 
 
 def _as_int(x: float) -> int | None:
@@ -592,10 +510,6 @@ def _as_int(x: float) -> int | None:
         return int(x)
     except (ValueError, OverflowError, TypeError):
         return None
-
-
-def _cm(v_m_s: float) -> int:
-    return max(-32768, min(32767, int(round(v_m_s * 100))))
 
 
 def _param_name(raw) -> str:

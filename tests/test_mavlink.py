@@ -235,3 +235,80 @@ def test_recorded_frames_unpacked_directly_equal_pymavlinks_decoding():
         assert len(fast) == len(slow) == len(msgs)
         for a, b in zip(fast, slow):
             assert a == b
+
+
+def _random_message(cls, rng, zeros: bool):
+    values = []
+    for fmt, length in zip(cls.fieldtypes, cls.array_lengths):
+        if fmt == "char":
+            values.append(b"text"[: max(1, length)])
+            continue
+        if fmt in ("float", "double"):
+            draw = lambda: 0.0 if zeros else float(rng.normal() * 100)  # noqa: E731
+        else:
+            bits = int(fmt.replace("uint", "").replace("int", "").replace("_t", ""))
+            lo, hi = (0, 2 ** bits - 1) if fmt.startswith("uint") else (-(2 ** (bits - 1)), 2 ** (bits - 1) - 1)
+            draw = lambda: 0 if zeros else int(lo + (hi - lo) * float(rng.random()))  # noqa: E731
+        values.append([draw() for _ in range(length)] if length else draw())
+    return cls(*values)
+
+
+def test_fast_decoding_equals_pymavlinks_parser():
+    """Codec.decode parses unsigned streamed messages itself; whatever the datagram (fast and
+    other messages mixed, trimmed payloads, cut short, bits flipped), it gives the messages,
+    headers and raw frames pymavlink's own parser gives, and counts what pymavlink rejects."""
+    from bpe_mav.mavlink.codec import FAST_IDS
+
+    rng = np.random.default_rng(11)
+    kinds = [m.mavlink_map[i] for i in FAST_IDS] + [m.MAVLink_statustext_message, m.MAVLink_command_long_message,
+                                                   m.MAVLink_home_position_message]
+    tx = Codec(9, 1)
+    damaged = 0
+    for trial in range(400):
+        frames = [tx.encode(_random_message(kinds[int(rng.integers(len(kinds)))], rng, zeros=trial % 5 == 0))
+                  for _ in range(int(rng.integers(1, 5)))]
+        data = bytearray(b"".join(frames))
+        if trial % 4 == 1:
+            data[int(rng.integers(len(data)))] ^= 1 << int(rng.integers(8))
+        elif trial % 4 == 2:
+            data = data[: int(rng.integers(1, len(data)))]
+        data = bytes(data)
+        ref = m.MAVLink(None)
+        ref.robust_parsing = True
+        parsed = ref.parse_buffer(data) or []
+        expected = [x for x in parsed if not isinstance(x, m.MAVLink_bad_data)]
+        rejected = len(parsed) - len(expected) + (ref.buf_len() > 0)
+        rx = Codec(1, 191)
+        got = rx.decode(data)
+        assert [x.get_type() for x in got] == [x.get_type() for x in expected], trial
+        for a, b in zip(got, expected):
+            assert a.to_dict() == b.to_dict() and bytes(a.get_msgbuf()) == bytes(b.get_msgbuf())
+            assert (a.get_seq(), a.get_srcSystem(), a.get_srcComponent()) == (b.get_seq(), b.get_srcSystem(), b.get_srcComponent())
+        assert rx.stats.malformed == rejected, trial
+        if trial % 4 in (0, 3):  # intact
+            assert len(got) == len(frames) and rejected == 0
+        else:
+            damaged += len(got) < len(frames)
+    assert damaged > 100
+
+
+def test_bulk_framing_equals_pymavlink_for_every_streamed_message():
+    """The simulator frames each streamed message for its whole fleet at once (mavlink/bulk.py):
+    every row is the frame pymavlink packs for it, trailing zeros trimmed, CRC right."""
+    from bpe_mav.mavlink.bulk import frame_rows, wire_dtype
+    from sim.telemetry import STREAMABLE
+
+    rng = np.random.default_rng(4)
+    for mid in STREAMABLE:
+        cls = m.mavlink_map[mid]
+        msgs = [_random_message(cls, rng, zeros=r % 7 == 0) for r in range(60)]
+        ref = Codec(0, 1)
+        packed = []
+        for x in msgs:
+            ref.mav.seq = len(packed) * 37 % 256
+            ref.mav.srcSystem = len(packed) % 255 + 1
+            packed.append(x.pack(ref.mav))
+        payloads = np.frombuffer(b"".join(p[10:-2] + bytes(wire_dtype(mid).itemsize - (len(p) - 12)) for p in packed), dtype=wire_dtype(mid))
+        seq = np.arange(60) * 37 % 256
+        frames, sizes = frame_rows(mid, payloads, seq, np.arange(60) % 255 + 1, 1)
+        assert [bytes(f[:s]) for f, s in zip(frames, sizes)] == packed, cls.__name__

@@ -341,3 +341,49 @@ def test_signing_rejects_unsigned_wrongly_signed_and_replayed_commands(configs):
         st = sim.codecs[0][0].stats
         assert st.unsigned_rejected == 2 and st.bad_signature == 2  # the replay counts as a bad signature
         assert sim.vehicles[0].counters.setpoints_applied == 0 and sim.vehicles[0].counters.commands == 1
+
+
+@pytest.mark.parametrize("flavour", ["px4", "ardupilot"])
+def test_fleet_step_equals_each_vehicle_stepping_itself(flavour):
+    """The server steps cruising vehicles together (Simulator._step); the result is what
+    Vehicle.step gives each of them, through setpoints by position and velocity, speed and
+    acceleration limits, lost setpoints (failsafe), landing, taking off and the ground."""
+    from bpe_mav.formation.scenario import grid_scenario
+
+    sims = [Simulator(grid_scenario(36), SimConfig(flavour=flavour, start="paper", gcs_port=None, base_port=free_port_block(),
+                                                  velocity_tau_s=0.3, max_speed_m_s=2.0, max_accel_m_s2=3.0)) for _ in range(2)]
+    rng = np.random.default_rng(8)
+    codec = Codec(245, 190)
+    dt = sims[0].dt
+    for k in range(400):
+        t = k * dt
+        for sim in sims:
+            sim.now_s = t
+        if k % 5 == 0:  # setpoints for some vehicles (never for the last six: their failsafe fires)
+            for i in rng.choice(30, size=12, replace=False).tolist():
+                mask = 0x0DC7 if i % 3 else 0x0DF8  # velocity only, or position only
+                v = rng.normal(size=3) * 3
+                msg = m.MAVLink_set_position_target_local_ned_message(0, i + 1, 1, 1, mask, v[0], v[1], v[2] + (3 if i < 4 else 0),
+                                                                      v[0], v[1], v[2] + (3 if i < 4 else 0), 0, 0, 0, 0, 0)
+                msg = codec.decode(codec.encode(msg))[0]
+                for sim in sims:
+                    sim.vehicles[i].handle(msg, t, 0)
+        if k == 100:  # one lands, one is disarmed... on the ground, one takes off again
+            for sim in sims:
+                sim.vehicles[7]._land()
+                sim.vehicles[8]._disarm("test")
+        if k == 300:
+            for sim in sims:
+                sim.vehicles[7]._set_mode(sim.profile.modes[sim.profile.offboard])
+        sims[0]._step(dt, t)
+        for v in sims[1].vehicles:
+            v.step(dt, t)
+    a, b = sims
+    assert np.allclose(a.pos_all, b.pos_all, rtol=0, atol=1e-9) and np.allclose(a.vel_all, b.vel_all, rtol=0, atol=1e-9)
+    assert (a.frames_all == b.frames_all).all() and a.frames_all[:, 0].max() == 400
+    assert [v.events for v in a.vehicles] == [v.events for v in b.vehicles]
+    assert [(v.armed, v.custom_mode, v.airborne) for v in a.vehicles] == [(v.armed, v.custom_mode, v.airborne) for v in b.vehicles]
+    moved = np.linalg.norm(a.pos_all - a.homes, axis=1)
+    assert sum(1 for v in a.vehicles if not v.airborne) >= 2 and moved.max() > 5.0  # the cases happened
+    for sim in sims:
+        sim.close()

@@ -28,6 +28,9 @@ _CRC = struct.Struct("<H")
 _FAST = {i: (dialect.mavlink_map[i].unpacker, tuple(dialect.mavlink_map[i].ordered_fieldnames), dialect.mavlink_map[i].crc_extra)
          for i in FAST_IDS}
 _FAST_CRC_EXTRA = {i: bytes((dialect.mavlink_map[i].crc_extra,)) for i in FAST_IDS}
+# decoding: class, payload unpacker, wire index of each constructor argument, CRC_EXTRA
+_FAST_IN = {i: (dialect.mavlink_map[i], dialect.mavlink_map[i].unpacker, tuple(dialect.mavlink_map[i].orders), _FAST_CRC_EXTRA[i])
+            for i in FAST_IDS}
 
 MAV_COMP_ID_AUTOPILOT1 = dialect.MAV_COMP_ID_AUTOPILOT1  # 1
 MAV_COMP_ID_ONBOARD_COMPUTER = dialect.MAV_COMP_ID_ONBOARD_COMPUTER  # 191
@@ -152,6 +155,12 @@ class Codec:
         self.stats.packets_in += 1
         out: list[dialect.MAVLink_message] = []
         mav = self.mav
+        if not stream and mav.signing.secret_key is None:
+            k = self._decode_fast(data, out)
+            if k == len(data):
+                self.stats.messages_in += len(out)
+                return out
+            data = data[k:]
         try:
             msgs = mav.parse_buffer(data) or []
         except (dialect.MAVError, struct.error, IndexError, ValueError, TypeError, KeyError) as exc:
@@ -180,6 +189,35 @@ class Codec:
             self._reset()
         self.stats.messages_in += len(out)
         return out
+
+    @staticmethod
+    def _decode_fast(data: bytes, out: list) -> int:
+        """Unsigned MAVLink 2 frames of the streamed messages (FAST_IDS) at the start of a
+        datagram, decoded with struct (the same messages pymavlink's parser gives, at a
+        quarter of the cost); stops at the first other frame, bad CRC or cut-off frame and
+        returns where, for pymavlink to parse (and count) the rest."""
+        k, n = 0, len(data)
+        while k + 12 <= n and data[k] == 0xFD and data[k + 2] == 0:
+            length = data[k + 1]
+            end = k + 12 + length
+            fast = _FAST_IN.get(data[k + 7] | data[k + 8] << 8 | data[k + 9] << 16)
+            if fast is None or end > n:
+                break
+            cls, unpacker, orders, extra = fast
+            if _crc16(data[k + 1:end - 2] + extra) != data[end - 2] | data[end - 1] << 8:
+                break
+            payload = data[k + 10:end - 2]
+            if length < unpacker.size:
+                payload += bytes(unpacker.size - length)
+            values = unpacker.unpack(payload[:unpacker.size])
+            msg = cls(*[values[o] for o in orders])
+            msg._msgbuf = bytearray(data[k:end])
+            msg._payload = msg._msgbuf[6:-2]
+            msg._crc = data[end - 2] | data[end - 1] << 8
+            msg._header = dialect.MAVLink_header(msg.id, 0, 0, length, data[k + 4], data[k + 5], data[k + 6])
+            out.append(msg)
+            k = end
+        return k
 
     def _reset(self) -> None:
         mav = self.mav

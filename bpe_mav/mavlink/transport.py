@@ -98,18 +98,22 @@ class UdpLink:
         except OSError:
             self.stats.send_errors += 1
 
-    def recv(self) -> list[bytes]:
-        """Datagrams waiting; a listening link (udpin) then answers the last sender."""
-        out = self.recv_from()
+    def recv(self, limit: int = 1 << 30) -> list[bytes]:
+        """Datagrams waiting (at most ``limit``); a listening link (udpin) then answers the last sender.
+
+        With ``limit=1`` and a level-triggered selector, one read per readiness event: no
+        failing read (and its exception) to find the queue empty.
+        """
+        out = self.recv_from(limit)
         if out and not self.fixed_peer:
             self.peer = out[-1][1]
         return [data for data, _ in out]
 
-    def recv_from(self) -> list[tuple[bytes, tuple[str, int]]]:
-        """Datagrams waiting, with their senders; the peer is left to the caller to choose
-        (a controller follows only an address its vehicle's valid messages came from)."""
+    def recv_from(self, limit: int = 1 << 30) -> list[tuple[bytes, tuple[str, int]]]:
+        """Datagrams waiting (at most ``limit``), with their senders; the peer is left to the
+        caller to choose (a controller follows only an address its vehicle's valid messages came from)."""
         out = []
-        while True:
+        while len(out) < limit:
             try:
                 data, addr = self.sock.recvfrom(MAX_DATAGRAM)
             except BlockingIOError:
@@ -121,6 +125,7 @@ class UdpLink:
                 raise
             self.stats.bytes_in += len(data)
             out.append((data, addr))
+        return out
 
     def close(self) -> None:
         self.sock.close()
