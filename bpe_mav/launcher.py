@@ -22,6 +22,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+from bpe_mav.controller.loop import READY_TEXT
 from bpe_mav.errors import BpeMavError
 
 log = logging.getLogger("bpe_mav.run")
@@ -66,6 +67,29 @@ def _spawn(args: list[str], log_path: Path, *, stdout_pipe: bool = False) -> sub
         args, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE if stdout_pipe else logf, stderr=logf,
         preexec_fn=_die_with_parent, env=env,
     )
+
+
+def _await_ready(controllers: list[subprocess.Popen], logs: list[Path], timeout_s: float = 120.0) -> None:
+    """Until every controller has opened its links (its log says so), so that the vehicles do
+    not stream into closed ports, nor time out in real time while tens of processes start."""
+    waiting = set(range(len(controllers)))
+    deadline = time.monotonic() + timeout_s
+    while waiting and time.monotonic() < deadline:
+        for i in sorted(waiting):
+            if controllers[i].poll() is not None:
+                waiting.discard(i)  # the run loop reports it
+            elif READY_TEXT.encode() in _read(logs[i]):
+                waiting.discard(i)
+        time.sleep(0.02)
+    if waiting:
+        raise RunError(f"controllers {', '.join(str(i + 1) for i in sorted(waiting))} not ready after {timeout_s:g} s (logs in {logs[0].parent})")
+
+
+def _read(path: Path) -> bytes:
+    try:
+        return path.read_bytes()
+    except OSError:
+        return b""
 
 
 def _last_line(path: Path) -> str:
@@ -130,7 +154,7 @@ def launch(n: int, opts: RunOptions, *, epoch_unix_us: int, progress=print) -> d
                      "--epoch-us", str(epoch_unix_us), "--mission-start-us", str(mission_start), "--record", str(out / "sim.mcap"), "--progress", "10",
                      "--gcs-port", str(opts.gcs_port or 0), *key_args, *opts.sim_args]
     sim_args += ["--lockstep"] if opts.lockstep else ["--speedup", str(opts.speedup)]
-    time.sleep(0.3)  # let the controllers bind their ports before the vehicles stream
+    _await_ready(controllers, [out / f"controller_{i + 1}.log" for i in range(n)])
     wall0 = time.monotonic()
     sim = _spawn(sim_args, out / "sim.log", stdout_pipe=True)
     os.set_blocking(sim.stdout.fileno(), False)

@@ -556,11 +556,12 @@ class Simulator:
             self._poll(deadline - now, t)
 
     def _serve_until(self, wall_deadline: float, t: float) -> None:
-        """Handle input until the next frame is due (epoll waits in whole milliseconds, so
-        the last millisecond is slept precisely instead)."""
+        """Handle input until the next frame is due, and at least once (epoll waits in whole
+        milliseconds, so the last millisecond is slept precisely instead)."""
         while not self.stop_requested:
             remaining = wall_deadline - time.monotonic()
             if remaining <= 0:
+                self._poll(0.0, t)  # behind time: still take what arrived, or catching up starves the vehicles
                 return
             if remaining < 0.0015:
                 time.sleep(remaining)

@@ -51,18 +51,25 @@ def run_args(base: int) -> list[str]:
     return ["--base-port", str(base), "--swarm-base-port", str(base + 20), "--gcs-port", "0"]
 
 
-def pid_of(*needles: str) -> int:
-    """The pid of the one process whose command line holds every needle (from /proc)."""
+def pid_of(*needles: str, wait_s: float = 20.0) -> int:
+    """The pid of the one process whose command line holds every needle (from /proc),
+    waiting up to ``wait_s`` for it to start."""
+    import time
     from pathlib import Path
 
-    found = []
-    for d in Path("/proc").iterdir():
-        if d.name.isdigit():
-            try:
-                cmd = (d / "cmdline").read_bytes().split(b"\0")
-            except OSError:
-                continue
-            if all(n.encode() in cmd for n in needles):
-                found.append(int(d.name))
+    deadline = time.monotonic() + wait_s
+    while True:
+        found = []
+        for d in Path("/proc").iterdir():
+            if d.name.isdigit():
+                try:
+                    cmd = (d / "cmdline").read_bytes().split(b"\0")
+                except OSError:
+                    continue
+                if all(n.encode() in cmd for n in needles):
+                    found.append(int(d.name))
+        if len(found) == 1 or time.monotonic() > deadline:
+            break
+        time.sleep(0.05)
     assert len(found) == 1, f"{needles}: {found}"
     return found[0]

@@ -387,3 +387,23 @@ def test_fleet_step_equals_each_vehicle_stepping_itself(flavour):
     assert sum(1 for v in a.vehicles if not v.airborne) >= 2 and moved.max() > 5.0  # the cases happened
     for sim in sims:
         sim.close()
+
+
+def test_a_late_frame_still_reads_its_input(configs):
+    """Behind the wall clock (a busy machine), the simulator catches up frame by frame but
+    still takes the setpoints that arrived at each; skipping them starved every vehicle
+    into its failsafe at once (seen with 40 controller processes on two cores)."""
+    sc = load_scenario(configs / "paper_2d_square.toml")
+    base = free_port_block()
+    peer = Peer(base)
+    sim = Simulator(sc, SimConfig(start="paper", base_port=base, gcs_port=None))
+    try:
+        sim._publish(0.0)
+        next(iter(peer.messages(2.0)))  # learn the vehicle's port
+        peer.send(velocity_target(np.array([1.0, 0.0, 0.0]), 0, 1))
+        time.sleep(0.2)
+        sim._serve_until(time.monotonic() - 1.0, 0.02)  # the frame is already a second late
+        assert sim.vehicles[0].counters.setpoints_applied == 1
+    finally:
+        sim.close()
+        peer.close()

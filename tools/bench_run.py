@@ -10,8 +10,9 @@ controllers' latency from the newest position received to the command sent.
 swarm: N vehicles on a ring in real time, PX4 flavour streaming GLOBAL_POSITION_INT
 and LOCAL_POSITION_NED at 50 Hz, controllers at 20 Hz, one process each. Prints the
 share of frames in which each vehicle held a setpoint at most 0.1 s old (the worst
-vehicle and the mean), the simulator's frame lateness, and CPU (share of a core) and
-peak memory per controller process.
+vehicle and the mean), how fast the simulator kept up (simulated over wall seconds:
+below 1 the machine is overloaded and simulated time runs slow), its frame lateness,
+and CPU (share of a core) and peak memory per controller process.
 """
 
 from __future__ import annotations
@@ -73,8 +74,9 @@ def swarm(n: int, seconds: float, base: int) -> None:
     cpu = np.array([c["cpu_s"] for c in ctl]) / wall
     rss = np.array([c["max_rss_kb"] for c in ctl]) / 1024
     t = st["timing"]
+    pace = t["frames"] / 50.0 / t["wall_s"]
     print(f"{n:4d} vehicles: setpoint on time (<= 0.1 s old) worst {100 * fresh.min():5.1f}% mean {100 * fresh.mean():5.1f}% of frames; "
-          f"sim lateness p99 {t['lateness_p99_ms']:.1f} ms; per controller CPU {100 * cpu.mean():.1f}% of a core, "
+          f"sim at {pace:.2f}x real time, lateness p99 {t['lateness_p99_ms']:.1f} ms; per controller CPU {100 * cpu.mean():.1f}% of a core, "
           f"peak RSS {rss.mean():.0f} MiB; latency p50 {np.median([c['latency_p50_ms'] for c in ctl]):.2f} ms", flush=True)
 
 

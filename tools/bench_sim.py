@@ -7,7 +7,8 @@ scale: ``bpe-mav sim --count N`` in real time (PX4 flavour: GLOBAL_POSITION_INT 
 LOCAL_POSITION_NED at 50 Hz and the other default streams) while this process, a load
 generator on N sockets, reads everything and sends each vehicle a velocity setpoint at
 20 Hz. Prints the simulator's CPU use (share of one core), how late its frames started
-(p50 / p99 / max) and the setpoints it applied.
+(p50 / p99 / max) and the setpoints it applied; first, the machine's own floor for
+frame lateness: how late a bare 20 ms ``epoll`` wait returns, with nothing else to do.
 
 lockstep: 4 vehicles in lockstep, each answered at once by a minimal responder (this
 process): frames per second and multiples of real time at 50 Hz.
@@ -83,6 +84,23 @@ def load_generator(sim: subprocess.Popen, socks: list[socket.socket], frames: li
     return received, sent
 
 
+def timer_floor(seconds: float = 10.0) -> dict:
+    """How late this machine wakes a process from a 20 ms epoll wait (ms): the least frame
+    lateness any real-time loop here can show."""
+    ep = selectors.DefaultSelector()
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    ep.register(s, selectors.EVENT_READ)
+    late = []
+    for _ in range(int(seconds / 0.02)):
+        t0 = time.monotonic()
+        ep.select(0.02)
+        late.append(time.monotonic() - t0 - 0.02)
+    ep.close()
+    s.close()
+    ms = np.array(late) * 1e3
+    return {"p50_ms": float(np.percentile(ms, 50)), "p99_ms": float(np.percentile(ms, 99)), "max_ms": float(ms.max())}
+
+
 def scale(n: int, seconds: float, base: int) -> dict:
     socks = bind_block(n, base)
     codecs = [Codec(sysid_of(i), 191) for i in range(n)]
@@ -140,6 +158,9 @@ def main() -> None:
     ap.add_argument("--base-port", type=int, default=30000)
     args = ap.parse_args()
     if args.what == "scale":
+        f = timer_floor()
+        print(f"this machine: a bare 20 ms epoll wait returns late by p50 {f['p50_ms']:.2f} ms, p99 {f['p99_ms']:.2f} ms, "
+              f"max {f['max_ms']:.1f} ms", flush=True)
         for n in (int(c) for c in args.counts.split(",")):
             r = scale(n, args.seconds, args.base_port)
             print(f"{n:5d} vehicles: sim CPU {100 * r['cpu_share']:5.1f}% of a core, frame lateness p50 {r['lateness_p50_ms']:6.2f} ms "

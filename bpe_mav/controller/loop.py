@@ -41,6 +41,7 @@ from pathlib import Path
 
 import numpy as np
 
+from bpe_mav.controller.cadence import Cadence
 from bpe_mav.controller.neighbours import REBOOT_STEP_MS, NeighbourTable
 from bpe_mav.errors import BpeMavError
 from bpe_mav.formation.control import agent_velocity, saturate
@@ -64,6 +65,7 @@ PACE_STEPS, PACE_MIN = 100, 0.99  # lockstep: a neighbour in pace less often tha
 TRACK_STEPS = 64  # own positions kept to pair with late neighbour fixes (over a second at 50 Hz)
 LEAD_SAMPLES = 5  # command lags kept; the median is used
 MAX_LEAD_S = 2.0  # a longer lag is a stale reply, not a link
+READY_TEXT = "waiting for the HEARTBEAT"  # logged once the links are open (the launcher waits for it)
 RELAYED = (SYSTEM_TIME_ID, LOCAL_POSITION_NED_ID, GLOBAL_POSITION_INT_ID)  # what neighbours need of our vehicle
 ALTITUDE_GAIN = 1.0  # 1/s, vertical hold of 2-D formations
 
@@ -180,6 +182,8 @@ class Controller:
         self.latencies: list[float] = []  # newest input (own or neighbour position) -> command sent
         self.fix_wall: dict[int, float] = {}  # wall time each neighbour's latest position arrived
         self.last_step_ms: int | None = None
+        self.step_cadence = Cadence(1000.0 * self.dt)  # real time: positions faster than the control rate
+        self.relay_cadence = Cadence(1000.0 * self.dt)  # neighbours need our vehicle no faster than they step
         self.wait_timeouts = 0  # lockstep steps that went on without a neighbour
         self.pace = {j: deque(maxlen=PACE_STEPS) for j in self.neighbours}  # was j's position of our last instant here by our next?
         self.pace_count = {j: 0 for j in self.neighbours}
@@ -247,7 +251,9 @@ class Controller:
 
     # ------------------------------------------------------------ receiving
 
-    def _on_vehicle(self, msg) -> None:
+    def _on_vehicle(self, msg, *, step: bool = True) -> None:
+        """One message from the link to our vehicle; a GLOBAL_POSITION_INT starts a control
+        step unless ``step`` is False (a newer one came in the same read)."""
         if msg.get_srcSystem() != self.sysid or msg.get_srcComponent() != MAV_COMP_ID_AUTOPILOT1:
             return
         kind = msg.get_type()
@@ -259,7 +265,8 @@ class Controller:
             self.own_fix = replace(fix, enu_m=self.fused[self.index].on_global(fix.time_boot_ms, fix.enu_m, (msg.lat, msg.lon, msg.alt)))
             self.relative_alt_m = self.own_fix.relative_alt_m
             self.own_time_s = self.clock.mission_time_s(self.sysid, msg.time_boot_ms)
-            self._start_step(msg.time_boot_ms)
+            if step:
+                self._start_step(msg.time_boot_ms)
         elif kind == "LOCAL_POSITION_NED":
             self.fused[self.index].on_local(msg.time_boot_ms, (msg.x, msg.y, msg.z), (msg.vx, msg.vy, msg.vz))
         elif kind == "SYSTEM_TIME":
@@ -365,8 +372,8 @@ class Controller:
 
     def _start_step(self, time_boot_ms: int) -> None:
         now = time.monotonic()
-        if not self.cfg.lockstep and self.last_step_ms is not None and 0 <= time_boot_ms - self.last_step_ms < 1000 * self.dt - 1:
-            return  # telemetry faster than the control rate: step on every k-th position only
+        if not self.cfg.lockstep and not self.step_cadence.due(time_boot_ms):
+            return  # telemetry faster than the control rate: step at the control rate
         if self.pending is not None:
             if self.pending[0] == time_boot_ms:
                 return  # the same instant again (lockstep start-up): keep waiting for it
@@ -467,17 +474,22 @@ class Controller:
             if j in fresh:
                 self.stale_reported.discard(j)
                 self.event(f"neighbour {j + 1} back")
-        p_star_i = self.motion.positions(t)[self.index]
+        i = self.index
         t_apply = t + self.lead_s  # when this command takes effect on the vehicle
-        p_star_apply = self.motion.positions(t_apply)
-        feedforward = (self.motion.positions(t_apply + self.dt)[self.index] - p_star_apply[self.index]) / self.dt
+        # p* at every instant this step needs, in one evaluation: now, when the command applies
+        # and one period later (the exact increment as feedforward), and each bearing's two ends
+        ends = [(b.t_neighbour_s, b.t_self_s) for b in bearings] if self.cfg.stamp_bearings else []
+        p_star = self.motion.positions(np.array([t, t_apply, t_apply + self.dt, *(x for pair in ends for x in pair)]))
+        p_star_i = p_star[0, i]
+        feedforward = (p_star[2, i] - p_star[1, i]) / self.dt
         if bearings:
             g = np.array([b.g for b in bearings])
+            js = np.array([b.index for b in bearings])
             if self.cfg.stamp_bearings:  # p*_ij at the instants of the bearing's two ends
-                rel = np.array([self.motion.positions(b.t_neighbour_s)[b.index] - self.motion.positions(b.t_self_s)[self.index]
-                                for b in bearings])
+                k = 3 + 2 * np.arange(len(bearings))
+                rel = p_star[k, js] - p_star[k + 1, i]
             else:
-                rel = np.array([p_star_apply[b.index] - p_star_apply[self.index] for b in bearings])
+                rel = p_star[1, js] - p_star[1, i]
             v = agent_velocity(g, rel, feedforward, kp=self.kp)
         else:
             v = np.zeros(self.scenario.dimension)  # no fresh neighbour: hold
@@ -650,7 +662,7 @@ class Controller:
     def run(self) -> int:
         """Fly until stopped; returns 0. Raises LinkTimeout if no HEARTBEAT arrives in time."""
         start = time.monotonic()
-        self.event(f"waiting for the HEARTBEAT of system {self.sysid} on {self.cfg.link}")
+        self.event(f"{READY_TEXT} of system {self.sysid} on {self.cfg.link}")
         try:
             while not self.stop_requested:
                 now = time.monotonic()
@@ -675,21 +687,22 @@ class Controller:
                                 self._log_mavlink("/mavlink/neighbours", msg)
                                 self._on_swarm(msg, addr)
                     else:
+                        batch = []
                         for data, addr in self._vehicle_datagrams(s):
                             msgs = self.codec.decode(data, stream=s.stream)
                             if addr is not None and s.peer != addr and any(
                                     m.get_srcSystem() == self.sysid and m.get_srcComponent() == MAV_COMP_ID_AUTOPILOT1 for m in msgs):
                                 s.peer = addr  # answer where our vehicle speaks from, never a stranger
-                            # relay first (neighbours may be waiting), in one datagram per neighbour
-                            relay = [msg.get_msgbuf() for msg in msgs if msg.get_msgId() in RELAYED
-                                     and msg.get_srcSystem() == self.sysid and msg.get_srcComponent() == MAV_COMP_ID_AUTOPILOT1]
-                            if relay:
-                                batch = b"".join(relay)
-                                for peer in self.peers:
-                                    self.swarm.send_to(batch, peer)
-                            for msg in msgs:
-                                self._log_mavlink("/mavlink/in", msg)
-                                self._on_vehicle(msg)
+                            self._relay(msgs)  # first: neighbours may be waiting
+                            batch += msgs
+                        # if positions queued up (a busy machine), act on the newest only: the older
+                        # ones are fused and recorded, but a command for them would already be late
+                        own = [(msg.time_boot_ms, k) for k, msg in enumerate(batch)
+                               if msg.get_msgId() == GLOBAL_POSITION_INT_ID and msg.get_srcSystem() == self.sysid]
+                        last = max(own)[1] if own else -1
+                        for k, msg in enumerate(batch):
+                            self._log_mavlink("/mavlink/in", msg)
+                            self._on_vehicle(msg, step=k == last)
                 self._maybe_finish()
                 self._bring_up(self._autopilot_now())
         except BpeMavError as exc:
@@ -698,6 +711,24 @@ class Controller:
         finally:
             self.close()
         return 0
+
+    def _relay(self, msgs: list) -> None:
+        """Our vehicle's time and position to the neighbours' controllers, in one datagram each.
+
+        In real time at the control rate (a neighbour steps no faster), in lockstep all of it.
+        """
+        ours = [msg for msg in msgs if msg.get_msgId() in RELAYED
+                and msg.get_srcSystem() == self.sysid and msg.get_srcComponent() == MAV_COMP_ID_AUTOPILOT1]
+        if not ours:
+            return
+        if not self.cfg.lockstep:
+            gpi = [msg for msg in ours if msg.get_msgId() == GLOBAL_POSITION_INT_ID]
+            if gpi and not self.relay_cadence.due(gpi[-1].time_boot_ms):
+                ours = [msg for msg in ours if msg.get_msgId() == SYSTEM_TIME_ID]  # positions between control instants stay here
+        if ours:
+            batch = b"".join(msg.get_msgbuf() for msg in ours)
+            for peer in self.peers:
+                self.swarm.send_to(batch, peer)
 
     @staticmethod
     def _vehicle_datagrams(link) -> list[tuple[bytes, tuple[str, int] | None]]:

@@ -88,13 +88,14 @@ class EnuFrame:
         return (e0 * dx + e1 * dy + e2 * dz, n0 * dx + n1 * dy + n2 * dz, u0 * dx + u1 * dy + u2 * dz)
 
 
+_SWAP, _FLIP = [1, 0, 2], np.array([1.0, 1.0, -1.0])  # the axis change is its own inverse
+
+
 def enu_to_ned(v: np.ndarray) -> np.ndarray:
     """(e, n, u) -> (n, e, d) for vectors (..., 3)."""
-    v = np.asarray(v, float)
-    return np.stack([v[..., 1], v[..., 0], -v[..., 2]], axis=-1)
+    return np.asarray(v, float)[..., _SWAP] * _FLIP
 
 
 def ned_to_enu(v: np.ndarray) -> np.ndarray:
     """(n, e, d) -> (e, n, u) for vectors (..., 3)."""
-    v = np.asarray(v, float)
-    return np.stack([v[..., 1], v[..., 0], -v[..., 2]], axis=-1)
+    return np.asarray(v, float)[..., _SWAP] * _FLIP

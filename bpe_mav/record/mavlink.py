@@ -24,13 +24,19 @@ def _plain(v: Any) -> Any:
     return v
 
 
+_NUMBERS = (int, float)
+
+
 def mavlink_record(msg, raw: bytes | None = None) -> dict:
     """The JSON form of a pymavlink message (``raw``: the frame, default the message's own buffer)."""
     buf = raw if raw is not None else msg.get_msgbuf()
+    fields = {}
+    for name in msg.get_fieldnames():
+        v = getattr(msg, name)
+        fields[name] = (None if v != v else v) if type(v) in _NUMBERS else _plain(v)  # NaN is not JSON
     return {
         "type": msg.get_type(), "msgid": msg.get_msgId(), "sysid": msg.get_srcSystem(), "compid": msg.get_srcComponent(),
-        "fields": {name: _plain(getattr(msg, name)) for name in msg.get_fieldnames()},
-        "raw": bytes(buf).hex() if buf is not None else "",
+        "fields": fields, "raw": bytes(buf).hex() if buf is not None else "",
     }
 
 
