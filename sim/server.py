@@ -44,6 +44,9 @@ log = logging.getLogger("bpe_mav.sim")
 OFFBOARD_LINK, GCS_LINK = 0, 1
 SET_POSITION_TARGET_LOCAL_NED = 84
 MAX_BATCH = 1400  # bytes of MAVLink frames per datagram (all streams of one frame take under 450)
+# from this many vehicles on, frames are built and vehicles stepped as arrays (below it, one by
+# one is faster: 4 vehicles take 90 us a frame that way against 330 us as arrays)
+BULK_MIN_SENDERS = 32
 
 
 PER_VEHICLE_TOPICS = 16  # up to this many vehicles, each has its own LocationFix topic
@@ -314,9 +317,10 @@ class Simulator:
     def _publish(self, t: float) -> None:
         """Every vehicle's due streams, one datagram per vehicle and link.
 
-        The messages are packed and framed for the whole fleet at once (sim/telemetry.py,
-        bpe_mav/mavlink/bulk.py); only the sending is per vehicle. Signed links go
-        through pymavlink, one message at a time.
+        The messages are packed for the whole fleet at once (sim/telemetry.py) and, from
+        BULK_MIN_SENDERS vehicles on, framed at once too (bpe_mav/mavlink/bulk.py); only
+        the sending is per vehicle. Fewer vehicles are framed one message at a time
+        (numpy's fixed costs outweigh the gain), signed links through pymavlink.
         """
         self.geo = np.column_stack(enu_to_geodetic(self.pos_all, self.origin))
         fleet = self._fleet(t)
@@ -333,16 +337,18 @@ class Simulator:
             if not senders.size:
                 continue
             codecs = [self.codecs[i][link_index] for i in senders.tolist()]
-            per_message = [(mid, rows, telemetry.payloads(mid, fleet, rows))
-                           for mid, rows in ((mid, np.flatnonzero(due[:, k])) for k, mid in enumerate(STREAMABLE)) if rows.size]
+            per_message = [(STREAMABLE[k], rows, telemetry.payloads(STREAMABLE[k], fleet, rows))
+                           for k, rows in ((k, np.flatnonzero(due[:, k])) for k in np.flatnonzero(due.any(axis=0)).tolist())]
             has_gpi = due[:, COLUMN[GLOBAL_POSITION_INT]]
-            if self.config.signing_key is not None:
+            signed = self.config.signing_key is not None
+            if signed or len(senders) < BULK_MIN_SENDERS:
                 order = {i: [] for i in senders.tolist()}
                 for mid, rows, pl in per_message:
                     for r, row in zip(rows.tolist(), pl):
                         order[r].append((mid, row))
                 for i, codec in zip(senders.tolist(), codecs):
-                    frames = [codec.encode(telemetry.message(mid, row)) for mid, row in order[i]]
+                    frames = [codec.encode(telemetry.message(mid, row)) if signed else codec.frame(mid, row.tobytes())
+                              for mid, row in order[i]]
                     self._send_frames(self.vehicles[i], link_index, frames, gpi_ms if has_gpi[i] else None)
                 continue
             datagrams = self._frame_fleet(per_message, senders, codecs, self.sysids)
@@ -573,10 +579,14 @@ class Simulator:
     def _step(self, dt: float, t: float) -> None:
         """Advance every vehicle by ``dt`` from ``t``.
 
-        Vehicles cruising on fresh setpoints (or none yet) are stepped together, with the
-        arithmetic of ``Vehicle.step``; the rest, and any that would come near the ground,
-        through ``Vehicle.step`` itself, one by one.
+        In a fleet of BULK_MIN_SENDERS or more, vehicles cruising on fresh setpoints (or
+        none yet) are stepped together, with the arithmetic of ``Vehicle.step``; the rest,
+        and any that would come near the ground, through ``Vehicle.step`` itself, one by one.
         """
+        if len(self.vehicles) < BULK_MIN_SENDERS:
+            for v in self.vehicles:
+                v.step(dt, t)
+            return
         cfg = self.config
         sp, pos, vel = self.setpoint_all, self.pos_all, self.vel_all
         age = t - sp[:, 6]

@@ -407,3 +407,42 @@ def test_a_late_frame_still_reads_its_input(configs):
     finally:
         sim.close()
         peer.close()
+
+
+def test_a_large_fleet_streams_the_same_messages_framed_as_arrays(configs):
+    """From 32 vehicles on the simulator frames the fleet's telemetry as arrays: on the wire
+    every vehicle still sends valid MAVLink 2 with consecutive sequence numbers, its own
+    sysid, its position and the PX4 stream rates."""
+    from bpe_mav.formation.scenario import grid_scenario
+
+    from sim.server import BULK_MIN_SENDERS
+
+    n = 40
+    assert n >= BULK_MIN_SENDERS
+    sc = grid_scenario(n)
+    base = free_port_block()
+    watched = (0, 17, 39)
+    peers = {i: Peer(base + i) for i in watched}
+    sim = Simulator(sc, SimConfig(start="paper", base_port=base, gcs_port=None, speedup=2.0, duration_s=6.0))
+    th = threading.Thread(target=sim.run, daemon=True)
+    th.start()
+    try:
+        got = {i: list(p.messages(2.5)) for i, p in peers.items()}
+    finally:
+        sim.request_stop()
+        th.join(5)
+    truth = sc.to_enu(sc.initial_positions())
+    origin = GeodeticOrigin(sc.site.origin_lat_deg, sc.site.origin_lon_deg, sc.site.origin_alt_m)
+    for i, msgs in got.items():
+        assert peers[i].codec.stats.malformed == 0 and {m_.get_srcSystem() for m_ in msgs} == {i + 1}
+        seqs = [m_.get_seq() for m_ in msgs]
+        assert all((b - a) % 256 == 1 for a, b in zip(seqs, seqs[1:])), i
+        kinds = collections.Counter(m_.get_type() for m_ in msgs)
+        gpi = [m_ for m_ in msgs if m_.get_type() == "GLOBAL_POSITION_INT"]
+        span_s = (gpi[-1].time_boot_ms - gpi[0].time_boot_ms) / 1000
+        assert len(gpi) == pytest.approx(50 * span_s + 1, abs=2) and kinds["LOCAL_POSITION_NED"] == pytest.approx(len(gpi), abs=1)
+        assert kinds["SYS_STATUS"] == pytest.approx(5 * span_s, abs=2) and kinds["HEARTBEAT"] >= 2
+        enu = geodetic_to_enu(gpi[0].lat * 1e-7, gpi[0].lon * 1e-7, gpi[0].alt * 1e-3, origin)
+        assert np.allclose(enu, truth[i], atol=0.02)
+    for p in peers.values():
+        p.close()

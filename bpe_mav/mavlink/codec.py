@@ -135,7 +135,8 @@ class Codec:
         return buf
 
     def frame(self, msg_id: int, payload: bytes) -> bytes | None:
-        """Frame an already packed payload of a FAST_IDS message (None when signing: use encode)."""
+        """Frame an already packed payload (wire order, full length) of message ``msg_id``
+        (None when signing: use encode)."""
         mav = self.mav
         if mav.signing.sign_outgoing:
             return None
@@ -143,7 +144,7 @@ class Codec:
         body = _HEADER.pack(end, 0, 0, mav.seq, mav.srcSystem, mav.srcComponent, msg_id & 0xFFFF, msg_id >> 16) + payload[:end]
         mav.seq = (mav.seq + 1) % 256
         self.stats.messages_out += 1
-        return b"\xfd" + body + _CRC.pack(_crc16(body + _FAST_CRC_EXTRA[msg_id]))
+        return b"\xfd" + body + _CRC.pack(_crc16(body + bytes((dialect.mavlink_map[msg_id].crc_extra,))))
 
     def decode(self, data: bytes, *, stream: bool = False) -> list[dialect.MAVLink_message]:
         """Every valid message in ``data``.
