@@ -27,13 +27,13 @@ import numpy as np
 from bpe_mav.errors import ConfigError
 from bpe_mav.formation.scenario import LinkImpairment, Scenario
 from bpe_mav.mavlink.autopilot import PROFILES
+from bpe_mav.mavlink.bulk import frame_rows
 from bpe_mav.mavlink.codec import MAV_COMP_ID_AUTOPILOT1, Codec, signing_timestamp
 from bpe_mav.mavlink.frames import GeodeticOrigin, enu_to_geodetic
 from bpe_mav.mavlink.transport import UdpLink
 from bpe_mav.record import foxglove
 from bpe_mav.record.mavlink import MAVLINK_RECORD_SCHEMA, frame_records, mavlink_record
 from bpe_mav.record.writer import Recorder
-from bpe_mav.mavlink.bulk import frame_rows
 from sim import telemetry
 from sim.impairment import active, pipes
 from sim.telemetry import COLUMN, GLOBAL_POSITION_INT, HEARTBEAT, STREAMABLE, SYSTEM_TIME, Fleet, Streams
