@@ -47,13 +47,15 @@ MAX_BATCH = 1400  # bytes of MAVLink frames per datagram (all streams of one fra
 # from this many vehicles on, frames are built and vehicles stepped as arrays (below it, one by
 # one is faster: 4 vehicles take 90 us a frame that way against 330 us as arrays)
 BULK_MIN_SENDERS = 32
+PUBLISHED_KEPT = 64  # positions whose publication time is kept for the answer latency (over a second at 50 Hz)
 
 
 PER_VEHICLE_TOPICS = 16  # up to this many vehicles, each has its own LocationFix topic
 
 
-class LatenessHistogram:
-    """How late real-time frames start, in 0.1 ms bins up to 10 s: fixed memory however long the run."""
+class DelayHistogram:
+    """Delays (how late real-time frames start, how long a position waits for its answer),
+    in 0.1 ms bins up to 10 s: fixed memory however long the run."""
 
     BIN_S, BINS = 1e-4, 100_000
 
@@ -174,7 +176,10 @@ class Simulator:
             self.selector.register(link.sock, selectors.EVENT_READ, v)
         if self.gcs is not None:
             self.selector.register(self.gcs.sock, selectors.EVENT_READ, None)
-        self.lateness = LatenessHistogram()
+        self.lateness = DelayHistogram()
+        self.answer_latency = DelayHistogram()  # a position's publication -> the setpoint echoing it arrives
+        self.published_wall: dict[int, float] = {}  # time_boot_ms of recent positions -> wall time published
+        self.answered_ms = [-1] * len(self.vehicles)  # newest position whose answer was timed, per vehicle
         # one map topic per vehicle in small swarms; one for all in large ones, because every
         # chunk of the recording keeps an index entry per topic in memory until it is closed
         n = len(self.vehicles)
@@ -273,10 +278,13 @@ class Simulator:
         self.recorder.write(topic, self._log_ns(self.now_s), record)
 
     def timing(self) -> dict:
-        """Wall and CPU seconds after frame 0, and how late real-time frames started."""
+        """Wall and CPU seconds after frame 0, how late real-time frames started, and how long
+        positions waited for the setpoints answering them (from publication to arrival here)."""
         late = self.lateness
+        answer = self.answer_latency
         return {"frames": self.frame, "wall_s": self.run_wall_s, "cpu_s": self.run_cpu_s,
-                "lateness_p50_ms": late.percentile_ms(50), "lateness_p99_ms": late.percentile_ms(99), "lateness_max_ms": late.max_ms}
+                "lateness_p50_ms": late.percentile_ms(50), "lateness_p99_ms": late.percentile_ms(99), "lateness_max_ms": late.max_ms,
+                "answer_latency_p50_ms": answer.percentile_ms(50), "answer_latency_p99_ms": answer.percentile_ms(99)}
 
     def _log_ns(self, t: float) -> int:
         return self.config.epoch_unix_us * 1000 + int(round(t * 1e9))
@@ -328,6 +336,10 @@ class Simulator:
         for i in beat:
             self.vehicles[i].heartbeat_now = False
         gpi_ms = int(round(t * 1000)) & 0xFFFFFFFF
+        published = self.published_wall
+        published[gpi_ms] = time.monotonic()
+        if len(published) > PUBLISHED_KEPT:
+            del published[next(iter(published))]
         for link_index in (OFFBOARD_LINK, GCS_LINK):
             if link_index == GCS_LINK and self.gcs is None:
                 continue
@@ -496,6 +508,9 @@ class Simulator:
                         echo, prev = msg.time_boot_ms, self.echo_ms[v.index]
                         if echo <= self.newest_ms[v.index]:
                             self.echo_ms[v.index] = echo if prev is None else max(prev, echo)
+                        if echo > self.answered_ms[v.index] and echo in self.published_wall:
+                            self.answered_ms[v.index] = echo
+                            self.answer_latency.add(time.monotonic() - self.published_wall[echo])
                         if self.config.lockstep:
                             self.participating.add(v.index)
                     if self.up is not None:

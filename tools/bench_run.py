@@ -5,7 +5,9 @@
 
 lockstep: multiples of real time of ``bpe-mav run configs/paper_2d_square.toml``
 (start-up excluded: timed from the end of the simulator's first frame), and the
-controllers' latency from the newest position received to the command sent.
+controllers' latency from the newest position read to the command sent, and the
+simulator's answer latency: from publishing a position to the setpoint answering it
+arriving (the round trip a vehicle sees, sockets and sleeps included).
 
 swarm: N vehicles on a ring in real time, PX4 flavour streaming GLOBAL_POSITION_INT
 and LOCAL_POSITION_NED at 50 Hz, controllers at 20 Hz, one process each. Prints the
@@ -54,7 +56,8 @@ def lockstep(base: int) -> None:
     print(f"paper 2-D, 100 s at 50 Hz, lockstep: {timing['wall_s']:.1f} s wall = {100.0 / timing['wall_s']:.1f}x real time "
           f"(simulator CPU {100 * timing['cpu_s'] / timing['wall_s']:.0f}% of a core)")
     print(f"controller latency newest position -> command: p50 {np.median([c['latency_p50_ms'] for c in ctl]):.2f} ms, "
-          f"p99 {max(c['latency_p99_ms'] for c in ctl):.2f} ms (worst controller)")
+          f"p99 {max(c['latency_p99_ms'] for c in ctl):.2f} ms (worst controller); answer latency at the simulator "
+          f"p50 {timing['answer_latency_p50_ms']:.2f} ms, p99 {timing['answer_latency_p99_ms']:.2f} ms")
 
 
 def swarm(n: int, seconds: float, base: int) -> None:
@@ -77,7 +80,7 @@ def swarm(n: int, seconds: float, base: int) -> None:
     pace = t["frames"] / 50.0 / t["wall_s"]
     print(f"{n:4d} vehicles: setpoint on time (<= 0.1 s old) worst {100 * fresh.min():5.1f}% mean {100 * fresh.mean():5.1f}% of frames; "
           f"sim at {pace:.2f}x real time, lateness p99 {t['lateness_p99_ms']:.1f} ms; per controller CPU {100 * cpu.mean():.1f}% of a core, "
-          f"peak RSS {rss.mean():.0f} MiB; latency p50 {np.median([c['latency_p50_ms'] for c in ctl]):.2f} ms", flush=True)
+          f"peak RSS {rss.mean():.0f} MiB; answer latency p50 {t['answer_latency_p50_ms']:.1f} ms p99 {t['answer_latency_p99_ms']:.1f} ms", flush=True)
 
 
 def main() -> None:

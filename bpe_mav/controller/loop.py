@@ -29,6 +29,7 @@ controller keeps listening and recording but sends no more setpoints.
 
 from __future__ import annotations
 
+import gc
 import json
 import logging
 import select
@@ -65,6 +66,8 @@ PACE_STEPS, PACE_MIN = 100, 0.99  # lockstep: a neighbour in pace less often tha
 TRACK_STEPS = 64  # own positions kept to pair with late neighbour fixes (over a second at 50 Hz)
 LEAD_SAMPLES = 5  # command lags kept; the median is used
 MAX_LEAD_S = 2.0  # a longer lag is a stale reply, not a link
+QUIET_MARGIN_S = 0.002
+MAX_QUIET_S = 0.2
 READY_TEXT = "waiting for the HEARTBEAT"  # logged once the links are open (the launcher waits for it)
 RELAYED = (SYSTEM_TIME_ID, LOCAL_POSITION_NED_ID, GLOBAL_POSITION_INT_ID)  # what neighbours need of our vehicle
 ALTITUDE_GAIN = 1.0  # 1/s, vertical hold of 2-D formations
@@ -184,6 +187,9 @@ class Controller:
         self.last_step_ms: int | None = None
         self.step_cadence = Cadence(1000.0 * self.dt)  # real time: positions faster than the control rate
         self.relay_cadence = Cadence(1000.0 * self.dt)  # neighbours need our vehicle no faster than they step
+        self.quiet_until = 0.0  # real time: sleep until then (the next position due is not here before)
+        self.step_wall: tuple[float, int] | None = None  # (wall arrival, time_boot_ms) of the previous step's position
+        self.clock_rate: float | None = None  # vehicle seconds per wall second (1 in real time, K at --speedup K)
         self.wait_timeouts = 0  # lockstep steps that went on without a neighbour
         self.pace = {j: deque(maxlen=PACE_STEPS) for j in self.neighbours}  # was j's position of our last instant here by our next?
         self.pace_count = {j: 0 for j in self.neighbours}
@@ -443,6 +449,25 @@ class Controller:
             self.last_step_ms = boot_ms
             newest = max([received_wall, *(self.fix_wall.get(j, 0.0) for j in self.neighbours)])
             self.latencies.append(time.monotonic() - newest)
+            if not self.cfg.lockstep and self.phase == "fly":
+                self._plan_quiet(boot_ms, received_wall)
+
+    def _plan_quiet(self, boot_ms: int, wall: float) -> None:
+        """Real time: sleep until shortly before the next position due at the control rate.
+
+        What arrives meanwhile (the positions in between, the neighbours' relays) waits in
+        the socket and is read in one go: one wakeup per control step instead of one per
+        datagram. Waking a process is what costs here (cold caches: about 0.2 ms on this
+        machine's VM after a 15 ms sleep, against 10 us of work for a decode and a record).
+        """
+        prev, self.step_wall = self.step_wall, (wall, boot_ms)
+        if prev is None or not 0 < boot_ms - prev[1] <= 1000 or wall <= prev[0]:
+            return
+        rate = (boot_ms - prev[1]) / 1000.0 / (wall - prev[0])
+        self.clock_rate = rate if self.clock_rate is None else 0.8 * self.clock_rate + 0.2 * rate
+        due_ms = self.step_cadence.next_ms
+        if due_ms is not None:
+            self.quiet_until = wall + min(MAX_QUIET_S, (due_ms - boot_ms) / 1000.0 / self.clock_rate - QUIET_MARGIN_S)
 
     def _command_velocity(self) -> np.ndarray | None:
         """ENU velocity to send for the latest own position, or None to send nothing."""
@@ -661,6 +686,8 @@ class Controller:
 
     def run(self) -> int:
         """Fly until stopped; returns 0. Raises LinkTimeout if no HEARTBEAT arrives in time."""
+        gc.collect()
+        gc.freeze()  # the long-lived state (modules, scenario) is never scanned again
         start = time.monotonic()
         self.event(f"{READY_TEXT} of system {self.sysid} on {self.cfg.link}")
         try:
@@ -672,10 +699,13 @@ class Controller:
                 if self.heartbeat_wall is not None and not self.link_lost and now - self.heartbeat_wall > self.cfg.link_lost_s:
                     self.link_lost = True
                     self.event(f"link lost: no HEARTBEAT for {self.cfg.link_lost_s:.0f} s", logging.WARNING)
+                if now < self.quiet_until:
+                    time.sleep(self.quiet_until - now)
                 timeout = 0.2
                 if self.pending is not None:
                     timeout = max(0.0, min(timeout, self.pending[1] - now))
-                fds = [s for s in (self.link, self.swarm) if s.fileno() >= 0]
+                # neighbours first: a position of theirs that waited with ours is used in this step
+                fds = [s for s in (self.swarm, self.link) if s.fileno() >= 0]
                 try:
                     ready, _, _ = select.select(fds, [], [], timeout)
                 except InterruptedError:
