@@ -19,7 +19,6 @@ from bpe_mav.config import load_scenario
 from bpe_mav.formation.metrics import delta_series, norms
 from bpe_mav.formation.simulate import simulate_sampled
 from bpe_mav.record.reader import is_complete, read_messages
-from bpe_mav.record.writer import Recorder
 
 pytestmark = pytest.mark.integration
 
@@ -115,16 +114,6 @@ def test_a_simulator_killed_with_sigkill_leaves_a_readable_recording(configs, tm
     truth = load_truth(rec, sc)
     assert truth.frames > 50 * (alive_s - 1.0)  # everything older than a second was on disk
     assert np.all(np.diff(truth.t_s) > 0)
-
-
-def test_writer_throughput_and_reader_round_trip(tmp_path):
-    path = tmp_path / "x.mcap"
-    with Recorder(path, metadata={"run": {"process": "test"}}) as rec:
-        rec.channel("/a", "bpe_mav.Test", {"type": "object"})
-        for k in range(2000):
-            rec.write("/a", 1_000 + k, {"k": k, "v": [k * 0.5, -k]})
-    got = list(read_messages(path))
-    assert [m.data["k"] for m in got] == list(range(2000)) and got[7].data["v"] == [3.5, -7] and got[7].log_time_ns == 1007
 
 
 def test_a_pymavlink_telemetry_log_is_converted_and_analysed(configs, tmp_path):

@@ -712,27 +712,9 @@ class Controller:
                     ready = []
                 for s in ready:
                     if s is self.swarm:
-                        for datagram, addr in s.recv_from():
-                            for msg in self.swarm_codec.decode(datagram):
-                                self._log_mavlink("/mavlink/neighbours", msg)
-                                self._on_swarm(msg, addr)
+                        self._read_swarm(s.recv_from())
                     else:
-                        batch = []
-                        for data, addr in self._vehicle_datagrams(s):
-                            msgs = self.codec.decode(data, stream=s.stream)
-                            if addr is not None and s.peer != addr and any(
-                                    m.get_srcSystem() == self.sysid and m.get_srcComponent() == MAV_COMP_ID_AUTOPILOT1 for m in msgs):
-                                s.peer = addr  # answer where our vehicle speaks from, never a stranger
-                            self._relay(msgs)  # first: neighbours may be waiting
-                            batch += msgs
-                        # if positions queued up (a busy machine), act on the newest only: the older
-                        # ones are fused and recorded, but a command for them would already be late
-                        own = [(msg.time_boot_ms, k) for k, msg in enumerate(batch)
-                               if msg.get_msgId() == GLOBAL_POSITION_INT_ID and msg.get_srcSystem() == self.sysid]
-                        last = max(own)[1] if own else -1
-                        for k, msg in enumerate(batch):
-                            self._log_mavlink("/mavlink/in", msg)
-                            self._on_vehicle(msg, step=k == last)
+                        self._read_vehicle(self._vehicle_datagrams(s))
                 self._maybe_finish()
                 self._bring_up(self._autopilot_now())
         except BpeMavError as exc:
@@ -741,6 +723,33 @@ class Controller:
         finally:
             self.close()
         return 0
+
+    def _read_swarm(self, datagrams: list[tuple[bytes, tuple[str, int]]]) -> None:
+        """Neighbours' messages, relayed by their controllers."""
+        for datagram, addr in datagrams:
+            for msg in self.swarm_codec.decode(datagram):
+                self._log_mavlink("/mavlink/neighbours", msg)
+                self._on_swarm(msg, addr)
+
+    def _read_vehicle(self, datagrams: list[tuple[bytes, tuple[str, int] | None]]) -> None:
+        """What our vehicle's link delivered: relayed at once, then handled in order; if
+        positions queued up, a step is taken for the newest only (the older ones are fused
+        and recorded, but a command for them would already be late)."""
+        link = self.link
+        batch = []
+        for data, addr in datagrams:
+            msgs = self.codec.decode(data, stream=link.stream)
+            if addr is not None and link.peer != addr and any(
+                    m.get_srcSystem() == self.sysid and m.get_srcComponent() == MAV_COMP_ID_AUTOPILOT1 for m in msgs):
+                link.peer = addr  # answer where our vehicle speaks from, never a stranger
+            self._relay(msgs)  # first: neighbours may be waiting
+            batch += msgs
+        own = [(msg.time_boot_ms, k) for k, msg in enumerate(batch)
+               if msg.get_msgId() == GLOBAL_POSITION_INT_ID and msg.get_srcSystem() == self.sysid]
+        last = max(own)[1] if own else -1
+        for k, msg in enumerate(batch):
+            self._log_mavlink("/mavlink/in", msg)
+            self._on_vehicle(msg, step=k == last)
 
     def _relay(self, msgs: list) -> None:
         """Our vehicle's time and position to the neighbours' controllers, in one datagram each.

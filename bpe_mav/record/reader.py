@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import struct
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Iterable, Iterator
@@ -32,7 +33,7 @@ def _stream_records(path: Path) -> Iterator[Any]:
         reader = StreamReader(f, skip_magic=False, emit_chunks=False)
         try:
             yield from reader.records
-        except (McapError, EOFError, ValueError, KeyError, OSError, RuntimeError):
+        except (McapError, EOFError, ValueError, KeyError, OSError, RuntimeError, struct.error):  # torn at the end
             return
 
 

@@ -1,0 +1,81 @@
+"""The MCAP writer (record/writer.py), checked with the mcap library's own readers."""
+
+from __future__ import annotations
+
+import zlib
+
+import zstandard
+from mcap.reader import make_reader
+from mcap.records import Chunk
+from mcap.stream_reader import StreamReader
+
+from bpe_mav.record.reader import is_complete, read_messages, read_metadata
+from bpe_mav.record.writer import Recorder
+
+
+def test_round_trip_in_file_order(tmp_path):
+    path = tmp_path / "x.mcap"
+    with Recorder(path, metadata={"run": {"process": "test"}}) as rec:
+        rec.channel("/a", "bpe_mav.Test", {"type": "object"})
+        for k in range(2000):
+            rec.write("/a", 1_000 + k, {"k": k, "v": [k * 0.5, -k]})
+    got = list(read_messages(path))
+    assert [m.data["k"] for m in got] == list(range(2000)) and got[7].data["v"] == [3.5, -7] and got[7].log_time_ns == 1007
+
+
+def test_the_summary_and_indexes_are_what_mcap_readers_expect(tmp_path):
+    """Several chunks, channels registered mid-run, metadata between chunks, times out of
+    order: mcap's indexed reader finds every message by topic and in time order, the
+    statistics count them, every chunk's CRC holds."""
+    path = tmp_path / "x.mcap"
+    with Recorder(path, metadata={"run": {"process": "test", "n": 3}}) as rec:
+        rec.channel("/a", "bpe_mav.A", {"type": "object"})
+        rec.channel("/b", "bpe_mav.A", {"type": "object"})
+        for k in range(3000):
+            rec.write("/a" if k % 3 else "/b", 10_000 + 10 * k, {"k": k})
+            if k in (1000, 2000):
+                rec.flush()
+                rec.metadata(f"at_{k}", {"k": k})
+        rec.channel("/c", "bpe_mav.C", {"type": "string"})
+        rec.write("/c", 5, b'"early"')  # older than everything else
+    assert is_complete(path)
+    assert read_metadata(path) == {"run": {"process": "test", "n": "3"}, "at_1000": {"k": "1000"}, "at_2000": {"k": "2000"}}
+    with open(path, "rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        stats = summary.statistics
+        assert (stats.message_count, stats.channel_count, stats.schema_count, stats.chunk_count, stats.metadata_count) == (3001, 3, 2, 3, 3)
+        assert (stats.message_start_time, stats.message_end_time) == (5, 10_000 + 10 * 2999)
+        topics = {c.id: c.topic for c in summary.channels.values()}
+        assert {topics[cid]: n for cid, n in stats.channel_message_counts.items()} == {"/a": 2000, "/b": 1000, "/c": 1}
+        times = [m.log_time for _, _, m in reader.iter_messages(log_time_order=True)]
+        assert len(times) == 3001 and times == sorted(times) and times[0] == 5
+        b = [m.log_time for _, _, m in reader.iter_messages(topics=["/b"])]
+        assert b == [10_000 + 10 * k for k in range(0, 3000, 3)]
+        assert [m.data for _, _, m in reader.iter_messages(topics=["/c"])] == [b'"early"']
+        assert len(summary.chunk_indexes) == 3 and all(ci.compression == "zstd" for ci in summary.chunk_indexes)
+    with open(path, "rb") as f:
+        chunks = [r for r in StreamReader(f, emit_chunks=True).records if isinstance(r, Chunk)]
+    assert len(chunks) == 3
+    for c in chunks:
+        raw = zstandard.ZstdDecompressor().decompress(c.data, max_output_size=c.uncompressed_size)
+        assert len(raw) == c.uncompressed_size and zlib.crc32(raw) == c.uncompressed_crc != 0
+    with open(path, "rb") as f:
+        assert sum(1 for _ in StreamReader(f, validate_crcs=True).records) > 3000
+
+
+def test_a_file_cut_short_reads_up_to_the_cut(tmp_path):
+    """What a SIGKILL leaves: the flushed chunks, no summary."""
+    path = tmp_path / "x.mcap"
+    rec = Recorder(path)
+    rec.channel("/a", "bpe_mav.A", {"type": "object"})
+    for k in range(100):
+        rec.write("/a", k, {"k": k})
+    rec.flush()
+    for k in range(100, 150):
+        rec.write("/a", k, {"k": k})  # not flushed: lost with the process
+    rec._file.flush()
+    data = path.read_bytes()
+    path.write_bytes(data + b"\x05\x40\x00")  # and a record torn in the middle
+    assert not is_complete(path)
+    assert [m.data["k"] for m in read_messages(path)] == list(range(100))
