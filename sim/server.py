@@ -77,6 +77,22 @@ class DelayHistogram:
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
+class FrameState:
+    """What the recording keeps of one frame (ENU arrays copied out of the fleet's)."""
+
+    t: float
+    frame: int
+    pos: np.ndarray
+    vel: np.ndarray
+    geo: np.ndarray
+    commands: list
+    armed: list
+    modes: list
+    events: list
+    stats: dict | None
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
 class SimConfig:
     """How the simulator runs (the scenario says what it flies).
 
@@ -223,44 +239,56 @@ class Simulator:
             rec.channel(topic, "bpe_mav.MavlinkMessage", MAVLINK_RECORD_SCHEMA)
         return rec
 
-    def _record(self, t: float) -> None:
-        rec = self.recorder
-        ns = self._log_ns(t)
+    def _snapshot(self, t: float) -> FrameState | None:
+        """Frame ``t`` once its answers are in: its events are logged now, and what the
+        recording needs is kept for ``_write_frame``, which runs after the next frame is
+        published, while the controllers work on it (in lockstep they would wait otherwise)."""
+        events = []
         for v in self.vehicles:
             while v.events:
                 text = v.events.pop(0)
                 log.info("vehicle %d: %s (t=%.2f s)", v.sysid, text, t)
-                if rec:
-                    rec.write("/sim/events", ns, {"t_s": t, "vehicle": v.sysid, "text": text})
-        if rec is None:
-            return
+                events.append((v.sysid, text))
+        if self.recorder is None:
+            return None
+        return FrameState(
+            t=t, frame=self.frame, pos=self.pos_all.copy(), vel=self.vel_all.copy(), geo=self.geo.copy(),
+            commands=[None if v.sp_velocity is None else v.sp_velocity.tolist() for v in self.vehicles],
+            armed=[v.armed for v in self.vehicles], modes=[v.mode_name for v in self.vehicles], events=events,
+            stats=self.stats() if self.frame % max(1, int(round(1.0 / self.dt))) == 0 else None)
+
+    def _write_frame(self, f: FrameState) -> None:
+        rec = self.recorder
+        t, ns = f.t, self._log_ns(f.t)
+        for sysid, text in f.events:
+            rec.write("/sim/events", ns, {"t_s": t, "vehicle": sysid, "text": text})
         rec.write("/truth/swarm", ns, {
             "t_s": t,
             "time_boot_ms": int(round(t * 1000)),
-            "positions_m": [[round(float(x), 6) for x in v.pos] for v in self.vehicles],
-            "velocities_m_s": [[round(float(x), 6) for x in v.vel] for v in self.vehicles],
-            "commands_m_s": [None if v.sp_velocity is None else [float(x) for x in v.sp_velocity] for v in self.vehicles],
-            "armed": [v.armed for v in self.vehicles],
-            "modes": [v.mode_name for v in self.vehicles],
+            "positions_m": np.round(f.pos, 6).tolist(),
+            "velocities_m_s": np.round(f.vel, 6).tolist(),
+            "commands_m_s": f.commands,
+            "armed": f.armed,
+            "modes": f.modes,
         })
-        self._record_metrics(t, ns)
-        if self.frame % max(1, int(round(0.1 / self.dt))) == 0:  # the 3-D view at 10 Hz
-            positions = self.pos_all.tolist()
+        self._record_metrics(t, ns, f.pos)
+        if f.frame % max(1, int(round(0.1 / self.dt))) == 0:  # the 3-D view at 10 Hz
+            positions = f.pos.tolist()
             rec.write("/truth/poses", ns, foxglove.poses(ns, positions))
             rec.write("/truth/graph", ns, foxglove.graph_lines(ns, positions, self.scenario.edges))
             topics = self.location_topics
-            for i, geo in enumerate(self.geo.tolist()):
+            for i, geo in enumerate(f.geo.tolist()):
                 rec.write(topics[i % len(topics)], ns, foxglove.location(ns, *geo, f"vehicle_{i + 1}"))
-        if self.frame % max(1, int(round(1.0 / self.dt))) == 0:
-            rec.write("/sim/stats", ns, self.stats())
+        if f.stats is not None:
+            rec.write("/sim/stats", ns, f.stats)
 
-    def _record_metrics(self, t: float, ns: int) -> None:
+    def _record_metrics(self, t: float, ns: int, pos_enu: np.ndarray) -> None:
         """|p~|, |delta| and the closest pair as plain scalars, from mission time 0 on (they plot
         directly in Foxglove; ``analyze`` recomputes them from /truth/swarm)."""
         t_m = t + (self.config.epoch_unix_us - self.config.mission_start_unix_us) / 1e6
         if t_m < -1e-9:
             return
-        p = self.scenario.from_enu(self.pos_all)
+        p = self.scenario.from_enu(pos_enu)
         p_tilde = p - self.motion.positions(t_m)
         if self.centroid0 is None:
             self.centroid0 = p_tilde.mean(axis=0)
@@ -651,6 +679,7 @@ class Simulator:
         wall0 = time.monotonic()
         started = None  # wall and CPU time once frame 0 is done (start-up excluded from the figures)
         next_progress = cfg.progress_every_s
+        recorded = None  # the previous frame, written once this one is published
         try:
             while not self.stop_requested:
                 t = self.frame * dt
@@ -664,11 +693,14 @@ class Simulator:
                 else:
                     self._apply_uplink(t)
                 self._publish(t)
+                if recorded is not None:
+                    self._write_frame(recorded)
+                    recorded = None
                 if cfg.lockstep:
                     self._await_answers(t, first=self.frame == 0)
                 else:
                     self._serve_until(wall0 + (self.frame + 1) * dt / cfg.speedup, t)
-                self._record(t)
+                recorded = self._snapshot(t)
                 if next_progress is not None and t + 1e-9 >= next_progress:
                     print(f"sim t={t:.1f}s wall={time.monotonic() - wall0:.2f}s", flush=True)
                     next_progress += cfg.progress_every_s
@@ -684,6 +716,8 @@ class Simulator:
             if started is not None:
                 self.run_wall_s = time.monotonic() - started[0]
                 self.run_cpu_s = time.process_time() - started[1]
+            if recorded is not None:
+                self._write_frame(recorded)
             self.close()
         return self.frame
 

@@ -37,7 +37,7 @@ import socket
 import statistics
 import time
 from collections import deque
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -53,7 +53,7 @@ from bpe_mav.mavlink.codec import MAV_COMP_ID_AUTOPILOT1, MAV_COMP_ID_ONBOARD_CO
 from bpe_mav.mavlink.frames import EnuFrame, GeodeticOrigin
 from bpe_mav.mavlink.position import SharedPosition
 from bpe_mav.mavlink.transport import UdpLink, open_link
-from bpe_mav.mavlink.translate import command_long, position_fix, velocity_target
+from bpe_mav.mavlink.translate import PositionFix, command_long, position_fix, velocity_target
 from bpe_mav.record.mavlink import MAVLINK_RECORD_SCHEMA, mavlink_record
 from bpe_mav.record.writer import Recorder
 
@@ -197,6 +197,7 @@ class Controller:
         self.lead_samples: deque[float] = deque(maxlen=LEAD_SAMPLES)
         self.timesync_sent: set[int] = set()
         self.last_timesync_ms: int | None = None
+        self._log_fix, self._log_fix_ns = None, 0  # the own fix _log_ns last timed, and its time
         self.recorder = self._open_recorder(record) if record else None
 
     # ------------------------------------------------------------ recording
@@ -216,9 +217,15 @@ class Controller:
         return rec
 
     def _log_ns(self) -> int:
-        if self.own_fix is not None and self.clock.knows(self.sysid):
-            t = self.clock.mission_time_s(self.sysid, self.own_fix.time_boot_ms)
-            return int(self.cfg.mission_start_unix_us * 1000 + t * 1e9)
+        """Log time of a record: our vehicle's latest position time on the mission clock
+        (Unix ns), or the wall clock before that is known."""
+        fix = self.own_fix
+        if fix is not None and fix is self._log_fix:
+            return self._log_fix_ns
+        if fix is not None and self.clock.knows(self.sysid):
+            t = self.clock.mission_time_s(self.sysid, fix.time_boot_ms)
+            self._log_fix, self._log_fix_ns = fix, int(self.cfg.mission_start_unix_us * 1000 + t * 1e9)
+            return self._log_fix_ns
         return time.time_ns()
 
     def event(self, text: str, level: int = logging.INFO) -> None:
@@ -267,8 +274,7 @@ class Controller:
             if self.own_fix is not None and 0 < self.own_fix.time_boot_ms - msg.time_boot_ms < REBOOT_STEP_MS:
                 self.reordered += 1  # overtaken by a newer one on the link: too late to act on
                 return
-            fix = position_fix(msg, self.frame)
-            self.own_fix = replace(fix, enu_m=self.fused[self.index].on_global(fix.time_boot_ms, fix.enu_m, (msg.lat, msg.lon, msg.alt)))
+            self.own_fix = self._fused_fix(self.index, msg)
             self.relative_alt_m = self.own_fix.relative_alt_m
             self.own_time_s = self.clock.mission_time_s(self.sysid, msg.time_boot_ms)
             if step:
@@ -337,6 +343,12 @@ class Controller:
         self.timesync_sent.add(ts1)
         self._send(mavlink.MAVLink_timesync_message(0, ts1))
 
+    def _fused_fix(self, index: int, msg) -> PositionFix:
+        """Vehicle ``index``'s GLOBAL_POSITION_INT in the shared frame, fused with its local position."""
+        fix = position_fix(msg, self.frame)
+        fused = self.fused[index].on_global(fix.time_boot_ms, fix.enu_m, (msg.lat, msg.lon, msg.alt))
+        return PositionFix(fix.sysid, fix.time_boot_ms, fused, fix.velocity_enu_m_s, fix.relative_alt_m)
+
     def _on_swarm(self, msg, addr: tuple[str, int]) -> None:
         """A vehicle's message relayed by its controller, which sends only from its own
         swarm port: anything claiming that sysid from another address is a spoof, dropped."""
@@ -359,8 +371,7 @@ class Controller:
         elif kind == "LOCAL_POSITION_NED":
             self.fused[src].on_local(msg.time_boot_ms, (msg.x, msg.y, msg.z), (msg.vx, msg.vy, msg.vz))
         elif kind == "GLOBAL_POSITION_INT":
-            fix = position_fix(msg, self.frame)
-            fix = replace(fix, enu_m=self.fused[src].on_global(fix.time_boot_ms, fix.enu_m, (msg.lat, msg.lon, msg.alt)))
+            fix = self._fused_fix(src, msg)
             if src not in self.neighbours:
                 t_src = self.clock.mission_time_s(src + 1, fix.time_boot_ms)
                 if t_src is not None:
@@ -704,8 +715,11 @@ class Controller:
                 timeout = 0.2
                 if self.pending is not None:
                     timeout = max(0.0, min(timeout, self.pending[1] - now))
-                # neighbours first: a position of theirs that waited with ours is used in this step
-                fds = [s for s in (self.swarm, self.link) if s.fileno() >= 0]
+                # real time: neighbours first, so a position of theirs that waited with ours (see
+                # _plan_quiet) is used in this step. Lockstep: own first, as the pace of each
+                # neighbour is judged by whether its position was here before our next one
+                order = (self.link, self.swarm) if self.cfg.lockstep else (self.swarm, self.link)
+                fds = [s for s in order if s.fileno() >= 0]
                 try:
                     ready, _, _ = select.select(fds, [], [], timeout)
                 except InterruptedError:

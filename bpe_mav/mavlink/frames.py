@@ -8,6 +8,7 @@ coordinates are ENU (x east, y north, z up); MAVLink local frames are NED.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -39,11 +40,21 @@ def _enu_basis(origin: GeodeticOrigin) -> np.ndarray:
     return np.array([[-so, co, 0.0], [-sl * co, -sl * so, cl], [cl * co, cl * so, sl]])  # rows: e, n, u
 
 
+@functools.lru_cache(maxsize=16)
+def _origin_frame(origin: GeodeticOrigin) -> tuple[np.ndarray, np.ndarray]:
+    """The origin's ECEF position (3,) and ENU basis (rows e, n, u), computed once per origin."""
+    o = _ecef(np.radians(origin.lat_deg), np.radians(origin.lon_deg), np.asarray(origin.alt_m, float))
+    o.flags.writeable = False
+    basis = _enu_basis(origin)
+    basis.flags.writeable = False
+    return o, basis
+
+
 def geodetic_to_enu(lat_deg, lon_deg, alt_m, origin: GeodeticOrigin) -> np.ndarray:
     """ENU metres (..., 3) of geodetic points about ``origin`` (exact WGS-84)."""
     p = _ecef(np.radians(np.asarray(lat_deg, float)), np.radians(np.asarray(lon_deg, float)), np.asarray(alt_m, float))
-    o = _ecef(np.radians(origin.lat_deg), np.radians(origin.lon_deg), np.asarray(origin.alt_m, float))
-    return (p - o) @ _enu_basis(origin).T
+    o, basis = _origin_frame(origin)
+    return (p - o) @ basis.T
 
 
 def enu_to_geodetic(enu_m: np.ndarray, origin: GeodeticOrigin) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -52,8 +63,8 @@ def enu_to_geodetic(enu_m: np.ndarray, origin: GeodeticOrigin) -> tuple[np.ndarr
     ECEF to geodetic by fixed-point iteration on latitude (converges to 1e-12 rad in
     a few steps at any altitude a drone flies).
     """
-    o = _ecef(np.radians(origin.lat_deg), np.radians(origin.lon_deg), np.asarray(origin.alt_m, float))
-    x, y, z = np.moveaxis(o + np.asarray(enu_m, float) @ _enu_basis(origin), -1, 0)
+    o, basis = _origin_frame(origin)
+    x, y, z = np.moveaxis(o + np.asarray(enu_m, float) @ basis, -1, 0)
     lon = np.arctan2(y, x)
     r = np.hypot(x, y)
     lat = np.arctan2(z, r * (1 - WGS84_E2))

@@ -17,8 +17,6 @@ from __future__ import annotations
 
 import numpy as np
 
-from bpe_mav.mavlink.frames import ned_to_enu
-
 PAIR_WINDOW_MS = 100  # pair a global fix with a local one at most this far apart
 RESET_JUMP_M = 1.0
 MAX_SAMPLES = 5000  # beyond this the average becomes a slow moving average (follows drift)
@@ -36,7 +34,8 @@ class SharedPosition:
 
     def on_local(self, time_boot_ms: int, xyz_ned_m: tuple[float, float, float], v_ned_m_s: tuple[float, float, float]) -> None:
         """LOCAL_POSITION_NED: metres and m/s, NED, about the vehicle's own origin."""
-        self.local = (int(time_boot_ms), ned_to_enu(np.array(xyz_ned_m, dtype=float)), ned_to_enu(np.array(v_ned_m_s, dtype=float)))
+        (n, e, d), (vn, ve, vd) = xyz_ned_m, v_ned_m_s
+        self.local = (int(time_boot_ms), np.array((e, n, -d), dtype=float), np.array((ve, vn, -vd), dtype=float))  # NED -> ENU
 
     def on_global(self, time_boot_ms: int, enu_m: np.ndarray, cell: tuple[int, int, int]) -> np.ndarray:
         """GLOBAL_POSITION_INT already in the shared frame; returns the fused position (3,).
