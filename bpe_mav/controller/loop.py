@@ -66,7 +66,7 @@ PACE_STEPS, PACE_MIN = 100, 0.99  # lockstep: a neighbour in pace less often tha
 TRACK_STEPS = 64  # own positions kept to pair with late neighbour fixes (over a second at 50 Hz)
 LEAD_SAMPLES = 5  # command lags kept; the median is used
 MAX_LEAD_S = 2.0  # a longer lag is a stale reply, not a link
-QUIET_MARGIN_S = 0.002
+QUIET_MARGIN_S = 0.002  # real time: wake this long before the next position is due (see _plan_quiet)
 MAX_QUIET_S = 0.2
 READY_TEXT = "waiting for the HEARTBEAT"  # logged once the links are open (the launcher waits for it)
 RELAYED = (SYSTEM_TIME_ID, LOCAL_POSITION_NED_ID, GLOBAL_POSITION_INT_ID)  # what neighbours need of our vehicle
@@ -471,6 +471,9 @@ class Controller:
         datagram. Waking a process is what costs here (cold caches: about 0.2 ms on this
         machine's VM after a 15 ms sleep, against 10 us of work for a decode and a record).
         """
+        planned = self.quiet_until + QUIET_MARGIN_S  # when this position was expected
+        if 0.0 <= wall - planned <= 0.05:
+            wall = planned  # read late (the timer woke us late): time the next sleep from its arrival, or lateness adds up
         prev, self.step_wall = self.step_wall, (wall, boot_ms)
         if prev is None or not 0 < boot_ms - prev[1] <= 1000 or wall <= prev[0]:
             return
