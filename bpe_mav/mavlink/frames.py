@@ -85,8 +85,9 @@ class EnuFrame:
 
     def __init__(self, origin: GeodeticOrigin) -> None:
         self.origin = origin
-        self._o = tuple(float(x) for x in _ecef(np.radians(origin.lat_deg), np.radians(origin.lon_deg), np.asarray(origin.alt_m, float)))
-        self._b = tuple(tuple(float(x) for x in row) for row in _enu_basis(origin))
+        o, basis = _origin_frame(origin)
+        self._o = tuple(o.tolist())
+        self._b = tuple(tuple(row) for row in basis.tolist())
 
     def to_enu(self, lat_deg: float, lon_deg: float, alt_m: float) -> tuple[float, float, float]:
         lat, lon = math.radians(lat_deg), math.radians(lon_deg)
