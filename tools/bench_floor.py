@@ -39,6 +39,15 @@ def _socket(port: int) -> socket.socket:
     return s
 
 
+def _drain(sock: socket.socket):
+    """Every datagram waiting on a non-blocking socket."""
+    while True:
+        try:
+            yield sock.recv(2048)
+        except BlockingIOError:
+            return
+
+
 def _frame(k: int) -> bytes:
     return k.to_bytes(4, "little") + PAYLOAD
 
@@ -60,11 +69,7 @@ def _lockstep_controller(i: int, n: int, base: int) -> None:
     while True:
         for fd, _ in ep.poll():
             sock = link if fd == link.fileno() else swarm
-            while True:
-                try:
-                    data = sock.recv(2048)
-                except BlockingIOError:
-                    break
+            for data in _drain(sock):
                 if data == STOP:
                     return
                 k = int.from_bytes(data[:4], "little")
@@ -127,11 +132,7 @@ def _swarm_controller(i: int, n: int, base: int, batched: bool, report: int) -> 
         select.select([swarm, link], [], [], 1.0)
         wakeups += 1
         for sock in (swarm, link):
-            while True:
-                try:
-                    data = sock.recv(2048)
-                except BlockingIOError:
-                    break
+            for data in _drain(sock):
                 if data == STOP:
                     cpu = time.process_time()
                     rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
