@@ -74,7 +74,6 @@ def test_a_file_cut_short_reads_up_to_the_cut(tmp_path):
     rec.flush()
     for k in range(100, 150):
         rec.write("/a", k, {"k": k})  # not flushed: lost with the process
-    rec._file.flush()
     data = path.read_bytes()
     path.write_bytes(data + b"\x05\x40\x00")  # and a record torn in the middle
     assert not is_complete(path)
