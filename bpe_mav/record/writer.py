@@ -84,8 +84,7 @@ class Recorder:
         self._schemas: dict[str, int] = {}
         self._schema_records: list[bytes] = []
         self._channel_records: list[bytes] = []
-        self._seq: dict[int, int] = {}
-        self._counts: dict[int, int] = {}  # channel id -> messages in the file
+        self._seq: dict[int, int] = {}  # channel id -> messages written to it
         self._metadata_index: list[bytes] = []
         self._chunk_index: list[bytes] = []  # one ChunkIndex record body per chunk written
         self._chunk = bytearray()
@@ -126,7 +125,6 @@ class Recorder:
         self._channel_records.append(_record(OP_CHANNEL, body))
         self._emit(self._channel_records[-1])
         self._seq[cid] = 0
-        self._counts[cid] = 0
         return cid
 
     def write(self, topic: str, log_time_ns: int, payload: dict[str, Any] | bytes) -> None:
@@ -168,7 +166,6 @@ class Recorder:
             offsets = []
             for cid, entries in self._index.items():
                 offsets.append(struct.pack("<HQ", cid, self._offset))
-                self._counts[cid] += len(entries) // 2
                 pairs = struct.pack(f"<{len(entries)}Q", *entries)
                 self._emit(_record(OP_MESSAGE_INDEX, struct.pack("<HI", cid, len(pairs)) + pairs))
             self._chunk_index.append(
@@ -207,7 +204,7 @@ class Recorder:
 
         group(OP_SCHEMA, self._schema_records)
         group(OP_CHANNEL, self._channel_records)
-        counts = b"".join(struct.pack("<HQ", cid, n) for cid, n in self._counts.items())
+        counts = b"".join(struct.pack("<HQ", cid, n) for cid, n in self._seq.items())  # a channel's last sequence = its count
         stats = struct.pack("<QHIIIIQQ", self.messages, len(self._schemas), len(self._channels), 0, len(self._metadata_index),
                             len(self._chunk_index), self._start or 0, self._end or 0) + struct.pack("<I", len(counts)) + counts
         group(OP_STATISTICS, [_record(OP_STATISTICS, stats)])
