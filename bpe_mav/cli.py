@@ -137,11 +137,12 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         mode = "continuous"
     else:
         rate = args.rate if args.rate is not None else scenario.control.rate_hz
+        flown = vehicle_flight(scenario, args, args.flavour, rate)
         run = simulate_sampled(
             graph, motion, p0, kp=kp, rate_hz=rate, duration_s=duration,
-            delay_s=args.delay, stamp_bearings=not args.naive_delay, max_speed_m_s=vmax,
+            delay_s=args.delay, stamp_bearings=not args.naive_delay, max_speed_m_s=vmax, **flown.kwargs(),
         )
-        mode = f"sampled {rate:g} Hz" + (f", bearing delay {args.delay:g} s" if args.delay else "")
+        mode = f"sampled {rate:g} Hz, {flown.describe()}" + (f", bearing delay {args.delay:g} s" if args.delay else "")
         if args.delay:
             mode += ", naive p*_ij" if args.naive_delay else ", p*_ij at bearing time"
     summary = summarize(run.t_s, run.positions_m, run.desired_m, run.saturated)
@@ -162,6 +163,58 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         f2 = plot_errors(args.plots / "errors.png", summary.t_s, summary.p_tilde_norm, summary.delta_norm, title=title)
         print(f"  plots: {f1}, {f2}")
     return 0
+
+
+# ---------------------------------------------------------------- vehicle response
+
+
+def _response(text: str):
+    from bpe_mav.formation.response import resolve
+
+    try:
+        resolve(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+    return text
+
+
+def _add_vehicle_flags(p: argparse.ArgumentParser, *, lead: bool = True) -> None:
+    g = p.add_argument_group("vehicle response and command path (override the scenario's [vehicle])")
+    g.add_argument("--response", type=_response, metavar="MODEL",
+                   help="how the vehicles follow targets: ideal (the paper's p' = v), arducopter, px4-sih, "
+                        "or a .json from 'identify --model'")
+    from bpe_mav.formation.command import PATHS
+
+    g.add_argument("--command", choices=PATHS, help="position: position + velocity + acceleration targets led by the "
+                   "response's lag (default); velocity: velocity-only targets")
+    if lead:
+        g.add_argument("--lead", type=_non_negative, metavar="S", help="command lead (default: the response's phase lag)")
+
+
+class VehicleFlight:
+    """The response, command path and lead a process flies with: the scenario's [vehicle]
+    with the command line's overrides."""
+
+    def __init__(self, model, command: str, lead_s: float) -> None:
+        self.model, self.command, self.lead_s = model, command, lead_s
+
+    def kwargs(self) -> dict:
+        return {"response": self.model, "command": self.command, "lead_s": self.lead_s}
+
+    def describe(self) -> str:
+        return f"{self.model.name} response, {self.command} targets" + (f" led {self.lead_s:.3g} s" if self.command == "position" else "")
+
+
+def vehicle_flight(scenario: Scenario, args: argparse.Namespace, autopilot: str, rate_hz: float) -> VehicleFlight:
+    from bpe_mav.formation.response import for_vehicle, phase_lag_s
+
+    v = scenario.vehicle
+    model = for_vehicle(getattr(args, "response", None) or v.response, autopilot)
+    command = getattr(args, "command", None) or v.command
+    lead = getattr(args, "lead", None)
+    if lead is None:
+        lead = v.lead_s if v.lead_s is not None else phase_lag_s(model.position, scenario.desired.rotation_rate_rad_s, 1.0 / rate_hz)
+    return VehicleFlight(model, command, lead)
 
 
 # ---------------------------------------------------------------- sim
@@ -203,6 +256,15 @@ def _impairment_argv(args: argparse.Namespace) -> list[str]:
     return out
 
 
+def _vehicle_argv(args: argparse.Namespace) -> list[str]:
+    out = []
+    for flag in ("response", "command", "lead"):
+        value = getattr(args, flag, None)
+        if value is not None:
+            out += [f"--{flag}", str(value)]
+    return out
+
+
 def _link_spec(args: argparse.Namespace, scenario: Scenario):
     """The scenario's [link] with the impairment flags given on the command line applied."""
     from dataclasses import replace
@@ -226,7 +288,7 @@ def cmd_sim(args: argparse.Namespace) -> int:
         rate_hz=args.rate, duration_s=args.duration, base_port=args.base_port,
         controller_host=args.controller_host, gcs_host=args.gcs_host, gcs_port=args.gcs_port or None,
         epoch_unix_us=epoch, mission_start_unix_us=args.mission_start_us if args.mission_start_us is not None else epoch,
-        ready_s=args.ready_s, velocity_tau_s=args.tau,
+        ready_s=args.ready_s,
         progress_every_s=args.progress,
     )
     from dataclasses import replace
@@ -234,6 +296,9 @@ def cmd_sim(args: argparse.Namespace) -> int:
     from bpe_mav.mavlink.codec import load_key
 
     cfg = replace(cfg, impairment=_link_spec(args, scenario), signing_key=load_key(args.key_file) if args.key_file else None)
+    from bpe_mav.formation.response import for_vehicle
+
+    cfg = replace(cfg, response=for_vehicle(args.response or scenario.vehicle.response, args.flavour))
     sim = Simulator(scenario, cfg, record=args.record)
     install_signal_handlers(sim)
     mode = "lockstep" if cfg.lockstep else f"real time x{cfg.speedup:g}"
@@ -270,6 +335,7 @@ def cmd_controller(args: argparse.Namespace) -> int:
         swarm_base_port=args.swarm_base_port, connect_timeout_s=args.connect_timeout,
         takeoff=not args.no_takeoff, signing_key=load_key(args.key_file) if args.key_file else None,
         telemetry_rate_hz=args.telemetry_rate, stamp_bearings=not args.naive_bearings,
+        response=args.response, command=args.command, lead_s=args.lead,
     )
     ctl = Controller(scenario, cfg, record=args.record)
     signal.signal(signal.SIGTERM, ctl.request_stop)
@@ -299,8 +365,9 @@ def cmd_run(args: argparse.Namespace) -> int:
         config=args.config, out=out, lockstep=not args.speedup, speedup=args.speedup or 1.0,
         duration_s=duration, flavour=args.flavour, start=args.start, bringup_s=bringup,
         base_port=args.base_port, swarm_base_port=args.swarm_base_port, gcs_port=args.gcs_port or None,
-        sim_args=tuple(_impairment_argv(args)), sign=args.sign,
-        controller_args=("--naive-bearings",) if args.naive_bearings else (), restart=args.restart,
+        sign=args.sign,
+        controller_args=(*(("--naive-bearings",) if args.naive_bearings else ()), *_vehicle_argv(args)),
+        sim_args=(*_impairment_argv(args), *(("--response", args.response) if args.response else ())), restart=args.restart,
     )
     mode = "lockstep" if opts.lockstep else f"real time x{opts.speedup:g}"
     print(f"{scenario.name}: {scenario.n} {args.flavour} vehicles, {mode}, {duration:g} s"
@@ -315,19 +382,21 @@ def cmd_run(args: argparse.Namespace) -> int:
     link = _link_spec(args, scenario)
     # mean round trip, position down and command up; the simulator delivers on its frames
     delay = 2 * math.ceil(round((link.latency_s + link.jitter_s / 2) * rate, 6)) / rate
+    flown = vehicle_flight(scenario, args, args.flavour, rate)
     offline = simulate_sampled(scenario.graph(), scenario.motion(), scenario.initial_positions(), kp=scenario.control.kp,
                                rate_hz=rate, duration_s=duration, max_speed_m_s=scenario.control.max_speed_m_s,
-                               delay_s=delay, stamp_bearings=not args.naive_bearings)
+                               delay_s=delay, stamp_bearings=not args.naive_bearings, **flown.kwargs())
     predicted = summarize(offline.t_s, offline.positions_m, offline.desired_m, offline.saturated)
     speed = truth.t_s[-1] - truth.t_s[0]
     print(f"MAVLink run ({facts['wall_s']:.1f} s wall, {speed / facts['wall_s']:.1f}x real time):")
     print_summary(summary, linearised_rate(scenario.graph(), scenario.motion(), scenario.control.kp))
-    print(f"offline sampled law at {rate:g} Hz" + (f" with {delay:g} s delay" if delay else "") + f": |delta| {predicted.delta_norm[-1]:.4g} m, |p~| {predicted.p_tilde_norm[-1]:.4g} m, "
+    print(f"offline sampled law at {rate:g} Hz, {flown.describe()}" + (f", {delay:g} s delay" if delay else "") + f": |delta| {predicted.delta_norm[-1]:.4g} m, |p~| {predicted.p_tilde_norm[-1]:.4g} m, "
           f"time to 1e-2 {predicted.time_to_delta if predicted.time_to_delta is not None else 'not reached'}")
     data = summary_json(scenario, summary, mode=f"mavlink {mode}", extra={
         "flavour": args.flavour, "start": args.start, "wall_s": facts["wall_s"],
         "controller_restarts": facts["controller_restarts"], "deaths": facts["deaths"],
         "offline_delay_s": delay, "naive_bearings": args.naive_bearings,
+        "response": flown.model.to_dict(), "command": flown.command, "lead_s": flown.lead_s,
         "offline_final_delta_norm": float(predicted.delta_norm[-1]),
         "offline_final_p_tilde_norm": float(predicted.p_tilde_norm[-1]),
     })
@@ -428,6 +497,48 @@ def cmd_analyze(args: argparse.Namespace) -> int:
 # ---------------------------------------------------------------- convert
 
 
+def cmd_identify(args: argparse.Namespace) -> int:
+    from bpe_mav.identify import KINDS, identify, read_tracks, response_model
+
+    for path in args.logs:
+        if not path.is_file():
+            raise ConfigError(f"{path}: no such log")
+    window = None
+    if args.window:
+        try:
+            a, b = (float(x) for x in args.window.split(":"))
+        except ValueError:
+            raise ConfigError(f"--window {args.window!r}: give START:END in the vehicle's boot seconds, e.g. 58:112") from None
+        window = (a, b)
+    tracks = read_tracks(args.logs)
+    if not any(tr.cmd_t for tr in tracks.values()):
+        raise ConfigError(f"{', '.join(map(str, args.logs))}: no SET_POSITION_TARGET_LOCAL_NED (LOCAL_NED) in the log: "
+                          "nothing to fit (a tlog recorded by the sender, or a controller's MCAP, has them)")
+    fits = identify(tracks, window=window)
+    if not fits:
+        raise ConfigError("no segment of one kind of target lasted 5 s with positions reported: nothing to fit")
+    print(f"{'sysid':>5}  {'targets':<36} {'from-to (s)':>15}  {'delay':>6} {'lag':>6} {'resid':>7}   cascade: delay tau K gamma resid")
+    for f in fits:
+        v = f.velocity
+        line = (f"{f.sysid:>5}  {KINDS[f.kind]:<36} {f.start_s:>7.1f}-{f.end_s:<7.1f}  {v.response.delay_s:6.3f} {v.response.tau_s:6.3f} "
+                f"{v.residual:7.4f}")
+        if f.cascade is not None:
+            c = f.cascade.response
+            line += f"   {c.delay_s:.3f} {c.tau_s:.3f} {c.position_gain_per_s:.3f} {c.accel_gain:.3f} {f.cascade.residual:.4f} m"
+        print(line)
+    model = response_model(tracks, fits, name=args.model.stem if args.model else "identified")
+    vel, pos = model.velocity, model.position
+    print(f"model: velocity targets delay {vel.delay_s:.3f} s, lag {vel.tau_s:.3f} s; targets with a position "
+          f"delay {pos.delay_s:.3f} s, tau {pos.tau_s:.3f} s, K {pos.position_gain_per_s:.3f} /s, gamma {pos.accel_gain:.3f}")
+    data = {"logs": [str(p) for p in args.logs], "segments": [f.to_dict() for f in fits], "model": model.to_dict()}
+    if args.json:
+        _write_json(args.json, data)
+    if args.model:
+        _write_json(args.model, {"model": model.to_dict()})
+        print(f"wrote {args.model} (fly it: sim/run/simulate --response {args.model})")
+    return 0
+
+
 def cmd_convert(args: argparse.Namespace) -> int:
     from bpe_mav.analysis import convert_tlog
 
@@ -466,6 +577,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--duration", type=_positive, metavar="S", help="seconds to simulate (default: the scenario's)")
     p.add_argument("--delay", type=_non_negative, default=0.0, metavar="S", help="bearing measurement delay (sampled law)")
     p.add_argument("--naive-delay", action="store_true", help="pair delayed bearings with the current p*_ij (the paper's law used naively)")
+    p.add_argument("--flavour", choices=("px4", "ardupilot"), default="px4", help="the autopilot whose identified response [vehicle] response = 'autopilot' means (default px4)")
+    _add_vehicle_flags(p)
     p.add_argument("--json", type=Path, metavar="PATH", help="write the summary and series as JSON")
     p.add_argument("--plots", type=Path, metavar="DIR", help="write formation.png and errors.png here")
     p.set_defaults(func=cmd_simulate)
@@ -487,7 +600,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--epoch-us", type=int, metavar="US", help="Unix time of frame 0 in microseconds (default: now)")
     p.add_argument("--mission-start-us", type=int, metavar="US", help="mission start, recorded so analyses use mission time (default: frame 0)")
     p.add_argument("--ready-s", type=_non_negative, metavar="S", help="seconds until arming is allowed (default: ArduPilot 40, PX4 5)")
-    p.add_argument("--tau", type=_non_negative, default=0.0, metavar="S", help="first-order velocity response time constant (default 0: single integrator)")
+    p.add_argument("--response", type=_response, metavar="MODEL", help="how the vehicles follow targets: ideal, arducopter, px4-sih or an 'identify --model' .json (default: the scenario's [vehicle] response; 'autopilot' there: the flavour's)")
     p.add_argument("--record", type=Path, metavar="PATH", help="write ground truth to this MCAP file")
     p.add_argument("--progress", type=_positive, metavar="S", help="print a progress line every S simulated seconds")
     p.add_argument("--key-file", type=Path, metavar="PATH", help="MAVLink 2 signing key (64 hex digits): sign everything, accept only signed input")
@@ -512,6 +625,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--key-file", type=Path, metavar="PATH", help="MAVLink 2 signing key (64 hex digits)")
     p.add_argument("--telemetry-rate", type=_positive, metavar="HZ", help="position stream rate to ask for (default: the control rate; steps stay at the control rate)")
     p.add_argument("--naive-bearings", action="store_true", help="pair each bearing with p*_ij at the command's time instead of the bearing's (the paper's law used naively; for comparison)")
+    _add_vehicle_flags(p)
     p.set_defaults(func=cmd_controller)
 
     p = sub.add_parser("run", help="fly a scenario through MAVLink: simulator + one controller per vehicle")
@@ -530,6 +644,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--sign", action="store_true", help="create a signing key in the output directory; every process signs and verifies")
     p.add_argument("--naive-bearings", action="store_true", help="controllers pair bearings with the current p*_ij (for comparison)")
     p.add_argument("--restart", action="store_true", help="start a controller that dies again (default: a death stops the run)")
+    _add_vehicle_flags(p)
     _add_impairment_flags(p)
     p.set_defaults(func=cmd_run)
 
@@ -541,6 +656,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--csv", type=Path, metavar="DIR", help="one CSV per channel")
     p.add_argument("--min-separation", type=_non_negative, metavar="M", help="report every pair closer than M metres (default: the scenario's [safety])")
     p.set_defaults(func=cmd_analyze)
+
+    p = sub.add_parser("identify", help="fit how vehicles follow their targets (delay, lag, position loop) from a flight log",
+                       description="Pairs every SET_POSITION_TARGET_LOCAL_NED a vehicle was sent with the positions it reported, "
+                                   "on the vehicle's clock, and fits each stretch of one kind of target: the first-order velocity "
+                                   "response (delay, lag), and for targets with a position the autopilot's cascade "
+                                   "(delay, tau, K, gamma). Writes a response model that sim, run and simulate fly.")
+    p.add_argument("logs", type=Path, nargs="+", metavar="LOG", help=".tlog (.tlog.gz) with the commands and the telemetry, or a controller's .mcap")
+    p.add_argument("--window", metavar="START:END", help="fit only this stretch of the vehicle's clock (boot seconds)")
+    p.add_argument("--json", type=Path, metavar="PATH", help="write every fit as JSON")
+    p.add_argument("--model", type=Path, metavar="PATH", help="write the response model as JSON (for --response PATH)")
+    p.set_defaults(func=cmd_identify)
 
     p = sub.add_parser("convert", help="a telemetry log (.tlog) as MCAP, for analyze")
     p.add_argument("tlog", type=Path, help="MAVProxy / QGroundControl / pymavlink telemetry log")

@@ -25,6 +25,8 @@ from pathlib import Path
 import numpy as np
 
 from bpe_mav.errors import ConfigError
+from bpe_mav.formation import response as plant
+from bpe_mav.formation.response import ResponseModel
 from bpe_mav.formation.scenario import LinkImpairment, Scenario
 from bpe_mav.mavlink.autopilot import PROFILES
 from bpe_mav.mavlink.bulk import frame_rows
@@ -37,7 +39,7 @@ from bpe_mav.record.writer import Recorder
 from sim import telemetry
 from sim.impairment import active, pipes
 from sim.telemetry import COLUMN, GLOBAL_POSITION_INT, HEARTBEAT, STREAMABLE, SYSTEM_TIME, Fleet, Streams
-from sim.vehicle import ARDUPILOT_DEFAULT_HZ, FRESH_S, GCS_DEFAULT_HZ, PX4_DEFAULT_HZ, Vehicle, VehicleSpec
+from sim.vehicle import ARDUPILOT_DEFAULT_HZ, FRESH_S, GCS_DEFAULT_HZ, PX4_DEFAULT_HZ, SETPOINT_WIDTH, Vehicle, VehicleSpec
 
 log = logging.getLogger("bpe_mav.sim")
 
@@ -103,6 +105,8 @@ class SimConfig:
     this simulated time (None: run until stopped). epoch_unix_us: Unix time of frame 0
     (SYSTEM_TIME); mission_start_unix_us: recorded for the analysis. ready_s: time until arming is allowed. lockstep_timeout_s: wall
     seconds to wait for a frame's answers; startup_timeout_s: for the first answers.
+    response: how the vehicles follow targets (formation/response.py); None: the
+    scenario's [vehicle] response, "autopilot" there meaning the flavour's identified one.
     impairment: applied to both directions of every vehicle link (sim/impairment.py).
     signing_key: MAVLink 2 signing: everything sent is signed, and unsigned or badly
     signed input (or a replay) is counted and dropped.
@@ -121,9 +125,7 @@ class SimConfig:
     epoch_unix_us: int = 0
     mission_start_unix_us: int = 0
     ready_s: float | None = None
-    velocity_tau_s: float = 0.0
-    max_speed_m_s: float | None = None
-    max_accel_m_s2: float | None = None
+    response: ResponseModel | None = None  # None: the scenario's [vehicle] response
     impairment: LinkImpairment = LinkImpairment()
     signing_key: bytes | None = None
     lockstep_timeout_s: float = 1.0
@@ -145,19 +147,19 @@ class Simulator:
         by_default = self.profile.streams_by_default
         self.streams = [Streams(PX4_DEFAULT_HZ if by_default else ARDUPILOT_DEFAULT_HZ, phases),
                         Streams(GCS_DEFAULT_HZ if by_default else ARDUPILOT_DEFAULT_HZ, phases)]  # OFFBOARD_LINK, GCS_LINK
+        self.response = config.response or plant.for_vehicle(scenario.vehicle.response, config.flavour)
         self.vehicles: list[Vehicle] = []
         for i in range(scenario.n):
             home = (float(spawn[i, 0]), float(spawn[i, 1]), 0.0)
             spec = VehicleSpec(
                 home_enu_m=home, spawn_enu_m=tuple(float(x) for x in spawn[i]) if airborne else home,
-                airborne=airborne, ready_s=ready, velocity_tau_s=config.velocity_tau_s,
-                max_speed_m_s=config.max_speed_m_s, max_accel_m_s2=config.max_accel_m_s2,
+                airborne=airborne, ready_s=ready, response=self.response, frame_s=self.dt,
             )
             self.vehicles.append(Vehicle(i, self.profile, spec, streams=self.streams, describe=self.describe))
         # every vehicle's state lives in two arrays; each Vehicle holds row views of them
         n = len(self.vehicles)
         self.pos_all, self.vel_all = np.zeros((n, 3)), np.zeros((n, 3))
-        self.setpoint_all = np.zeros((n, 7))  # Vehicle.setpoint rows
+        self.setpoint_all = np.zeros((n, SETPOINT_WIDTH))  # Vehicle.setpoint rows
         self.frames_all = np.zeros((n, 2), dtype=np.int64)  # Vehicle.frames rows
         for i, v in enumerate(self.vehicles):
             v.bind(self.pos_all[i], self.vel_all[i], self.setpoint_all[i], self.frames_all[i])
@@ -630,30 +632,19 @@ class Simulator:
             for v in self.vehicles:
                 v.step(dt, t)
             return
-        cfg = self.config
+        for v in self.vehicles:
+            if v.pending:
+                v.take_due(t)
         sp, pos, vel = self.setpoint_all, self.pos_all, self.vel_all
         age = t - sp[:, 6]
         cruising = np.fromiter((v.cruising for v in self.vehicles), dtype=bool, count=len(self.vehicles))
         fresh = age <= self.profile.setpoint_timeout_s + 1e-9  # NaN (no setpoint yet) compares False
         rows = np.flatnonzero(cruising & (fresh | np.isnan(age)))  # no failsafe to run
         f = fresh[rows]
-        target = np.zeros((len(rows), 3))
-        use_pos = f & ~np.isnan(sp[rows, 3])
-        use_vel = f & ~np.isnan(sp[rows, 0])
-        target[use_pos] = sp[rows[use_pos], 3:6] - pos[rows[use_pos]]
-        target[use_vel] += sp[rows[use_vel], 0:3]
-        if cfg.max_speed_m_s is not None:
-            speed = np.sqrt(np.einsum("ij,ij->i", target, target))
-            over = speed > cfg.max_speed_m_s
-            target[over] *= (cfg.max_speed_m_s / speed[over])[:, None]
-        v0 = vel[rows]
-        new = v0 + (target - v0) * (1.0 - math.exp(-dt / cfg.velocity_tau_s)) if cfg.velocity_tau_s > 0 else target
-        if cfg.max_accel_m_s2 is not None:
-            dv = new - v0
-            mag = np.sqrt(np.einsum("ij,ij->i", dv, dv))
-            over = mag > cfg.max_accel_m_s2 * dt
-            new[over] = v0[over] + dv[over] * (cfg.max_accel_m_s2 * dt / mag[over])[:, None]
-        moved = pos[rows] + dt * new
+        r, u, a = sp[rows, 3:6], sp[rows, 0:3].copy(), sp[rows, 7:10].copy()
+        u[~f], a[~f] = 0.0, 0.0
+        has_pos = f & ~np.isnan(r[:, 0])
+        moved, new = plant.step(pos[rows], vel[rows], r, u, a, has_pos, self.response, dt)
         keep = moved[:, 2] > self.homes[rows, 2] + 0.1  # clear of the ground: nothing else changes
         done = rows[keep]
         vel[done] = new[keep]

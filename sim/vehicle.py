@@ -15,10 +15,13 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
+from collections import deque
 from dataclasses import dataclass, field
 
 import numpy as np
 
+from bpe_mav.formation import response as plant
+from bpe_mav.formation.response import IDEAL, ResponseModel
 from bpe_mav.mavlink.autopilot import MAV_FRAME_BODY_NED, MAV_FRAME_LOCAL_NED, AutopilotProfile
 from bpe_mav.mavlink.codec import mavlink as m
 from sim.telemetry import (
@@ -37,6 +40,8 @@ from sim.telemetry import (
 )
 
 AUTOPILOT_VERSION = 148
+SETPOINT_WIDTH = 10  # Vehicle.setpoint: velocity (3), position (3), time in effect, acceleration (3)
+_NO_ACCEL = np.full(3, np.nan)
 REQUESTABLE = STREAMABLE + (AUTOPILOT_VERSION,)
 
 # Default stream rates (Hz) on an onboard/offboard link.
@@ -70,8 +75,8 @@ class VehicleSpec:
     home_enu_m: (3,) its home (local NED origin) in the shared frame.
     spawn_enu_m: (3,) where it starts. airborne: start armed, flying, in offboard mode.
     ready_s: simulation time after which it may arm (position estimate ready).
-    velocity_tau_s: first-order velocity response (0 = the paper's single integrator).
-    max_speed_m_s, max_accel_m_s2: limits (None = none).
+    response: how it follows targets (formation/response.py; IDEAL: the paper's single
+    integrator). frame_s: the simulator's step, in which the response's delay is counted.
     takeoff_speed_m_s, land_speed_m_s: vertical speeds of takeoff and landing.
     disarm_on_ground_s: armed on the ground this long without a takeoff -> disarm.
     """
@@ -80,9 +85,8 @@ class VehicleSpec:
     spawn_enu_m: tuple[float, float, float]
     airborne: bool
     ready_s: float = 0.0
-    velocity_tau_s: float = 0.0
-    max_speed_m_s: float | None = None
-    max_accel_m_s2: float | None = None
+    response: ResponseModel = IDEAL
+    frame_s: float = 0.02
     takeoff_speed_m_s: float = 1.5
     land_speed_m_s: float = 1.0
     disarm_on_ground_s: float = 10.0
@@ -125,11 +129,15 @@ class Vehicle:
         self.airborne = spec.airborne
         self.takeoff_alt: float | None = None  # ENU z target
         self.armed_on_ground_since: float | None = None
-        # the last setpoint: ENU velocity (3), ENU position (3), its time; NaN where absent.
-        # A row of the fleet's array once the server binds it (sim.server: Simulator._step)
-        self.setpoint = np.full(7, np.nan)
+        # the setpoint in effect: ENU velocity (3), ENU position (3), the time it took effect,
+        # ENU acceleration (3); NaN where absent. A row of the fleet's array once the server
+        # binds it (sim.server: Simulator._step). Setpoints take effect the response's delay
+        # after they arrive: until then they wait in ``pending`` (time due, row).
+        self.setpoint = np.full(SETPOINT_WIDTH, np.nan)
         if spec.airborne:
             self.setpoint[6] = 0.0
+        self.pending: deque[tuple[float, np.ndarray]] = deque()
+        self.last_setpoint_s: float | None = 0.0 if spec.airborne else None  # arrival of the newest one
         self.frames = np.zeros(2, dtype=np.int64)  # frames armed in OFFBOARD / GUIDED, of which with a fresh setpoint
         self.sp_stale = False
         self.heartbeat_now = False
@@ -158,6 +166,11 @@ class Vehicle:
         """ENU m of the last setpoint, if it set a position."""
         p = self.setpoint[3:6]
         return None if p[0] != p[0] else p
+
+    @property
+    def sp_acceleration(self) -> np.ndarray | None:
+        a = self.setpoint[7:10]
+        return None if a[0] != a[0] else a
 
     @property
     def sp_time_s(self) -> float | None:
@@ -284,7 +297,7 @@ class Vehicle:
             return DENIED
         if self.profile.is_offboard(custom_mode) and self.profile.name == "px4":
             # PX4 needs a setpoint in the last ~0.5 s before it accepts OFFBOARD
-            if self.sp_time_s is None or t_s - self.sp_time_s > 0.5:
+            if self.last_setpoint_s is None or t_s - self.last_setpoint_s > 0.5:
                 return TEMPORARILY_REJECTED
         if custom_mode == self.profile.modes[self.profile.land]:
             return self._land()
@@ -339,23 +352,54 @@ class Vehicle:
         mask = msg.type_mask
         use_pos = (mask & 0x7) != 0x7
         use_vel = (mask & 0x38) != 0x38
-        values = (msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz)
+        use_acc = (mask & 0x1C0) != 0x1C0 and not mask & 0x200  # 0x200: the acceleration fields are a force
+        values = (msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz, msg.afx, msg.afy, msg.afz)
         # every component finite (a NaN or an infinity makes the sum non-finite) and at most the limit
         if msg.coordinate_frame not in (MAV_FRAME_LOCAL_NED, MAV_FRAME_BODY_NED) or not (use_pos or use_vel) \
                 or not math.isfinite(sum(values)) or max(map(abs, values)) > MAX_ABS_SETPOINT:
             self.counters.setpoints_rejected += 1
             return []
         self.sp_stale = False
+        self.last_setpoint_s = t_s
+        if self.takeoff_alt is not None and self.profile.name == "ardupilot":
+            self._cancel_takeoff()
         # BODY_NED: this point mass keeps yaw 0, so body axes are the local NED axes; NED -> ENU
         nan = math.nan
         h = self.home
-        self.setpoint[:] = (msg.vy if use_vel else nan, msg.vx, -msg.vz,
-                            h[0] + msg.y if use_pos else nan, h[1] + msg.x, h[2] - msg.z, t_s)
+        row = np.array((msg.vy if use_vel else nan, msg.vx, -msg.vz, h[0] + msg.y if use_pos else nan, h[1] + msg.x,
+                        h[2] - msg.z, t_s, msg.afy if use_acc else nan, msg.afx, -msg.afz))
+        if not use_vel:
+            row[1:3] = nan
+        if not use_pos:
+            row[4:6] = nan
+        if not use_acc:
+            row[8:10] = nan
+        delay = plant.delay_steps(self.spec.response.for_kind(use_pos), self.spec.frame_s) * self.spec.frame_s
+        if delay > 0 or self.pending:
+            row[6] = t_s + delay
+            self.pending.append((t_s + delay, row))
+        else:
+            self.setpoint[:] = row
         if self.armed and self.offboard and (self.airborne or not self.profile.needs_takeoff):
             self.counters.setpoints_applied += 1
         else:
             self.counters.setpoints_ignored += 1
         return []
+
+    def _cancel_takeoff(self) -> None:
+        """ArduCopter: a position or velocity target switches GUIDED's takeoff to position /
+        velocity control (ModeGuided::set_velaccel); a vehicle still on the ground stays
+        there, and disarms 10 s later."""
+        self.takeoff_alt = None
+        self._event("takeoff cancelled by a position / velocity target")
+        if self.pos[2] < self.home[2] + 0.1:
+            self.airborne = False
+
+    def take_due(self, t_s: float) -> None:
+        """Put into effect the setpoints whose delay has passed by ``t_s``."""
+        pending = self.pending
+        while pending and pending[0][0] <= t_s + 1e-9:
+            self.setpoint[:] = pending.popleft()[1]
 
     def _on_param_request_list(self, msg, t_s: float, link: int) -> list:
         if msg.target_system not in (0, self.sysid):
@@ -424,10 +468,14 @@ class Vehicle:
     # ------------------------------------------------------------ physics
 
     def step(self, dt_s: float, t_s: float) -> None:
-        """Advance by ``dt_s`` from time ``t_s`` (single integrator unless a time constant is set)."""
+        """Advance by ``dt_s`` from time ``t_s``: the autopilot's state machine, then the
+        response (formation/response.py) to the setpoint in effect, or to the climb, descent
+        or stop the autopilot flies by itself."""
         spec = self.spec
         ground = self.home[2]
+        self.take_due(t_s)
         target = np.zeros(3)
+        setpoint = None  # the setpoint flown, if any
         timeout = self.profile.setpoint_timeout_s
         fresh = self.sp_time_s is not None and t_s - self.sp_time_s <= timeout + 1e-9
         if self.armed and self.offboard:
@@ -455,27 +503,16 @@ class Vehicle:
                 if self.mode_name == "AUTO.TAKEOFF":
                     self._set_mode(self.profile.modes["AUTO.LOITER"])
         elif self.offboard and fresh and (self.airborne or not self.profile.needs_takeoff):
-            if self.sp_position is not None:
-                target = self.sp_position - self.pos
-                if self.sp_velocity is not None:
-                    target = target + self.sp_velocity
-            elif self.sp_velocity is not None:
-                target = self.sp_velocity
-        if spec.max_speed_m_s is not None:
-            speed = float(np.linalg.norm(target))
-            if speed > spec.max_speed_m_s:
-                target = target * (spec.max_speed_m_s / speed)
-        if spec.velocity_tau_s > 0:
-            new = self.vel + (target - self.vel) * (1.0 - math.exp(-dt_s / spec.velocity_tau_s))
+            setpoint = self.setpoint
+        if setpoint is not None:
+            r, u, a = setpoint[3:6], setpoint[0:3], setpoint[7:10]
+            has_pos = r[0] == r[0]
         else:
-            new = target
-        if spec.max_accel_m_s2 is not None:
-            dv = new - self.vel
-            mag = float(np.linalg.norm(dv))
-            if mag > spec.max_accel_m_s2 * dt_s:
-                new = self.vel + dv * (spec.max_accel_m_s2 * dt_s / mag)
-        self.vel[:] = new  # in place: the server keeps every vehicle's state in one array
-        self.pos += dt_s * self.vel
+            r, u, a, has_pos = target, target, _NO_ACCEL, False
+        new_p, new_v = plant.step(self.pos[None], self.vel[None], r[None], u[None], a[None], np.array([has_pos]),
+                                  spec.response, dt_s)
+        self.vel[:] = new_v[0]  # in place: the server keeps every vehicle's state in one array
+        self.pos[:] = new_p[0]
         if self.pos[2] <= ground:
             self.pos[2] = ground
             self.vel[2] = max(self.vel[2], 0.0)

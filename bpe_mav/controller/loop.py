@@ -45,6 +45,8 @@ import numpy as np
 from bpe_mav.controller.cadence import Cadence
 from bpe_mav.controller.neighbours import REBOOT_STEP_MS, NeighbourTable
 from bpe_mav.errors import BpeMavError
+from bpe_mav.formation import response as plant
+from bpe_mav.formation.command import POSITION, FeedbackRate, position_target
 from bpe_mav.formation.control import agent_velocity, saturate
 from bpe_mav.formation.scenario import Scenario
 from bpe_mav.mavlink.autopilot import PROFILES, AutopilotProfile, profile_for
@@ -53,7 +55,7 @@ from bpe_mav.mavlink.codec import MAV_COMP_ID_AUTOPILOT1, MAV_COMP_ID_ONBOARD_CO
 from bpe_mav.mavlink.frames import EnuFrame, GeodeticOrigin
 from bpe_mav.mavlink.position import SharedPosition
 from bpe_mav.mavlink.transport import UdpLink, open_link
-from bpe_mav.mavlink.translate import PositionFix, command_long, position_fix, velocity_target
+from bpe_mav.mavlink.translate import PositionFix, command_long, full_target, position_fix, velocity_target
 from bpe_mav.record.mavlink import MAVLINK_RECORD_SCHEMA, mavlink_record
 from bpe_mav.record.writer import Recorder
 
@@ -109,6 +111,19 @@ class ControllerConfig:
     signing_key: bytes | None = None
     telemetry_rate_hz: float | None = None  # position streams asked for (default: the control rate)
     stamp_bearings: bool = True  # p*_ij at each bearing's measurement time; False: at the command's time (naive)
+    response: str | None = None  # the vehicle's response model (default: the scenario's [vehicle] response)
+    command: str | None = None  # "position" or "velocity" (default: the scenario's [vehicle] command)
+    lead_s: float | None = None  # command lead (default: the scenario's, else the response's phase lag)
+
+
+@dataclass(frozen=True, slots=True)
+class Target:
+    """What one SET_POSITION_TARGET_LOCAL_NED asks for, in the shared ENU frame: a velocity,
+    and with the position command path a position and an acceleration."""
+
+    velocity: np.ndarray
+    position: np.ndarray | None = None
+    acceleration: np.ndarray | None = None
 
 
 class Controller:
@@ -154,6 +169,14 @@ class Controller:
         self.others: dict[int, tuple[float, np.ndarray]] = {}  # non-neighbour -> (mission time, position), for the monitor
         self.breached: set[int] = set()
         self.profile: AutopilotProfile | None = PROFILES[config.autopilot] if config.autopilot else None
+        self.command_path = config.command or scenario.vehicle.command
+        self.response: plant.ResponseModel | None = None  # known once the autopilot is (see _resolve_response)
+        self.response_lead_s = 0.0
+        self.sigma: np.ndarray | None = None  # the integral of the law's feedback: the reference is p*_i + sigma
+        self.fb_rate = FeedbackRate()
+        self.last_fb: tuple[float, np.ndarray] | None = None  # (mission time, feedback) of the previous step
+        self.hold_enu: np.ndarray | None = None  # the point held before the mission and after a breach
+        self.no_local_reported = False
         # vehicle state from its messages
         self.heartbeat_wall: float | None = None
         self.armed = False
@@ -199,6 +222,19 @@ class Controller:
         self.last_timesync_ms: int | None = None
         self._log_fix, self._log_fix_ns = None, 0  # the own fix _log_ns last timed, and its time
         self.recorder = self._open_recorder(record) if record else None
+        if self.profile is not None:
+            self._resolve_response()
+
+    def _resolve_response(self) -> None:
+        """The vehicle's response model and the command lead, once its autopilot is known."""
+        v = self.scenario.vehicle
+        self.response = plant.for_vehicle(self.cfg.response or v.response, self.profile.name)
+        lead = self.cfg.lead_s if self.cfg.lead_s is not None else v.lead_s
+        if lead is None:
+            lead = plant.phase_lag_s(self.response.position, self.scenario.desired.rotation_rate_rad_s, self.dt)
+        self.response_lead_s = lead if self.command_path == POSITION else 0.0
+        self.event(f"flying {self.command_path} targets for a {self.response.name} response"
+                   + (f", led {lead:.3f} s" if self.command_path == POSITION else ""))
 
     # ------------------------------------------------------------ recording
 
@@ -303,6 +339,7 @@ class Controller:
             if self.profile is None:
                 raise BringUpError(f"system {self.sysid} reports autopilot {msg.autopilot}, neither PX4 (12) nor ArduPilot (3); pass --autopilot")
             self.event(f"autopilot detected: {self.profile.name}")
+            self._resolve_response()
         if self.link_lost:
             self.link_lost = False
             self.event("link back")
@@ -452,10 +489,10 @@ class Controller:
     def _finish_step(self) -> None:
         boot_ms, _, received_wall, _ = self.pending
         self.pending = None
-        velocity = self._command_velocity()
-        if velocity is not None:
+        target = self._command()
+        if target is not None:
             self._timesync(boot_ms)  # first, so it arrives with the command, not a frame after it (lockstep)
-            self._send(velocity_target(velocity, boot_ms, self.sysid))
+            self._send(self._setpoint(target, boot_ms))
             self.commands_sent += 1
             self.last_step_ms = boot_ms
             newest = max([received_wall, *(self.fix_wall.get(j, 0.0) for j in self.neighbours)])
@@ -483,25 +520,26 @@ class Controller:
         if due_ms is not None:
             self.quiet_until = wall + min(MAX_QUIET_S, (due_ms - boot_ms) / 1000.0 / self.clock_rate - QUIET_MARGIN_S)
 
-    def _command_velocity(self) -> np.ndarray | None:
-        """ENU velocity to send for the latest own position, or None to send nothing."""
+    def _command(self) -> Target | None:
+        """What to send for the latest own position, or None to send nothing."""
         fix, t = self.own_fix, self.own_time_s
         if self.phase == "connect" and not self.cfg.lockstep and fix is not None and self.armed and self.profile is not None \
                 and self.custom_mode is not None and self.profile.is_offboard(self.custom_mode):
             # already flying offboard in real time: hold it while we learn the time, before its
             # setpoint-loss failsafe fires (in lockstep the simulator waits for us instead)
             return self._hold(fix)
-        if self.phase in ("connect", "passive") or fix is None:
-            return None
+        if self.phase in ("connect", "passive", "takeoff") or fix is None:
+            return None  # nothing while ArduCopter takes off: any target cancels the takeoff
         if t is None:
-            return np.zeros(3) if self.phase != "fly" else None
+            return Target(np.zeros(3)) if self.phase != "fly" else None
         if self.phase not in ("fly", "hold"):
-            return self._bring_up_velocity(fix)
+            return Target(self._bring_up_velocity(fix))
         p_i = self.scenario.from_enu(fix.enu_m)
         if self.safety.min_separation_m > 0:
             self._monitor_separation(p_i, t)
         if t < 0.0 or self.phase == "hold":
             return self._hold(fix)  # before the mission starts, or after a separation breach
+        self.hold_enu = None
         self._remember(t, p_i)
         bearings, stale = self.table.bearings(self._own_at, t, self.positions, self.cfg.neighbour_timeout_s)
         fresh = {b.index for b in bearings}
@@ -515,17 +553,21 @@ class Controller:
                 self.event(f"neighbour {j + 1} back")
         i = self.index
         t_apply = t + self.lead_s  # when this command takes effect on the vehicle
+        t_lead = t_apply + self.response_lead_s  # when the vehicle's position answers it (position path)
+        dt = self.dt
         # p* at every instant this step needs, in one evaluation: now, when the command applies
-        # and one period later (the exact increment as feedforward), and each bearing's two ends
+        # and one period later (the exact increment as feedforward), about the lead (position
+        # path), and each bearing's two ends
         ends = [(b.t_neighbour_s, b.t_self_s) for b in bearings] if self.cfg.stamp_bearings else []
-        p_star = self.motion.positions(np.array([t, t_apply, t_apply + self.dt, *(x for pair in ends for x in pair)]))
+        p_star = self.motion.positions(np.array([t, t_apply, t_apply + dt, t_lead - dt, t_lead, t_lead + dt,
+                                                 *(x for pair in ends for x in pair)]))
         p_star_i = p_star[0, i]
-        feedforward = (p_star[2, i] - p_star[1, i]) / self.dt
+        feedforward = (p_star[2, i] - p_star[1, i]) / dt
         if bearings:
             g = np.array([b.g for b in bearings])
             js = np.array([b.index for b in bearings])
             if self.cfg.stamp_bearings:  # p*_ij at the instants of the bearing's two ends
-                k = 3 + 2 * np.arange(len(bearings))
+                k = 6 + 2 * np.arange(len(bearings))
                 rel = p_star[k, js] - p_star[k + 1, i]
             else:
                 rel = p_star[1, js] - p_star[1, i]
@@ -539,16 +581,65 @@ class Controller:
         if bool(sat[0]) != self.saturated:
             self.saturated = bool(sat[0])
             self.event(f"speed limit {'reached: command saturated' if self.saturated else 'no longer reached'}", logging.DEBUG)
-        command = self._to_enu_velocity(v, fix)
+        if self.command_path == POSITION:
+            target = self._position_target(t, p_i, v, feedforward, p_star[3:6, i], fix)
+        else:
+            target = Target(self._to_enu_velocity(v, fix))
         if self.recorder:
             self.recorder.write("/controller/step", self._log_ns(), {
                 "t_s": t, "time_boot_ms": fix.time_boot_ms, "position_m": p_i.tolist(),
                 "desired_position_m": p_star_i.tolist(), "feedforward_m_s": feedforward.tolist(),
-                "command_enu_m_s": command.tolist(), "saturated": bool(sat[0]), "command_lead_s": self.lead_s,
+                "command_enu_m_s": target.velocity.tolist(), "saturated": bool(sat[0]), "command_lead_s": self.lead_s,
+                "target_enu_m": None if target.position is None else target.position.tolist(),
+                "response_lead_s": self.response_lead_s,
                 "bearings": [{"vehicle": b.index + 1, "g": b.g.tolist(), "age_s": b.age_s} for b in bearings],
                 "stale": [j + 1 for j in stale],
             })
-        return command
+        return target
+
+    def _position_target(self, t: float, p_i: np.ndarray, v: np.ndarray, feedforward: np.ndarray, p_lead: np.ndarray,
+                         fix) -> Target:
+        """Position + velocity + acceleration targets (formation/command.py) for the law's velocity
+        ``v``; p_lead: p*_i one period before, at and one period after t + lead."""
+        dt = self.dt
+        fb = v - feedforward
+        if self.sigma is None or self.last_fb is None or not 0 < t - self.last_fb[0] <= 1.0:
+            self.sigma = p_i - self.motion.positions(t)[self.index]  # (re)start the reference where the vehicle is
+            self.fb_rate = FeedbackRate()
+            step = 0.0
+        else:
+            step = t - self.last_fb[0]
+            self.sigma = self.sigma + step * self.last_fb[1]
+        self.last_fb = (t, fb)
+        rate = self.fb_rate.update(fb, step)
+        a_star = (p_lead[2] - 2 * p_lead[1] + p_lead[0]) / (dt * dt)
+        ff_lead = (p_lead[2] - p_lead[1]) / dt
+        r, u, a = position_target(self.sigma, fb, rate, p_lead[1], ff_lead, a_star, self.lead_s + self.response_lead_s)
+        return Target(self._pad(u), self.scenario.to_enu(r), self._pad(a))
+
+    def _pad(self, x: np.ndarray) -> np.ndarray:
+        """A scenario-frame velocity or acceleration as ENU (3,): 2-D formations hold their altitude."""
+        return np.asarray(x, dtype=float) if self.scenario.dimension == 3 else np.array([x[0], x[1], 0.0])
+
+    def _setpoint(self, target: Target, boot_ms: int):
+        """The SET_POSITION_TARGET_LOCAL_NED for a target: positions go out in the vehicle's own
+        LOCAL_NED frame (its EKF origin), placed from the shared frame with the offset that
+        position fusion measured (mavlink/position.py); without a local position stream,
+        the velocity alone."""
+        if target.position is None:
+            return velocity_target(target.velocity, boot_ms, self.sysid)
+        fused = self.fused[self.index]
+        if fused.samples == 0:
+            if not self.no_local_reported:
+                self.no_local_reported = True
+                self.event("no LOCAL_POSITION_NED from the vehicle: sending velocity targets until its frame is known", logging.WARNING)
+            v = target.velocity.copy()
+            if self.own_fix is not None:
+                v[2] = ALTITUDE_GAIN * (target.position[2] - self.own_fix.enu_m[2])
+            return velocity_target(v, boot_ms, self.sysid)
+        local = target.position - fused.offset
+        acc = target.acceleration if target.acceleration is not None else np.zeros(3)
+        return full_target(local, target.velocity, acc, boot_ms, self.sysid)
 
     def _remember(self, t: float, p: np.ndarray) -> None:
         """Keep our own recent track (mission time, scenario position) for _own_at."""
@@ -605,11 +696,21 @@ class Controller:
             return np.asarray(v, dtype=float)
         return np.array([v[0], v[1], ALTITUDE_GAIN * (self.scenario.site.altitude_m - fix.enu_m[2])])
 
-    def _hold(self, fix) -> np.ndarray:
-        out = np.zeros(3)
-        if self.scenario.dimension == 2:
-            out[2] = ALTITUDE_GAIN * (self.scenario.site.altitude_m - fix.enu_m[2])
-        return out
+    def _hold(self, fix) -> Target:
+        """Hold where the vehicle is (2-D: at the formation's altitude). With the position
+        path as a position (PX4's velocity estimate wanders by 0.3-0.5 m/s: a vehicle held with
+        zero velocity drifted metres), else with zero velocity."""
+        if self.command_path != POSITION:
+            out = np.zeros(3)
+            if self.scenario.dimension == 2:
+                out[2] = ALTITUDE_GAIN * (self.scenario.site.altitude_m - fix.enu_m[2])
+            return Target(out)
+        if self.hold_enu is None:
+            self.hold_enu = np.array(fix.enu_m, dtype=float)
+            if self.scenario.dimension == 2:
+                self.hold_enu[2] = self.scenario.site.altitude_m
+        self.sigma = None  # the reference restarts where the vehicle is when the mission (re)starts
+        return Target(np.zeros(3), self.hold_enu.copy(), np.zeros(3))
 
     # ------------------------------------------------------------ bring-up
 
@@ -830,6 +931,8 @@ STEP_SCHEMA = {
         "command_enu_m_s": {"type": "array", "items": {"type": "number"}},
         "saturated": {"type": "boolean"},
         "command_lead_s": {"type": "number", "description": "measured lag from the position's time to the command taking effect (TIMESYNC); the feedforward is taken that much later"},
+        "target_enu_m": {"type": ["array", "null"], "items": {"type": "number"}, "description": "position target in the shared ENU frame (position command path), or null"},
+        "response_lead_s": {"type": "number", "description": "how far ahead the position target is taken for the vehicle's response (position command path)"},
         "bearings": {"type": "array", "items": {"type": "object"}},
         "stale": {"type": "array", "items": {"type": "integer"}},
     },

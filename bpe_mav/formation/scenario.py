@@ -90,6 +90,25 @@ class Safety:
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
+class Vehicles:
+    """[vehicle]: how the vehicles respond to targets and what the controllers send them.
+
+    response: a response model (formation/response.py) by name ("ideal": the paper's
+    single integrator; "arducopter", "px4-sih": identified on real SITL firmware), a
+    .json file from ``bpe-mav identify --model``, or "autopilot": the identified model of
+    the autopilot flown (the simulator's flavour; the autopilot a controller detects).
+    command: "position" (position + velocity + acceleration targets, led by the
+    response's lag) or "velocity" (velocity only, as the paper's law reads).
+    lead_s: the command lead (default: the response's phase lag at the formation's
+    rotation rate).
+    """
+
+    response: str = "autopilot"
+    command: str = "position"
+    lead_s: float | None = None
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
 class Scenario:
     """A whole scenario file, validated."""
 
@@ -105,6 +124,7 @@ class Scenario:
     link: LinkImpairment
     source: str
     safety: Safety = Safety()
+    vehicle: Vehicles = Vehicles()
     text: str = ""  # the TOML it was parsed from, stored in recordings so they describe themselves
 
     @property
@@ -173,6 +193,7 @@ class Scenario:
             "link": {"loss": self.link.loss, "latency_s": self.link.latency_s, "jitter_s": self.link.jitter_s,
                      "duplicate": self.link.duplicate, "reorder": self.link.reorder, "seed": self.link.seed},
             "safety": {"min_separation_m": self.safety.min_separation_m, "hold": self.safety.hold},
+            "vehicle": {"response": self.vehicle.response, "command": self.vehicle.command, "lead_s": self.vehicle.lead_s},
             "source": self.source,
         }
 
@@ -282,6 +303,27 @@ def _longitude(value: Any, key: str) -> float:
 def _text(value: Any, key: str) -> str:
     if not isinstance(value, str):
         raise _Bad(key, f"must be a string, got {value!r}")
+    return value
+
+
+def _response_name(value: Any, key: str) -> str:
+    from bpe_mav.formation.response import resolve
+
+    name = _text(value, key)
+    if name == "autopilot":
+        return name
+    try:
+        resolve(name)
+    except ValueError as exc:
+        raise _Bad(key, str(exc)) from None
+    return name
+
+
+def _command_path(value: Any, key: str) -> str:
+    from bpe_mav.formation.command import PATHS
+
+    if value not in PATHS:
+        raise _Bad(key, f"must be one of {', '.join(repr(p) for p in PATHS)}, got {value!r}")
     return value
 
 
@@ -398,6 +440,11 @@ def parse_scenario(text: str, source: str = "<scenario>") -> Scenario:
     sf = top.table("safety", required=False)
     safety = Safety(min_separation_m=sf.get("min_separation_m", _non_negative, 0.0), hold=sf.get("hold", _boolean, False))
     sf.done()
+
+    vt = top.table("vehicle", required=False)
+    vehicle = Vehicles(response=vt.get("response", _response_name, "autopilot"), command=vt.get("command", _command_path, "position"),
+                       lead_s=vt.get("lead_s", _non_negative, None))
+    vt.done()
     top.done()
 
     edges = []
@@ -435,6 +482,7 @@ def parse_scenario(text: str, source: str = "<scenario>") -> Scenario:
         site=site,
         link=link,
         safety=safety,
+        vehicle=vehicle,
         source=source,
         text=text,
     )

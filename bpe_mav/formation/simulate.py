@@ -19,9 +19,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from bpe_mav.formation import response as plant
 from bpe_mav.formation.bearing import bearings, edge_vectors
+from bpe_mav.formation.command import POSITION, VELOCITY, FeedbackRate, position_target
 from bpe_mav.formation.control import formation_velocity, saturate
 from bpe_mav.formation.graph import Graph
+from bpe_mav.formation.response import IDEAL, ResponseModel
 from bpe_mav.formation.trajectory import SimilarityMotion
 
 
@@ -53,8 +56,15 @@ def simulate_sampled(
     delay_s: float = 0.0,
     stamp_bearings: bool = True,
     max_speed_m_s: float | None = None,
+    response: ResponseModel = IDEAL,
+    command: str = VELOCITY,
+    lead_s: float = 0.0,
 ) -> Run:
-    """The law at ``rate_hz`` with a zero-order hold; one sample per control step."""
+    """The law at ``rate_hz`` with a zero-order hold; one sample per control step.
+
+    ``response``: the vehicles' response to the targets (response.py; IDEAL: p' = v).
+    ``command``: what is sent for the law's velocity (command.py), ``lead_s`` ahead.
+    """
     dt = 1.0 / rate_hz
     steps = int(round(duration_s * rate_hz))
     n, d = initial_positions_m.shape
@@ -71,6 +81,21 @@ def simulate_sampled(
     saturated = np.zeros((steps + 1, n), dtype=bool)
     used = np.empty((steps + 1, graph.m, d))
     lag = delay_s * rate_hz  # delay in steps, possibly fractional
+    flown = not (response.ideal and command == VELOCITY)
+    if flown:
+        vel = np.zeros((n, d))
+        sigma = np.zeros((n, d))  # the integral of the feedback: rho = p* + sigma
+        sent: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
+        has_pos = np.full(n, command == POSITION)
+        delay_k = plant.delay_steps(response.for_kind(command == POSITION), dt)
+        if command == POSITION:
+            t_lead = t + lead_s
+            p_lead = motion.positions(t_lead)
+            p_next = motion.positions(t_lead + dt)
+            v_lead = (p_next - p_lead) / dt  # the exact increment, as the feedforward
+            a_lead = (p_next - 2 * p_lead + motion.positions(t_lead - dt)) / (dt * dt)
+            fb_rate = FeedbackRate()
+        nan = np.full((n, d), np.nan)
     for k in range(steps):
         if lag == 0.0:
             p_meas = positions[k]
@@ -84,7 +109,24 @@ def simulate_sampled(
         u, saturated[k] = saturate(u, max_speed_m_s)
         commands[k] = u
         used[k] = g
-        positions[k + 1] = positions[k] + dt * u
+        if not flown:
+            positions[k + 1] = positions[k] + dt * u
+            continue
+        if command == POSITION:
+            if k == 0:
+                sigma = positions[0] - desired[0]
+            fb = u - feedforward[k]
+            rate = fb_rate.update(fb, dt)
+            sent.append(position_target(sigma, fb, rate, p_lead[k], v_lead[k], a_lead[k], lead_s))
+            sigma = sigma + dt * fb
+        else:
+            sent.append((nan, u, nan))
+        j = k - delay_k
+        if j >= 0:
+            r, uu, aa = sent[j]
+            positions[k + 1], vel = plant.step(positions[k], vel, r, uu, aa, has_pos, response, dt)
+        else:  # nothing has taken effect yet: the vehicle hovers
+            positions[k + 1], vel = plant.step(positions[k], vel, nan, np.zeros((n, d)), nan, np.zeros(n, dtype=bool), response, dt)
     used[steps] = bearings(positions[steps], tails, heads)
     return Run(t, positions, desired, commands, saturated, used)
 

@@ -52,6 +52,25 @@ def velocity_target(
     )
 
 
+POSITION_VELOCITY_ACCEL_TYPE_MASK = 0x0C00  # yaw and yaw rate ignored
+
+
+def full_target(
+    position_enu_m: np.ndarray, velocity_enu_m_s: np.ndarray, accel_enu_m_s2: np.ndarray, time_boot_ms: int,
+    target_system: int,
+) -> mavlink.MAVLink_set_position_target_local_ned_message:
+    """SET_POSITION_TARGET_LOCAL_NED, frame LOCAL_NED, position + velocity + acceleration
+    (type_mask 0x0C00, yaw and yaw rate ignored). The position is about the vehicle's own
+    local origin (its EKF origin: home), given here in ENU; time_boot_ms as in velocity_target."""
+    n, e, d = (float(x) for x in enu_to_ned(position_enu_m))
+    vn, ve, vd = (float(x) for x in enu_to_ned(velocity_enu_m_s))
+    an, ae, ad = (float(x) for x in enu_to_ned(accel_enu_m_s2))
+    return mavlink.MAVLink_set_position_target_local_ned_message(
+        int(time_boot_ms) & 0xFFFFFFFF, target_system, MAV_COMP_ID_AUTOPILOT1, MAV_FRAME_LOCAL_NED,
+        POSITION_VELOCITY_ACCEL_TYPE_MASK, n, e, d, vn, ve, vd, an, ae, ad, 0.0, 0.0,
+    )
+
+
 def command_long(target_system: int, command: int, *params: float, confirmation: int = 0) -> mavlink.MAVLink_command_long_message:
     """COMMAND_LONG to the autopilot (compid 1); missing params are 0."""
     p = [float(x) for x in params] + [0.0] * (7 - len(params))

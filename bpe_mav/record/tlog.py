@@ -1,8 +1,9 @@
 """Telemetry logs (MAVProxy, QGroundControl, pymavlink): each record is a big-endian uint64
-of Unix microseconds followed by one MAVLink frame."""
+of Unix microseconds followed by one MAVLink frame. Gzipped logs are read as they are."""
 
 from __future__ import annotations
 
+import gzip
 import struct
 from pathlib import Path
 from typing import Iterator
@@ -18,8 +19,10 @@ def read_tlog(path: Path, codec: Codec | None = None) -> Iterator[tuple[int, obj
     codec = codec or Codec(0, 0)
     try:
         data = Path(path).read_bytes()
-    except OSError as exc:
-        raise ConfigError(f"{path}: cannot read: {exc.strerror or exc}") from None
+        if data[:2] == b"\x1f\x8b":
+            data = gzip.decompress(data)
+    except (OSError, EOFError) as exc:
+        raise ConfigError(f"{path}: cannot read: {getattr(exc, 'strerror', None) or exc}") from None
     i, n = 0, len(data)
     while i + 9 <= n:
         magic = data[i + 8]

@@ -1,0 +1,66 @@
+"""What a controller sends its autopilot for a law velocity: the command path.
+
+- ``velocity``: the law's velocity alone (SET_POSITION_TARGET_LOCAL_NED velocity only),
+  as the paper's single integrator takes it. A real autopilot follows it with a lag
+  (ArduCopter 0.24 s + 0.40 s, PX4 1.1 s) that the law at k_p = 1 does not survive.
+- ``position``: position + velocity + acceleration targets. The position is the
+  vehicle's reference rho, the integral of the law's own velocity (rho = p*_i(t) +
+  sigma, sigma the integral of the feedback), taken L = ``lead_s`` ahead, so that the autopilot's position loop, which
+  follows a smooth path about L late, puts the vehicle on rho now. The law's velocity
+  is v = v*_ff + fb, the feedforward plus the bearing feedback fb; over L the
+  feedforward is known exactly (the desired motion) and the feedback is extrapolated
+  with its measured rate fb' (differences between steps, smoothed):
+
+      r = rho + p*_i(t + L) - p*_i(t) + L fb + L^2/2 fb'
+      u = v*_ff(t + L) + fb + L fb'
+      a = a*_i(t + L) + fb'
+
+  The feedback's rate matters: left out of the acceleration, a feedback of 0.3 m/s
+  turning with the formation leaves ArduCopter's cascade 8 cm behind rho. (It does not
+  simply turn with the formation: the error's fast modes, up to k_p lambda_max(L_B),
+  change it too, so carrying fb along by the motion's rotation was worse.)
+  Bearings still come from measured positions only; rho carries no range information
+  to the law, it only tells the autopilot where the law has taken the vehicle.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+VELOCITY, POSITION = "velocity", "position"
+PATHS = (VELOCITY, POSITION)
+
+
+def position_target(sigma: np.ndarray, feedback: np.ndarray, feedback_rate: np.ndarray, p_star_lead: np.ndarray,
+                    ff_lead: np.ndarray, a_star_lead: np.ndarray, lead_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Position, velocity and acceleration targets (rows of d).
+
+    The reference is rho = p*_i(t) + sigma, sigma the integral of the feedback (so the
+    feedforward part of rho is exact however the steps are spaced). feedback: fb = v -
+    v*_ff; feedback_rate: fb'. p_star_lead, ff_lead, a_star_lead: p*_i, the feedforward
+    (exact increment) and a*_i at t + L.
+    """
+    lead = lead_s
+    return (p_star_lead + sigma + lead * feedback + (0.5 * lead * lead) * feedback_rate,
+            ff_lead + feedback + lead * feedback_rate, a_star_lead + feedback_rate)
+
+
+class FeedbackRate:
+    """The rate of change of the law's bearing feedback, by differences between steps,
+    smoothed by a first-order filter of ``tau_s`` (measured positions are noisy)."""
+
+    def __init__(self, tau_s: float = 0.0) -> None:  # measured: a 0.1 s filter leaves PX4's run 0.66 m off, none 0.09 m
+        self.tau_s = tau_s
+        self.prev: np.ndarray | None = None
+        self.rate: np.ndarray | None = None
+
+    def update(self, feedback: np.ndarray, dt: float) -> np.ndarray:
+        if self.prev is None or dt <= 0:
+            self.prev, self.rate = feedback.copy(), np.zeros_like(feedback)
+            return self.rate
+        raw = (feedback - self.prev) / dt
+        self.prev = feedback.copy()
+        alpha = dt / (self.tau_s + dt) if self.tau_s > 0 else 1.0
+        self.rate = self.rate + alpha * (raw - self.rate)
+        return self.rate

@@ -1,0 +1,261 @@
+"""How a multicopter's autopilot makes its position follow SET_POSITION_TARGET_LOCAL_NED.
+
+PX4 and ArduPilot both run a cascade: a position loop turns the position target into
+a velocity demand, a velocity loop turns the demand into an acceleration. Per axis,
+with the target (r, u, a) taking effect ``delay_s`` after it was sent,
+
+    v_dem = u + K (r - p)                (K = 0 when the target carries no position)
+    p''   = gamma a + (v_dem - p') / tau
+
+A velocity-only target is followed with the first-order lag tau after the delay; a
+position + velocity + acceleration target of a smooth path with gamma = 1 is followed
+exactly, after the delay; position + velocity alone (the acceleration taken as zero)
+overshoots a circle, as ArduCopter does (+14% radius on a 1 m circle at 0.52 rad/s).
+tau = 0 is the paper's single integrator, p' = v_dem, stepped as the sampled law does
+(p += dt v_dem), so a lockstep run equals the offline law.
+
+One ``Response`` per kind of target (velocity only, or with a position), because the
+autopilots shape the two differently (ArduCopter 4.7: velocity 0.28 s + 0.43 s lag;
+position + velocity + acceleration 0.07 s of phase lag). ``bpe_mav.formation.identification``
+fits them from a flight log. Pure numpy, no I/O.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from functools import lru_cache
+
+import numpy as np
+
+
+@dataclass(frozen=True, slots=True)
+class Response:
+    """One kind of target's response (see the module docstring).
+
+    delay_s: d, from sending a target to its taking effect (s). tau_s: velocity-loop
+    time constant (s; 0: the velocity is the demand at once). position_gain_per_s: K
+    (1/s), used when the target carries a position. accel_gain: gamma, the share of the
+    acceleration target fed forward.
+    """
+
+    delay_s: float = 0.0
+    tau_s: float = 0.0
+    position_gain_per_s: float = 1.0
+    accel_gain: float = 1.0
+
+    def to_dict(self) -> dict:
+        return {"delay_s": self.delay_s, "tau_s": self.tau_s, "position_gain_per_s": self.position_gain_per_s,
+                "accel_gain": self.accel_gain}
+
+
+@dataclass(frozen=True, slots=True)
+class ResponseModel:
+    """A vehicle's response to velocity-only targets and to targets with a position."""
+
+    name: str = "ideal"
+    velocity: Response = field(default_factory=Response)
+    position: Response = field(default_factory=Response)
+
+    @property
+    def ideal(self) -> bool:
+        return self.velocity.tau_s == 0 and self.velocity.delay_s == 0 and self.position.tau_s == 0 and self.position.delay_s == 0
+
+    def for_kind(self, has_position: bool) -> Response:
+        return self.position if has_position else self.velocity
+
+    def to_dict(self) -> dict:
+        return {"name": self.name, "velocity": self.velocity.to_dict(), "position": self.position.to_dict()}
+
+    @staticmethod
+    def from_dict(data: dict, name: str | None = None) -> "ResponseModel":
+        return ResponseModel(name or str(data.get("name", "custom")),
+                             Response(**{k: float(v) for k, v in data["velocity"].items()}),
+                             Response(**{k: float(v) for k, v in data["position"].items()}))
+
+
+IDEAL = ResponseModel()
+# Identified by `bpe-mav identify` on the project's recordings of real SITL firmware
+# (docs/autopilots.md): ArduCopter 4.7.0-dev (commit 90700977) and PX4 main 02e73e3b with SIH.
+# Velocity-only figures: the median over the four vehicles of a formation flight;
+# targets with a position: one cascade fitted over an identification flight's segments.
+ARDUCOPTER = ResponseModel(
+    "arducopter",
+    velocity=Response(delay_s=0.161, tau_s=0.407, position_gain_per_s=0.0),
+    position=Response(delay_s=0.035, tau_s=0.538, position_gain_per_s=0.878, accel_gain=0.879),
+)
+PX4_SIH = ResponseModel(
+    "px4-sih",
+    velocity=Response(delay_s=0.0, tau_s=1.144, position_gain_per_s=0.0),
+    position=Response(delay_s=0.430, tau_s=0.098, position_gain_per_s=0.073, accel_gain=1.136),
+)
+MODELS = {m.name: m for m in (IDEAL, ARDUCOPTER, PX4_SIH)}
+
+
+def phase_lag_s(resp: Response, omega_rad_s: float, dt: float = 0.0) -> float:
+    """How late a smooth path at angular rate omega is flown under position + velocity +
+    acceleration targets: -arg H(i omega) / omega, with
+    H(s) = exp(-s d) (K + s + gamma tau s^2) / (K + s + tau s^2) and d rounded to whole
+    steps of ``dt`` as it is applied (dt = 0: as it is). At omega -> 0, the group delay.
+    This is the lead a controller takes for the position command path."""
+    d = delay_steps(resp, dt) * dt if dt > 0 else resp.delay_s
+    w = max(abs(omega_rad_s), 1e-3)
+    s = 1j * w
+    k, tau, g = resp.position_gain_per_s, resp.tau_s, resp.accel_gain
+    h = np.exp(-s * d) * (k + s + g * tau * s * s) / (k + s + tau * s * s) if tau > 0 else np.exp(-s * d)
+    return float(-np.angle(h) / w)
+
+
+def resolve(name_or_path: str) -> ResponseModel:
+    """A response model by name (ideal, arducopter, px4-sih) or from a JSON file written by
+    ``bpe-mav identify --model``. Raises ValueError with what is wrong."""
+    if name_or_path in MODELS:
+        return MODELS[name_or_path]
+    import json
+    from pathlib import Path
+
+    path = Path(name_or_path)
+    if not path.suffix == ".json":
+        raise ValueError(f"unknown response model {name_or_path!r} (one of {', '.join(MODELS)}, or a .json file from identify --model)")
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+        model = ResponseModel.from_dict(data.get("model", data), name=path.stem)
+    except OSError as exc:
+        raise ValueError(f"{path}: cannot read: {exc.strerror or exc}") from None
+    except (ValueError, KeyError, TypeError, AttributeError) as exc:
+        raise ValueError(f"{path}: not a response model ({type(exc).__name__}: {exc})") from None
+    for kind in (model.velocity, model.position):
+        for k, v in kind.to_dict().items():
+            if not (np.isfinite(v) and v >= 0) or (k == "delay_s" and v > 5) or (k == "tau_s" and v > 20):
+                raise ValueError(f"{path}: {k} = {v!r} is out of range")
+    return model
+
+
+BY_AUTOPILOT = {"px4": PX4_SIH, "ardupilot": ARDUCOPTER}
+
+
+def for_vehicle(response: str, autopilot: str) -> ResponseModel:
+    """The model a scenario's [vehicle] response names; "autopilot": the identified model
+    of ``autopilot`` ("px4" or "ardupilot")."""
+    return BY_AUTOPILOT[autopilot] if response == "autopilot" else resolve(response)
+
+
+def _expm(a: np.ndarray) -> np.ndarray:
+    """Matrix exponential by scaling and squaring with a Taylor series (small matrices)."""
+    norm = float(np.abs(a).sum(axis=1).max())
+    s = max(0, int(np.ceil(np.log2(norm))) + 1) if norm > 0.5 else 0
+    x = a / (2.0 ** s)
+    out, term = np.eye(len(a)), np.eye(len(a))
+    for k in range(1, 18):
+        term = term @ x / k
+        out = out + term
+    for _ in range(s):
+        out = out @ out
+    return out
+
+
+@lru_cache(maxsize=64)
+def discretize(resp: Response, dt: float, has_position: bool) -> tuple[np.ndarray, np.ndarray]:
+    """Exact zero-order-hold step of one axis: [p, v]+ = A [p, v] + B [r, u, a].
+
+    tau = 0: p+ = p + dt v_dem, v+ = v_dem (the sampled single integrator).
+    """
+    k = resp.position_gain_per_s if has_position else 0.0
+    if resp.tau_s <= 0.0:
+        a = np.array([[1.0 - k * dt, 0.0], [-k, 0.0]])
+        b = np.array([[k * dt, dt, 0.0], [k, 1.0, 0.0]])
+        return a, b
+    tau = resp.tau_s
+    f = np.zeros((5, 5))
+    f[0, 1] = 1.0
+    f[1, 0], f[1, 1] = -k / tau, -1.0 / tau
+    f[1, 2], f[1, 3], f[1, 4] = k / tau, 1.0 / tau, resp.accel_gain
+    e = _expm(f * dt)
+    return e[:2, :2].copy(), e[:2, 2:].copy()
+
+
+def step(pos: np.ndarray, vel: np.ndarray, r: np.ndarray, u: np.ndarray, acc: np.ndarray, has_position: np.ndarray,
+         model: ResponseModel, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """One step of ``dt`` for many vehicles at once, each axis alike.
+
+    pos, vel: (n, c) now. r, u, acc: (n, c) the effective target's position, velocity and
+    acceleration (NaN where not given: u and acc count as 0; r is used only where
+    ``has_position`` (n,) is true). Returns the new (pos, vel).
+    """
+    u = np.nan_to_num(u)
+    acc = np.nan_to_num(acc)
+    new_p, new_v = np.empty_like(pos), np.empty_like(vel)
+    for kind in (False, True):
+        rows = has_position if kind else ~has_position
+        if not rows.any():
+            continue
+        a, b = discretize(model.for_kind(kind), dt, kind)
+        p0, v0, uu, aa = pos[rows], vel[rows], u[rows], acc[rows]
+        rr = r[rows] if kind else p0  # unused when K = 0
+        new_p[rows] = a[0, 0] * p0 + a[0, 1] * v0 + b[0, 0] * rr + b[0, 1] * uu + b[0, 2] * aa
+        new_v[rows] = a[1, 0] * p0 + a[1, 1] * v0 + b[1, 0] * rr + b[1, 1] * uu + b[1, 2] * aa
+    return new_p, new_v
+
+
+def delay_steps(resp: Response, dt: float) -> int:
+    """The delay in whole steps of ``dt`` (how the simulator and the offline loop apply it)."""
+    return int(round(resp.delay_s / dt))
+
+
+@lru_cache(maxsize=64)
+def _block_operators(resp: Response, h: float, has_position: bool, block: int = 64) -> tuple[np.ndarray, np.ndarray]:
+    """Powers a^0..a^L of one step's matrix and the block's lower-triangular Toeplitz of them."""
+    a = discretize(resp, h, has_position)[0]
+    powers = np.empty((block + 1, 2, 2))
+    powers[0] = np.eye(2)
+    for i in range(1, block + 1):
+        powers[i] = powers[i - 1] @ a
+    idx = np.arange(block)
+    lag = idx[:, None] - 1 - idx[None, :]
+    toeplitz = np.where((lag >= 0)[:, :, None, None], powers[np.maximum(lag, 0)], 0.0)  # (L, L, 2, 2)
+    return powers, toeplitz.transpose(0, 2, 1, 3).reshape(2 * block, 2 * block)
+
+
+def _recurrence(powers: np.ndarray, toeplitz: np.ndarray, y: np.ndarray, x0: np.ndarray) -> np.ndarray:
+    """x_{k+1} = a x_k + y_k for k = 0..N-1 (y: (N, 2, c), x0: (2, c)); returns x_0..x_{N-1}.
+
+    Blocked: within a block every state is a sum over powers of ``a`` (one einsum), and
+    only the blocks run in sequence.
+    """
+    block = len(toeplitz) // 2
+    n, s, c = y.shape
+    nb = -(-n // block)
+    yp = np.zeros((nb * block, s, c))
+    yp[:n] = y
+    yb = yp.reshape(nb, block * s, c)
+    forced = toeplitz @ yb  # (nb, 2L, c): each block from a zero state at its start
+    carry = powers[block - 1::-1].transpose(1, 0, 2).reshape(s, block * s) @ yb  # (nb, 2, c): what a block adds to the next start
+    starts = np.empty((nb, s, c))
+    x = x0
+    last = powers[block]
+    for bi in range(nb):
+        starts[bi] = x
+        x = last @ x + carry[bi]
+    free = powers[:block].reshape(block * s, s) @ starts  # (nb, 2L, c)
+    return (forced + free).reshape(nb * block, s, c)[:n]
+
+
+def simulate(resp: Response, has_position: bool, t_cmd: np.ndarray, targets: np.ndarray, t0: float, t_end: float,
+             p0: np.ndarray, v0: np.ndarray, h: float = 0.005) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The response to a stream of targets, on a grid of step ``h`` from ``t0`` to ``t_end``.
+
+    t_cmd: (M,) sending times, increasing. targets: (M, 3, c) [r, u, a] of c axes
+    (r ignored without a position; NaN counts as 0). p0, v0: (c,) state at t0. The
+    target sent at t_cmd[k] acts from t_cmd[k] + delay until the next one does; before
+    the first, zero velocity. Returns (grid times, positions (N, c), velocities (N, c)).
+    """
+    g = np.arange(t0, t_end + 1e-9, h)
+    k = np.searchsorted(t_cmd, g - resp.delay_s, side="right") - 1
+    w = np.nan_to_num(targets)[np.maximum(k, 0)]
+    w[k < 0] = 0.0
+    b = discretize(resp, h, has_position)[1]
+    if not has_position:
+        w[:, 0] = 0.0
+    y = np.einsum("ab,nbc->nac", b, w)
+    powers, toeplitz = _block_operators(resp, h, has_position)
+    x = _recurrence(powers, toeplitz, y, np.stack([p0, v0]).astype(float))
+    return g, x[:, 0], x[:, 1]
