@@ -185,7 +185,7 @@ def _add_vehicle_flags(p: argparse.ArgumentParser, *, lead: bool = True) -> None
                         "or a .json from 'identify --model'")
     from bpe_mav.formation.command import PATHS
 
-    g.add_argument("--command", choices=PATHS, help="position: position + velocity + acceleration targets led by the "
+    g.add_argument("--command", dest="command_path", choices=PATHS, help="position: position + velocity + acceleration targets led by the "
                    "response's lag (default); velocity: velocity-only targets")
     if lead:
         g.add_argument("--lead", type=_non_negative, metavar="S", help="command lead (default: the response's phase lag)")
@@ -210,7 +210,9 @@ def vehicle_flight(scenario: Scenario, args: argparse.Namespace, autopilot: str,
 
     v = scenario.vehicle
     model = for_vehicle(getattr(args, "response", None) or v.response, autopilot)
-    command = getattr(args, "command", None) or v.command
+    from bpe_mav.formation.command import choose
+
+    command = choose(getattr(args, "command_path", None) or v.command, model.ideal)
     lead = getattr(args, "lead", None)
     if lead is None:
         lead = v.lead_s if v.lead_s is not None else phase_lag_s(model.position, scenario.desired.rotation_rate_rad_s, 1.0 / rate_hz)
@@ -258,8 +260,8 @@ def _impairment_argv(args: argparse.Namespace) -> list[str]:
 
 def _vehicle_argv(args: argparse.Namespace) -> list[str]:
     out = []
-    for flag in ("response", "command", "lead"):
-        value = getattr(args, flag, None)
+    for flag, dest in (("response", "response"), ("command", "command_path"), ("lead", "lead")):
+        value = getattr(args, dest, None)
         if value is not None:
             out += [f"--{flag}", str(value)]
     return out
@@ -335,7 +337,7 @@ def cmd_controller(args: argparse.Namespace) -> int:
         swarm_base_port=args.swarm_base_port, connect_timeout_s=args.connect_timeout,
         takeoff=not args.no_takeoff, signing_key=load_key(args.key_file) if args.key_file else None,
         telemetry_rate_hz=args.telemetry_rate, stamp_bearings=not args.naive_bearings,
-        response=args.response, command=args.command, lead_s=args.lead,
+        response=args.response, command=args.command_path, lead_s=args.lead,
     )
     ctl = Controller(scenario, cfg, record=args.record)
     signal.signal(signal.SIGTERM, ctl.request_stop)

@@ -346,12 +346,15 @@ def test_signing_rejects_unsigned_wrongly_signed_and_replayed_commands(configs):
 @pytest.mark.parametrize("flavour", ["px4", "ardupilot"])
 def test_fleet_step_equals_each_vehicle_stepping_itself(flavour):
     """The server steps cruising vehicles together (Simulator._step); the result is what
-    Vehicle.step gives each of them, through setpoints by position and velocity, speed and
-    acceleration limits, lost setpoints (failsafe), landing, taking off and the ground."""
+    Vehicle.step gives each of them, through setpoints by position and velocity, an
+    autopilot's response (delays, lag, position loop), lost setpoints (failsafe), landing,
+    taking off and the ground."""
+    from bpe_mav.formation.response import ARDUCOPTER, PX4_SIH
     from bpe_mav.formation.scenario import grid_scenario
 
+    model = ARDUCOPTER if flavour == "ardupilot" else PX4_SIH
     sims = [Simulator(grid_scenario(36), SimConfig(flavour=flavour, start="paper", gcs_port=None, base_port=free_port_block(),
-                                                  velocity_tau_s=0.3, max_speed_m_s=2.0, max_accel_m_s2=3.0)) for _ in range(2)]
+                                                  response=model)) for _ in range(2)]
     rng = np.random.default_rng(8)
     codec = Codec(245, 190)
     dt = sims[0].dt
@@ -361,7 +364,7 @@ def test_fleet_step_equals_each_vehicle_stepping_itself(flavour):
             sim.now_s = t
         if k % 5 == 0:  # setpoints for some vehicles (never for the last six: their failsafe fires)
             for i in rng.choice(30, size=12, replace=False).tolist():
-                mask = 0x0DC7 if i % 3 else 0x0DF8  # velocity only, or position only
+                mask = (0x0DC7, 0x0DF8, 0x0C00)[i % 3]  # velocity only, position only, position + velocity + acceleration
                 v = rng.normal(size=3) * 3
                 msg = m.MAVLink_set_position_target_local_ned_message(0, i + 1, 1, 1, mask, v[0], v[1], v[2] + (3 if i < 4 else 0),
                                                                       v[0], v[1], v[2] + (3 if i < 4 else 0), 0, 0, 0, 0, 0)

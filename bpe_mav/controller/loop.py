@@ -46,7 +46,7 @@ from bpe_mav.controller.cadence import Cadence
 from bpe_mav.controller.neighbours import REBOOT_STEP_MS, NeighbourTable
 from bpe_mav.errors import BpeMavError
 from bpe_mav.formation import response as plant
-from bpe_mav.formation.command import POSITION, FeedbackRate, position_target
+from bpe_mav.formation.command import POSITION, FeedbackRate, choose, position_target
 from bpe_mav.formation.control import agent_velocity, saturate
 from bpe_mav.formation.scenario import Scenario
 from bpe_mav.mavlink.autopilot import PROFILES, AutopilotProfile, profile_for
@@ -169,13 +169,16 @@ class Controller:
         self.others: dict[int, tuple[float, np.ndarray]] = {}  # non-neighbour -> (mission time, position), for the monitor
         self.breached: set[int] = set()
         self.profile: AutopilotProfile | None = PROFILES[config.autopilot] if config.autopilot else None
-        self.command_path = config.command or scenario.vehicle.command
+        self.command_path = config.command or scenario.vehicle.command  # "auto" is resolved with the response
         self.response: plant.ResponseModel | None = None  # known once the autopilot is (see _resolve_response)
         self.response_lead_s = 0.0
         self.sigma: np.ndarray | None = None  # the integral of the law's feedback: the reference is p*_i + sigma
         self.fb_rate = FeedbackRate()
         self.last_fb: tuple[float, np.ndarray] | None = None  # (mission time, feedback) of the previous step
         self.hold_enu: np.ndarray | None = None  # the point held before the mission and after a breach
+        # shared -> local frame offset frozen when the reference (or the hold) starts: the fused
+        # offset keeps converging, and following it would move the vehicle by its corrections
+        self.ref_offset: np.ndarray | None = None
         self.no_local_reported = False
         # vehicle state from its messages
         self.heartbeat_wall: float | None = None
@@ -229,6 +232,7 @@ class Controller:
         """The vehicle's response model and the command lead, once its autopilot is known."""
         v = self.scenario.vehicle
         self.response = plant.for_vehicle(self.cfg.response or v.response, self.profile.name)
+        self.command_path = choose(self.command_path, self.response.ideal)
         lead = self.cfg.lead_s if self.cfg.lead_s is not None else v.lead_s
         if lead is None:
             lead = plant.phase_lag_s(self.response.position, self.scenario.desired.rotation_rate_rad_s, self.dt)
@@ -489,7 +493,7 @@ class Controller:
     def _finish_step(self) -> None:
         boot_ms, _, received_wall, _ = self.pending
         self.pending = None
-        target = self._command()
+        target = self._target()
         if target is not None:
             self._timesync(boot_ms)  # first, so it arrives with the command, not a frame after it (lockstep)
             self._send(self._setpoint(target, boot_ms))
@@ -520,7 +524,7 @@ class Controller:
         if due_ms is not None:
             self.quiet_until = wall + min(MAX_QUIET_S, (due_ms - boot_ms) / 1000.0 / self.clock_rate - QUIET_MARGIN_S)
 
-    def _command(self) -> Target | None:
+    def _target(self) -> Target | None:
         """What to send for the latest own position, or None to send nothing."""
         fix, t = self.own_fix, self.own_time_s
         if self.phase == "connect" and not self.cfg.lockstep and fix is not None and self.armed and self.profile is not None \
@@ -602,10 +606,15 @@ class Controller:
         """Position + velocity + acceleration targets (formation/command.py) for the law's velocity
         ``v``; p_lead: p*_i one period before, at and one period after t + lead."""
         dt = self.dt
+        if self.fused[self.index].samples == 0:
+            self._no_local()
+            self.sigma = None  # started once the local frame is known, from a fused position
+            return Target(self._to_enu_velocity(v, fix))
         fb = v - feedforward
         if self.sigma is None or self.last_fb is None or not 0 < t - self.last_fb[0] <= 1.0:
             self.sigma = p_i - self.motion.positions(t)[self.index]  # (re)start the reference where the vehicle is
             self.fb_rate = FeedbackRate()
+            self.ref_offset = None
             step = 0.0
         else:
             step = t - self.last_fb[0]
@@ -616,6 +625,11 @@ class Controller:
         ff_lead = (p_lead[2] - p_lead[1]) / dt
         r, u, a = position_target(self.sigma, fb, rate, p_lead[1], ff_lead, a_star, self.lead_s + self.response_lead_s)
         return Target(self._pad(u), self.scenario.to_enu(r), self._pad(a))
+
+    def _no_local(self) -> None:
+        if not self.no_local_reported:
+            self.no_local_reported = True
+            self.event("no LOCAL_POSITION_NED from the vehicle yet: velocity targets until its local frame is known", logging.WARNING)
 
     def _pad(self, x: np.ndarray) -> np.ndarray:
         """A scenario-frame velocity or acceleration as ENU (3,): 2-D formations hold their altitude."""
@@ -629,15 +643,15 @@ class Controller:
         if target.position is None:
             return velocity_target(target.velocity, boot_ms, self.sysid)
         fused = self.fused[self.index]
-        if fused.samples == 0:
-            if not self.no_local_reported:
-                self.no_local_reported = True
-                self.event("no LOCAL_POSITION_NED from the vehicle: sending velocity targets until its frame is known", logging.WARNING)
+        if fused.samples == 0:  # a hold before the local frame is known
+            self._no_local()
             v = target.velocity.copy()
             if self.own_fix is not None:
                 v[2] = ALTITUDE_GAIN * (target.position[2] - self.own_fix.enu_m[2])
             return velocity_target(v, boot_ms, self.sysid)
-        local = target.position - fused.offset
+        if self.ref_offset is None:
+            self.ref_offset = fused.offset.copy()
+        local = target.position - self.ref_offset
         acc = target.acceleration if target.acceleration is not None else np.zeros(3)
         return full_target(local, target.velocity, acc, boot_ms, self.sysid)
 
@@ -706,6 +720,7 @@ class Controller:
                 out[2] = ALTITUDE_GAIN * (self.scenario.site.altitude_m - fix.enu_m[2])
             return Target(out)
         if self.hold_enu is None:
+            self.ref_offset = None
             self.hold_enu = np.array(fix.enu_m, dtype=float)
             if self.scenario.dimension == 2:
                 self.hold_enu[2] = self.scenario.site.altitude_m

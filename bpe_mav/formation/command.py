@@ -28,8 +28,16 @@ from __future__ import annotations
 import numpy as np
 
 
-VELOCITY, POSITION = "velocity", "position"
+VELOCITY, POSITION, AUTO = "velocity", "position", "auto"
 PATHS = (VELOCITY, POSITION)
+
+
+def choose(command: str, ideal: bool) -> str:
+    """The path a scenario's "auto" means: velocity for the ideal response (the paper's law
+    as it reads, nothing to compensate), position for an autopilot's."""
+    if command != AUTO:
+        return command
+    return VELOCITY if ideal else POSITION
 
 
 def position_target(sigma: np.ndarray, feedback: np.ndarray, feedback_rate: np.ndarray, p_star_lead: np.ndarray,

@@ -98,13 +98,15 @@ class Vehicles:
     .json file from ``bpe-mav identify --model``, or "autopilot": the identified model of
     the autopilot flown (the simulator's flavour; the autopilot a controller detects).
     command: "position" (position + velocity + acceleration targets, led by the
-    response's lag) or "velocity" (velocity only, as the paper's law reads).
+    response's lag), "velocity" (velocity only, as the paper's law reads) or "auto":
+    velocity for the ideal response (nothing to compensate: the paper's law as it is),
+    position for any other.
     lead_s: the command lead (default: the response's phase lag at the formation's
     rotation rate).
     """
 
     response: str = "autopilot"
-    command: str = "position"
+    command: str = "auto"
     lead_s: float | None = None
 
 
@@ -320,10 +322,10 @@ def _response_name(value: Any, key: str) -> str:
 
 
 def _command_path(value: Any, key: str) -> str:
-    from bpe_mav.formation.command import PATHS
+    from bpe_mav.formation.command import AUTO, PATHS
 
-    if value not in PATHS:
-        raise _Bad(key, f"must be one of {', '.join(repr(p) for p in PATHS)}, got {value!r}")
+    if value not in (*PATHS, AUTO):
+        raise _Bad(key, f"must be one of {', '.join(repr(p) for p in (*PATHS, AUTO))}, got {value!r}")
     return value
 
 
@@ -442,7 +444,7 @@ def parse_scenario(text: str, source: str = "<scenario>") -> Scenario:
     sf.done()
 
     vt = top.table("vehicle", required=False)
-    vehicle = Vehicles(response=vt.get("response", _response_name, "autopilot"), command=vt.get("command", _command_path, "position"),
+    vehicle = Vehicles(response=vt.get("response", _response_name, "autopilot"), command=vt.get("command", _command_path, "auto"),
                        lead_s=vt.get("lead_s", _non_negative, None))
     vt.done()
     top.done()
