@@ -206,7 +206,7 @@ class VehicleFlight:
 
 
 def vehicle_flight(scenario: Scenario, args: argparse.Namespace, autopilot: str, rate_hz: float) -> VehicleFlight:
-    from bpe_mav.formation.response import for_vehicle, phase_lag_s
+    from bpe_mav.formation.response import command_lead_s, for_vehicle
 
     v = scenario.vehicle
     model = for_vehicle(getattr(args, "response", None) or v.response, autopilot)
@@ -215,7 +215,7 @@ def vehicle_flight(scenario: Scenario, args: argparse.Namespace, autopilot: str,
     command = choose(getattr(args, "command_path", None) or v.command, model.ideal)
     lead = getattr(args, "lead", None)
     if lead is None:
-        lead = v.lead_s if v.lead_s is not None else phase_lag_s(model.position, scenario.desired.rotation_rate_rad_s, 1.0 / rate_hz)
+        lead = v.lead_s if v.lead_s is not None else command_lead_s(model, scenario.desired.rotation_rate_rad_s, 1.0 / rate_hz)
     return VehicleFlight(model, command, lead)
 
 

@@ -235,7 +235,7 @@ class Controller:
         self.command_path = choose(self.command_path, self.response.ideal)
         lead = self.cfg.lead_s if self.cfg.lead_s is not None else v.lead_s
         if lead is None:
-            lead = plant.phase_lag_s(self.response.position, self.scenario.desired.rotation_rate_rad_s, self.dt)
+            lead = plant.command_lead_s(self.response, self.scenario.desired.rotation_rate_rad_s, self.dt)
         self.response_lead_s = lead if self.command_path == POSITION else 0.0
         self.event(f"flying {self.command_path} targets for a {self.response.name} response"
                    + (f", led {lead:.3f} s" if self.command_path == POSITION else ""))

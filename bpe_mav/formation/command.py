@@ -11,9 +11,15 @@
   feedforward is known exactly (the desired motion) and the feedback is extrapolated
   with its measured rate fb' (differences between steps, smoothed):
 
-      r = rho + p*_i(t + L) - p*_i(t) + L fb + L^2/2 fb'
-      u = v*_ff(t + L) + fb + L fb'
+      r = rho + p*_i(t + L) - p*_i(t) + c L fb + (c L)^2/2 fb'
+      u = v*_ff(t + L) + fb + c L fb'
       a = a*_i(t + L) + fb'
+
+  The feedback is extrapolated over c L, c = FEEDBACK_HORIZON = 0.8, not the whole L:
+  its fast modes (rates up to k_p lambda_max(L_B), 2-3 /s on the paper's square) decay
+  faster than the quadratic predicts, and over PX4's 0.44 s the overshoot feeds the loop.
+  Offline on the paper's square, |delta(100 s)| with c = 0.7 / 0.8 / 0.9 / 1.0: PX4 SIH
+  0.045 / 0.042 / 0.047 / 0.21 m; ArduCopter 0.019 / 0.018 / 0.018 / 0.018 m.
 
   The feedback's rate matters: left out of the acceleration, a feedback of 0.3 m/s
   turning with the formation leaves ArduCopter's cascade 8 cm behind rho. (It does not
@@ -29,6 +35,7 @@ import numpy as np
 
 
 VELOCITY, POSITION, AUTO = "velocity", "position", "auto"
+FEEDBACK_HORIZON = 0.8  # the share of the lead over which the feedback is extrapolated (see above)
 PATHS = (VELOCITY, POSITION)
 
 
@@ -49,7 +56,7 @@ def position_target(sigma: np.ndarray, feedback: np.ndarray, feedback_rate: np.n
     v*_ff; feedback_rate: fb'. p_star_lead, ff_lead, a_star_lead: p*_i, the feedforward
     (exact increment) and a*_i at t + L.
     """
-    lead = lead_s
+    lead = FEEDBACK_HORIZON * lead_s
     return (p_star_lead + sigma + lead * feedback + (0.5 * lead * lead) * feedback_rate,
             ff_lead + feedback + lead * feedback_rate, a_star_lead + feedback_rate)
 

@@ -105,6 +105,12 @@ def phase_lag_s(resp: Response, omega_rad_s: float, dt: float = 0.0) -> float:
     return float(-np.angle(h) / w)
 
 
+def command_lead_s(model: ResponseModel, omega_rad_s: float, dt: float) -> float:
+    """The lead of the position command path: the position response's phase lag at the
+    formation's rotation rate, plus half a control period (targets are held for one)."""
+    return phase_lag_s(model.position, omega_rad_s, dt) + 0.5 * dt
+
+
 def resolve(name_or_path: str) -> ResponseModel:
     """A response model by name (ideal, arducopter, px4-sih) or from a JSON file written by
     ``bpe-mav identify --model``. Raises ValueError with what is wrong."""
