@@ -21,6 +21,7 @@ import numpy as np
 from bpe_mav.formation.response import Response, simulate
 
 GRID_S = 0.005  # integration step of the model
+COARSE_S = 0.02  # ... in the coarse grid search
 
 
 @dataclass(frozen=True, slots=True)
@@ -92,12 +93,12 @@ def fit_velocity(t_cmd: np.ndarray, velocity_cmd: np.ndarray, t_meas: np.ndarray
     v0 = vm[0]
     p0 = np.zeros_like(v0)
 
-    def cost(x: np.ndarray) -> float:
+    def cost(x: np.ndarray, h: float = GRID_S) -> float:
         resp = Response(delay_s=float(x[0]), tau_s=float(np.exp(x[1])), position_gain_per_s=0.0)
-        grid, _, v = simulate(resp, False, t_cmd, targets, tm[0], tm[-1], p0, v0, GRID_S)
+        grid, _, v = simulate(resp, False, t_cmd, targets, tm[0], tm[-1], p0, v0, h)
         return float(np.sqrt(np.mean((_at(grid, v, tm) - vm) ** 2)))
 
-    best = min((cost(np.array([d, lt])), d, lt) for d in np.arange(0.0, max_delay_s + 1e-9, 0.04)
+    best = min((cost(np.array([d, lt]), COARSE_S), d, lt) for d in np.arange(0.0, max_delay_s + 1e-9, 0.04)
                for lt in np.log(np.geomspace(0.02, 3.0, 16)))
     x, val = _nelder_mead(cost, np.array(best[1:]), np.array([0.02, 0.1]),
                           np.array([0.0, np.log(0.005)]), np.array([max_delay_s, np.log(10.0)]))
@@ -126,16 +127,16 @@ def fit_position(t_cmd: np.ndarray, targets: np.ndarray, t_meas: np.ndarray, p_m
         sel = _window(t_meas, t0, t1)
         parts.append((t_meas[sel], p_meas[sel], v_meas[sel][0]))
 
-    def cost(x: np.ndarray) -> float:
+    def cost(x: np.ndarray, h: float = GRID_S) -> float:
         resp = Response(delay_s=float(x[0]), tau_s=float(np.exp(x[1])), position_gain_per_s=float(x[2]), accel_gain=float(x[3]))
         total, count = 0.0, 0
         for tm, pm, v0 in parts:
-            grid, p, _ = simulate(resp, True, t_cmd, targets, tm[0], tm[-1], pm[0], v0, GRID_S)
+            grid, p, _ = simulate(resp, True, t_cmd, targets, tm[0], tm[-1], pm[0], v0, h)
             total += _detrended_rms(_at(grid, p, tm) - pm, tm) ** 2 * len(tm)
             count += len(tm)
         return float(np.sqrt(total / count))
 
-    best = min((cost(np.array([d, lt, k, 1.0])), d, lt, k) for d in np.arange(0.0, max_delay_s + 1e-9, 0.1)
+    best = min((cost(np.array([d, lt, k, 1.0]), COARSE_S), d, lt, k) for d in np.arange(0.0, max_delay_s + 1e-9, 0.1)
                for lt in np.log([0.1, 0.3, 0.6, 1.2]) for k in (0.5, 1.0, 2.0))
     x, val = _nelder_mead(cost, np.array([*best[1:], 1.0]), np.array([0.05, 0.2, 0.2, 0.1]),
                           np.array([0.0, np.log(0.01), 0.0, 0.0]), np.array([max_delay_s, np.log(5.0), 10.0, 3.0]), iters=300)

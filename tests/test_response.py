@@ -1,0 +1,172 @@
+"""The vehicle response model (formation/response.py) and the command path (command.py):
+closed forms, exactness of the blocked recurrence, and the offline loop flying them."""
+
+import numpy as np
+import pytest
+
+from bpe_mav.config import load_scenario
+from bpe_mav.formation import response as plant
+from bpe_mav.formation.command import POSITION, VELOCITY, choose
+from bpe_mav.formation.metrics import delta_series, norms
+from bpe_mav.formation.response import ARDUCOPTER, IDEAL, PX4_SIH, Response, ResponseModel, discretize, phase_lag_s, simulate
+from bpe_mav.formation.simulate import simulate_sampled
+
+
+def _naive(resp, has_position, t_cmd, targets, t0, t1, p0, v0, h):
+    """The same recurrence stepped one sample at a time."""
+    g = np.arange(t0, t1 + 1e-9, h)
+    a, b = discretize(resp, h, has_position)
+    k = np.searchsorted(t_cmd, g - resp.delay_s, side="right") - 1
+    x = np.stack([p0, v0]).astype(float)
+    out = []
+    for i in range(len(g)):
+        out.append(x[0].copy())
+        w = targets[k[i]].copy() if k[i] >= 0 else np.zeros_like(targets[0])
+        if not has_position:
+            w[0] = 0.0
+        x = a @ x + b @ w
+    return np.array(out)
+
+
+@pytest.mark.parametrize("has_position", [False, True])
+def test_blocked_recurrence_equals_stepping_one_sample_at_a_time(has_position):
+    rng = np.random.default_rng(3)
+    resp = Response(delay_s=0.137, tau_s=0.41, position_gain_per_s=0.9, accel_gain=0.85)
+    t_cmd = np.sort(rng.uniform(0, 7, 300))
+    targets = rng.normal(size=(300, 3, 2))
+    _, p, _ = simulate(resp, has_position, t_cmd, targets, 0.5, 7.0, np.array([0.2, -0.1]), np.array([0.0, 0.3]), 0.005)
+    ref = _naive(resp, has_position, t_cmd, targets, 0.5, 7.0, np.array([0.2, -0.1]), np.array([0.0, 0.3]), 0.005)
+    assert np.abs(p - ref).max() < 1e-10
+
+
+def test_velocity_step_follows_the_first_order_lag_after_the_delay():
+    """v(t) = u (1 - exp(-(t - d) / tau)) for t > d, exactly (zero-order hold of a constant)."""
+    resp = Response(delay_s=0.25, tau_s=0.4, position_gain_per_s=0.0)
+    targets = np.zeros((1, 3, 1))
+    targets[0, 1, 0] = 1.0
+    g, _, v = simulate(resp, False, np.array([0.0]), targets, 0.0, 3.0, np.zeros(1), np.zeros(1), 0.005)
+    expected = np.where(g > 0.25, 1.0 - np.exp(-(g - 0.25) / 0.4), 0.0)
+    assert np.abs(v[:, 0] - expected).max() < 1e-9
+
+
+def _circle(w: float, t: np.ndarray) -> np.ndarray:
+    """(N, 3, 2): position, velocity, acceleration of a unit circle at w rad/s."""
+    out = np.zeros((len(t), 3, 2))
+    c, s = np.cos(w * t), np.sin(w * t)
+    out[:, 0] = np.column_stack([c, s])
+    out[:, 1] = w * np.column_stack([-s, c])
+    out[:, 2] = -w * w * np.column_stack([c, s])
+    return out
+
+
+def test_full_targets_of_a_smooth_path_are_flown_exactly_after_the_delay():
+    """gamma = 1: position + velocity + acceleration of a circle are followed with the
+    delay alone, whatever the loop's tau and K (ArduCopter's 0.07 s of phase lag)."""
+    resp = Response(delay_s=0.08, tau_s=0.5, position_gain_per_s=0.9, accel_gain=1.0)
+    t = np.arange(0, 40, 0.02)
+    targets = _circle(0.5236, t)
+    g, p, _ = simulate(resp, True, t, targets, 0.08, 40.0, targets[0, 0], targets[0, 1], 0.005)
+    ref = _circle(0.5236, g - 0.08)[:, 0]
+    late = g > 10
+    # the residue is the 20 ms zero-order hold of the targets: at most w^2 r dt^2 tau-ish
+    assert np.abs(p[late] - ref[late]).max() < 0.006
+
+
+def test_position_and_velocity_without_acceleration_overshoot_as_the_transfer_function_says():
+    """ArduCopter flew a 1 m circle 14% too large with position + velocity targets: the
+    cascade's closed form |H(i w)| with the acceleration taken as zero."""
+    resp = ARDUCOPTER.position
+    w = 0.5236
+    t = np.arange(0, 60, 0.005)
+    targets = _circle(w, t)
+    targets[:, 2] = 0.0  # acceleration left out
+    g, p, _ = simulate(resp, True, t, targets, 0.0, 60.0, targets[0, 0], targets[0, 1], 0.005)
+    late = g > 30
+    radius = np.hypot(p[late, 0], p[late, 1]).mean()
+    s = 1j * w
+    k, tau = resp.position_gain_per_s, resp.tau_s
+    expected = abs((k + s) / (k + s + tau * s * s))
+    assert radius == pytest.approx(expected, rel=2e-3)
+    assert 1.10 < radius < 1.20  # and the identified model says what the firmware did (+14%)
+
+
+def test_ideal_response_is_the_sampled_single_integrator():
+    a, b = discretize(IDEAL.velocity, 0.02, False)
+    p, v, u = 1.5, 0.0, 0.7
+    new = a @ np.array([p, v]) + b @ np.array([0.0, u, 0.0])
+    assert new == pytest.approx([p + 0.02 * u, u])
+    assert IDEAL.ideal and not ARDUCOPTER.ideal and not PX4_SIH.ideal
+
+
+def test_fleet_step_equals_each_row_alone():
+    rng = np.random.default_rng(5)
+    n = 9
+    pos, vel = rng.normal(size=(n, 3)), rng.normal(size=(n, 3))
+    r, u, acc = rng.normal(size=(n, 3)), rng.normal(size=(n, 3)), rng.normal(size=(n, 3))
+    has = rng.random(n) < 0.5
+    p_all, v_all = plant.step(pos, vel, r, u, acc, has, ARDUCOPTER, 0.02)
+    for i in range(n):
+        p_i, v_i = plant.step(pos[i:i + 1], vel[i:i + 1], r[i:i + 1], u[i:i + 1], acc[i:i + 1], has[i:i + 1], ARDUCOPTER, 0.02)
+        assert np.allclose(p_all[i], p_i[0]) and np.allclose(v_all[i], v_i[0])
+
+
+def test_phase_lag_of_a_pure_delay_and_of_the_identified_models():
+    assert phase_lag_s(Response(delay_s=0.3, tau_s=0.0), 0.5) == pytest.approx(0.3)
+    assert phase_lag_s(ARDUCOPTER.position, 0.5236, 0.02) == pytest.approx(0.062, abs=0.005)  # flown: 0.07 s
+    assert phase_lag_s(PX4_SIH.position, 0.5236, 0.02) == pytest.approx(0.43, abs=0.01)  # flown: 0.44 s
+
+
+def test_resolve_names_files_and_bad_files(tmp_path):
+    assert plant.resolve("arducopter") is ARDUCOPTER
+    f = tmp_path / "mine.json"
+    f.write_text('{"model": ' + __import__("json").dumps(ARDUCOPTER.to_dict()) + "}")
+    assert plant.resolve(str(f)).velocity == ARDUCOPTER.velocity
+    f.write_text('{"model": {"velocity": {"delay_s": -1, "tau_s": 0.4}, "position": {}}}')
+    with pytest.raises(ValueError, match="delay_s"):
+        plant.resolve(str(f))
+    with pytest.raises(ValueError, match="unknown response model"):
+        plant.resolve("px5")
+
+
+# ---------------------------------------------------------------- the offline loop
+
+
+@pytest.fixture(scope="module")
+def square():
+    sc = load_scenario(__import__("pathlib").Path(__file__).parent.parent / "configs" / "paper_2d_square.toml")
+    return sc.graph(), sc.motion(), sc.initial_positions()
+
+
+def _delta(run) -> np.ndarray:
+    return norms(delta_series(run.positions_m, run.desired_m))
+
+
+def test_position_path_on_the_ideal_response_is_the_paper_law(square):
+    """rho = p* + sigma stays on the vehicle exactly when the vehicle is the sampled integrator."""
+    g, mo, p0 = square
+    law = simulate_sampled(g, mo, p0, kp=1.0, rate_hz=50.0, duration_s=30.0)
+    pos = simulate_sampled(g, mo, p0, kp=1.0, rate_hz=50.0, duration_s=30.0, response=IDEAL, command=POSITION)
+    assert np.abs(law.positions_m - pos.positions_m).max() < 1e-9
+
+
+def test_an_autopilot_response_breaks_the_velocity_law_and_the_position_path_restores_it(square):
+    """The real failure offline: ArduCopter's 0.16 s + 0.41 s response takes the velocity law
+    to 14.4 m (flown on four SITL vehicles: 14.55 m); position + velocity + acceleration
+    targets led by the response's lag converge."""
+    g, mo, p0 = square
+    lag = simulate_sampled(g, mo, p0, kp=1.0, rate_hz=50.0, duration_s=100.0, response=ARDUCOPTER, command=VELOCITY)
+    assert _delta(lag)[-1] == pytest.approx(14.55, rel=0.25)
+    for model, limit in ((ARDUCOPTER, 0.05), (PX4_SIH, 0.1)):
+        lead = plant.command_lead_s(model, mo.rotation_rate_rad_s, 0.02)
+        run = simulate_sampled(g, mo, p0, kp=1.0, rate_hz=50.0, duration_s=100.0, response=model, command=POSITION, lead_s=lead)
+        d = _delta(run)
+        assert d[-1] < limit and d[-1] < 0.2 * d[500], model.name
+
+
+def test_auto_command_path():
+    assert choose("auto", True) == VELOCITY and choose("auto", False) == POSITION and choose("velocity", False) == VELOCITY
+
+
+def test_model_json_round_trip():
+    m = ResponseModel.from_dict(PX4_SIH.to_dict())
+    assert m == PX4_SIH
