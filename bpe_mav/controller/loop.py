@@ -73,6 +73,7 @@ MAX_QUIET_S = 0.2
 READY_TEXT = "waiting for the HEARTBEAT"  # logged once the links are open (the launcher waits for it)
 RELAYED = (SYSTEM_TIME_ID, LOCAL_POSITION_NED_ID, GLOBAL_POSITION_INT_ID)  # what neighbours need of our vehicle
 ALTITUDE_GAIN = 1.0  # 1/s, vertical hold of 2-D formations
+TAKEOFF_DONE_M = 0.2  # ArduCopter's takeoff is taken as over this close to the altitude, settled
 
 
 class LinkTimeout(BpeMavError, TimeoutError):
@@ -180,6 +181,7 @@ class Controller:
         # offset keeps converging, and following it would move the vehicle by its corrections
         self.ref_offset: np.ndarray | None = None
         self.no_local_reported = False
+        self.settled_since: float | None = None  # autopilot seconds since the takeoff looked done
         # vehicle state from its messages
         self.heartbeat_wall: float | None = None
         self.armed = False
@@ -797,13 +799,24 @@ class Controller:
             return
         if self.phase in ("takeoff", "climb"):
             own_z = self.own_fix.enu_m[2]
-            if own_z >= self._target_altitude_enu() - 0.3:
-                self._fly()
-            elif not self.armed:
+            if not self.armed:
                 self._set_phase("engage")
-            elif self.phase == "takeoff" and now - self.last_request > 3.0 and self.relative_alt_m < 0.2:
-                self.last_request = now
-                self._command(MAV_CMD_NAV_TAKEOFF, 0, 0, 0, float("nan"), 0, 0, self._target_altitude_enu())
+            elif self.phase == "climb":
+                if own_z >= self._target_altitude_enu() - 0.3:
+                    self._fly()
+            else:
+                # ArduCopter: any target would cancel a takeoff still running, so wait until it
+                # is over: at the altitude and no longer climbing, for a second
+                settled = own_z >= self._target_altitude_enu() - TAKEOFF_DONE_M and abs(self.own_fix.velocity_enu_m_s[2]) < 0.1
+                if not settled:
+                    self.settled_since = None
+                elif self.settled_since is None:
+                    self.settled_since = now
+                elif now - self.settled_since >= 1.0:
+                    self._fly()
+                if now - self.last_request > 3.0 and self.relative_alt_m < 0.2:
+                    self.last_request = now
+                    self._command(MAV_CMD_NAV_TAKEOFF, 0, 0, 0, float("nan"), 0, 0, self._target_altitude_enu())
 
     def _fly(self) -> None:
         self.commanding = True
@@ -911,7 +924,11 @@ class Controller:
     def close(self) -> None:
         if self.commanding and self.own_fix is not None:
             # hold at once rather than coasting on the last velocity until the autopilot's timeout
-            self._send(velocity_target(np.zeros(3), self.own_fix.time_boot_ms, self.sysid))
+            if self.response is not None and self.command_path == POSITION:
+                self.hold_enu = None
+                self._send(self._setpoint(self._hold(self.own_fix), self.own_fix.time_boot_ms))
+            else:
+                self._send(velocity_target(np.zeros(3), self.own_fix.time_boot_ms, self.sysid))
             self.event("stopping: hold")
         if self.recorder is not None and not self.recorder.closed:
             self.recorder.metadata("stats", self.stats())

@@ -1,0 +1,114 @@
+"""The simulator as faithful as the firmware, and the controller that flies it: the
+identified ArduCopter and PX4 responses, ArduCopter's takeoff that a target cancels, and
+real processes in lockstep flying the paper's square through them."""
+
+import json
+
+import numpy as np
+import pytest
+from conftest import bpe_mav, free_port_block, run_args
+
+from bpe_mav.analysis import load_truth, truth_summary
+from bpe_mav.config import load_scenario
+from bpe_mav.formation.metrics import delta_series, norms
+from bpe_mav.formation.response import ARDUCOPTER
+from bpe_mav.formation.simulate import simulate_sampled
+from bpe_mav.mavlink.codec import Codec, mavlink as m
+from bpe_mav.record.reader import read_messages
+from sim.server import SimConfig, Simulator
+
+FLOWN_VELOCITY_LAW_M = 14.55  # abs(delta(100 s)) of today's controller on four ArduCopter SITL vehicles
+
+
+def _handle(sim, msg, t):
+    codec = Codec(1, 191)
+    return sim.vehicles[0].handle(codec.decode(codec.encode(msg))[0], t, 0)
+
+
+def test_a_target_cancels_ardupilot_takeoff_and_the_landed_vehicle_disarms(configs):
+    """ArduCopter's GUIDED takeoff is a sub-mode that any position or velocity target
+    switches off: a vehicle still on the ground stays there and disarms 10 s later."""
+    sc = load_scenario(configs / "paper_2d_square.toml")
+    sim = Simulator(sc, SimConfig(flavour="ardupilot", start="ground", gcs_port=None, base_port=free_port_block(),
+                                  ready_s=0.0, response=ARDUCOPTER))
+    try:
+        v = sim.vehicles[0]
+        dt = sim.dt
+        assert _handle(sim, m.MAVLink_command_long_message(1, 1, 176, 0, 1, 4, 0, 0, 0, 0, 0), 0.0)[0].result == 0  # GUIDED
+        assert _handle(sim, m.MAVLink_command_long_message(1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0), 0.0)[0].result == 0  # arm
+        assert _handle(sim, m.MAVLink_command_long_message(1, 1, 22, 0, 0, 0, 0, 0, 0, 0, 5.0), 0.0)[0].result == 0  # takeoff 5 m
+        zero = m.MAVLink_set_position_target_local_ned_message(0, 1, 1, 1, 0x0DC7, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0)
+        for k in range(int(12.0 / dt)):
+            t = k * dt
+            if k % 5 == 0:
+                _handle(sim, zero, t)  # a controller streaming zero velocity while the takeoff runs
+            v.step(dt, t)
+        assert "takeoff cancelled by a position / velocity target" in v.events
+        assert v.pos[2] - v.home[2] < 0.01 and not v.armed and "disarmed: no takeoff" in v.events
+    finally:
+        sim.close()
+
+
+def _run(configs, tmp_path, name, *flags, duration=100):
+    cfg = configs / "paper_2d_square.toml"
+    out = tmp_path / name
+    bpe_mav("run", str(cfg), "--duration", str(duration), "--out", str(out), *run_args(free_port_block()), *flags)
+    return json.loads((out / "summary.json").read_text()), out
+
+
+def test_the_simulator_with_arducopter_response_reproduces_the_real_failure(configs, tmp_path):
+    """Today's velocity-only controller against the identified ArduCopter response ends
+    where four real ArduCopter SITL vehicles did (14.55 m), and the offline law with the
+    same plant predicts it."""
+    summary, _ = _run(configs, tmp_path, "velocity", "--flavour", "ardupilot", "--response", "arducopter", "--command", "velocity")
+    assert summary["command"] == "velocity" and summary["response"]["name"] == "arducopter"
+    assert summary["final_delta_norm"] == pytest.approx(FLOWN_VELOCITY_LAW_M, rel=0.25)
+    assert summary["offline_final_delta_norm"] == pytest.approx(summary["final_delta_norm"], rel=0.25)
+
+
+@pytest.mark.parametrize("flavour,response,limit", [("ardupilot", "arducopter", 0.05), ("px4", "px4-sih", 0.1)])
+def test_the_controller_flies_the_identified_responses(configs, tmp_path, flavour, response, limit):
+    """Position + velocity + acceleration targets led by the response's lag: the formation
+    converges through either autopilot's response, no closer than the paper's law came,
+    and the offline prediction for the same plant says so beforehand."""
+    summary, out = _run(configs, tmp_path, response, "--flavour", flavour, "--response", response)
+    assert summary["command"] == "position" and summary["lead_s"] > 0.05
+    delta = np.array(summary["delta_norm"])
+    t = np.array(summary["t_s"])
+    d10 = delta[np.searchsorted(t, 10.0)]
+    assert summary["final_delta_norm"] < limit and summary["final_delta_norm"] <= 0.2 * d10
+    assert summary["offline_final_delta_norm"] == pytest.approx(summary["final_delta_norm"], rel=0.25)
+    sc = load_scenario(configs / "paper_2d_square.toml")
+    paper = simulate_sampled(sc.graph(), sc.motion(), sc.initial_positions(), kp=1.0, rate_hz=50.0, duration_s=100.0)
+    paper_closest = float(np.min(np.linalg.norm(paper.positions_m[:, :, None] - paper.positions_m[:, None], axis=-1)
+                                 + np.eye(4) * 1e9))
+    assert summary["min_distance_m"] >= paper_closest - 0.02
+    # what went out: full targets, positions in each vehicle's own local frame
+    out_msgs = [r.data for r in read_messages(out / "controller_1.mcap", ["/mavlink/out"])
+                if r.data["type"] == "SET_POSITION_TARGET_LOCAL_NED"]
+    assert out_msgs and {r["fields"]["type_mask"] for r in out_msgs[-100:]} == {0x0C00}
+
+
+@pytest.mark.parametrize("flavour,response", [("ardupilot", "arducopter"), ("px4", "px4-sih")])
+def test_ground_start_takes_every_vehicle_up_through_the_identified_response(configs, tmp_path, flavour, response):
+    """Nothing is sent while ArduCopter's takeoff runs (a target would cancel it); PX4 gets
+    its setpoints first and climbs in OFFBOARD; then each holds a position until t = 0."""
+    summary, out = _run(configs, tmp_path, "ground", "--start", "ground", "--flavour", flavour, "--response", response,
+                        duration=20)
+    sc = load_scenario(configs / "paper_2d_square.toml")
+    events = [r.data for r in read_messages(out / "sim.mcap", ["/sim/events"])]
+    assert not [e for e in events if "cancelled" in e["text"]]
+    if flavour == "ardupilot":
+        assert sorted(e["vehicle"] for e in events if e["text"] == "takeoff complete") == [1, 2, 3, 4]
+    for i in range(4):
+        phases = [r.data["text"] for r in read_messages(out / f"controller_{i + 1}.mcap", ["/controller/events"])
+                  if r.data["text"].startswith("phase")]
+        assert phases[-1] == "phase fly"
+        steps = [r.data for r in read_messages(out / f"controller_{i + 1}.mcap", ["/controller/step"])]
+        assert steps and steps[-1]["t_s"] > 19.0  # commanded to the end
+    truth = load_truth(out / "sim.mcap", sc)
+    assert truth.t_s[0] < -10  # bring-up before mission time 0
+    delta = truth_summary(truth, sc).delta_norm
+    assert delta[-1] < 0.5 * delta[0]
+    off = simulate_sampled(sc.graph(), sc.motion(), sc.initial_positions(), kp=1.0, rate_hz=50.0, duration_s=20.0)
+    assert delta[-1] == pytest.approx(norms(delta_series(off.positions_m, off.desired_m))[-1], rel=0.5)
