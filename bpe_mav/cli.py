@@ -232,6 +232,16 @@ def _port(text: str) -> int:
     return p
 
 
+def _offsets(text: str) -> tuple[float, ...]:
+    try:
+        out = tuple(float(x) for x in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a comma-separated list of seconds: {text!r}") from None
+    if not all(math.isfinite(x) and abs(x) <= 3600 for x in out):
+        raise argparse.ArgumentTypeError(f"offsets must be finite and within an hour: {text!r}")
+    return out
+
+
 def _probability(text: str) -> float:
     x = _non_negative(text)
     if x > 1:
@@ -300,7 +310,8 @@ def cmd_sim(args: argparse.Namespace) -> int:
     cfg = replace(cfg, impairment=_link_spec(args, scenario), signing_key=load_key(args.key_file) if args.key_file else None)
     from bpe_mav.formation.response import for_vehicle
 
-    cfg = replace(cfg, response=for_vehicle(args.response or scenario.vehicle.response, args.flavour))
+    cfg = replace(cfg, response=for_vehicle(args.response or scenario.vehicle.response, args.flavour),
+                  clock_offsets_s=args.clock_offsets or ())
     sim = Simulator(scenario, cfg, record=args.record)
     install_signal_handlers(sim)
     mode = "lockstep" if cfg.lockstep else f"real time x{cfg.speedup:g}"
@@ -369,7 +380,9 @@ def cmd_run(args: argparse.Namespace) -> int:
         base_port=args.base_port, swarm_base_port=args.swarm_base_port, gcs_port=args.gcs_port or None,
         sign=args.sign,
         controller_args=(*(("--naive-bearings",) if args.naive_bearings else ()), *_vehicle_argv(args)),
-        sim_args=(*_impairment_argv(args), *(("--response", args.response) if args.response else ())), restart=args.restart,
+        sim_args=(*_impairment_argv(args), *(("--response", args.response) if args.response else ()),
+                  *((f"--clock-offsets={','.join(map(repr, args.clock_offsets))}",) if args.clock_offsets else ())),
+        restart=args.restart,
     )
     mode = "lockstep" if opts.lockstep else f"real time x{opts.speedup:g}"
     print(f"{scenario.name}: {scenario.n} {args.flavour} vehicles, {mode}, {duration:g} s"
@@ -603,6 +616,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--mission-start-us", type=int, metavar="US", help="mission start, recorded so analyses use mission time (default: frame 0)")
     p.add_argument("--ready-s", type=_non_negative, metavar="S", help="seconds until arming is allowed (default: ArduPilot 40, PX4 5)")
     p.add_argument("--response", type=_response, metavar="MODEL", help="how the vehicles follow targets: ideal, arducopter, px4-sih or an 'identify --model' .json (default: the scenario's [vehicle] response; 'autopilot' there: the flavour's)")
+    p.add_argument("--clock-offsets", type=_offsets, metavar="S1,S2,...", help="seconds added to each vehicle's GPS clock (SYSTEM_TIME), one per vehicle: SITL instances started one after another disagree by up to 0.7 s")
     p.add_argument("--record", type=Path, metavar="PATH", help="write ground truth to this MCAP file")
     p.add_argument("--progress", type=_positive, metavar="S", help="print a progress line every S simulated seconds")
     p.add_argument("--key-file", type=Path, metavar="PATH", help="MAVLink 2 signing key (64 hex digits): sign everything, accept only signed input")
@@ -646,6 +660,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--sign", action="store_true", help="create a signing key in the output directory; every process signs and verifies")
     p.add_argument("--naive-bearings", action="store_true", help="controllers pair bearings with the current p*_ij (for comparison)")
     p.add_argument("--restart", action="store_true", help="start a controller that dies again (default: a death stops the run)")
+    p.add_argument("--clock-offsets", type=_offsets, metavar="S1,S2,...", help="the simulated vehicles' GPS clocks this far apart (see sim --clock-offsets)")
     _add_vehicle_flags(p)
     _add_impairment_flags(p)
     p.set_defaults(func=cmd_run)

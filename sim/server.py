@@ -107,6 +107,8 @@ class SimConfig:
     seconds to wait for a frame's answers; startup_timeout_s: for the first answers.
     response: how the vehicles follow targets (formation/response.py); None: the
     scenario's [vehicle] response, "autopilot" there meaning the flavour's identified one.
+    clock_offsets_s: seconds added to each vehicle's GPS (SYSTEM_TIME) clock, one per
+    vehicle (empty: all agree), as SITL instances started one after another disagree.
     impairment: applied to both directions of every vehicle link (sim/impairment.py).
     signing_key: MAVLink 2 signing: everything sent is signed, and unsigned or badly
     signed input (or a replay) is counted and dropped.
@@ -126,6 +128,7 @@ class SimConfig:
     mission_start_unix_us: int = 0
     ready_s: float | None = None
     response: ResponseModel | None = None  # None: the scenario's [vehicle] response
+    clock_offsets_s: tuple[float, ...] = ()  # per vehicle, added to its SYSTEM_TIME (SITL instances disagree)
     impairment: LinkImpairment = LinkImpairment()
     signing_key: bytes | None = None
     lockstep_timeout_s: float = 1.0
@@ -148,6 +151,10 @@ class Simulator:
         self.streams = [Streams(PX4_DEFAULT_HZ if by_default else ARDUPILOT_DEFAULT_HZ, phases),
                         Streams(GCS_DEFAULT_HZ if by_default else ARDUPILOT_DEFAULT_HZ, phases)]  # OFFBOARD_LINK, GCS_LINK
         self.response = config.response or plant.for_vehicle(scenario.vehicle.response, config.flavour)
+        offsets = config.clock_offsets_s
+        if offsets and len(offsets) != scenario.n:
+            raise ConfigError(f"--clock-offsets: {len(offsets)} offsets for {scenario.n} vehicles (give one per vehicle)")
+        self.clock_offset_us = np.round(np.array(offsets) * 1e6).astype(np.int64) if offsets else None
         self.vehicles: list[Vehicle] = []
         for i in range(scenario.n):
             home = (float(spawn[i, 0]), float(spawn[i, 1]), 0.0)
@@ -346,7 +353,7 @@ class Simulator:
 
     def _fleet(self, t: float) -> Fleet:
         return Fleet(t, self.config.epoch_unix_us, self.pos_all, self.vel_all, self.homes, self.geo, self.home_geo,
-                     self.ready_s, self.vehicles)
+                     self.ready_s, self.vehicles, self.clock_offset_us)
 
     def describe(self, index: int, msg_id: int, t: float):
         """Vehicle ``index``'s message ``msg_id`` now, as a pymavlink message (replies, the start-up gate)."""

@@ -93,6 +93,7 @@ class Fleet:
     home_geo: np.ndarray  # (n, 3) of homes
     ready_s: np.ndarray  # (n,) when each may arm
     vehicles: list  # sim.vehicle.Vehicle: mode, armed, landed state
+    clock_offset_us: np.ndarray | None = None  # (n,) added to each vehicle's Unix time (SYSTEM_TIME), or None
 
 
 def payloads(msg_id: int, fleet: Fleet, rows: np.ndarray) -> np.ndarray:
@@ -134,7 +135,7 @@ def payloads(msg_id: int, fleet: Fleet, rows: np.ndarray) -> np.ndarray:
         out["system_status"] = np.where(armed, 4, 3)  # active, standby
         out["mavlink_version"] = 3
     elif msg_id == SYSTEM_TIME:
-        out["time_unix_usec"] = unix_us
+        out["time_unix_usec"] = unix_us if fleet.clock_offset_us is None else unix_us + fleet.clock_offset_us[rows]
         out["time_boot_ms"] = boot_ms
     elif msg_id == SYS_STATUS:
         ready = t >= fleet.ready_s[rows]

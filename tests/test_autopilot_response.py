@@ -112,3 +112,26 @@ def test_ground_start_takes_every_vehicle_up_through_the_identified_response(con
     assert delta[-1] < 0.5 * delta[0]
     off = simulate_sampled(sc.graph(), sc.motion(), sc.initial_positions(), kp=1.0, rate_hz=50.0, duration_s=20.0)
     assert delta[-1] == pytest.approx(norms(delta_series(off.positions_m, off.desired_m))[-1], rel=0.5)
+
+
+@pytest.mark.parametrize("clock", [("--lockstep",), ("--speedup", "4")], ids=["lockstep", "realtime4x"])
+def test_clocks_0_7_s_apart_are_reported_and_no_vehicle_is_dropped(configs, tmp_path, clock):
+    """Four SITL instances started one after another had GPS clocks 0.7 s apart, more than
+    the 0.5 s neighbour timeout: one vehicle never moved. Each controller now measures its
+    neighbours' clocks, reports the disagreement and re-times their positions."""
+    offsets = (0.0, 0.23, 0.46, 0.7)
+    summary, out = _run(configs, tmp_path, "clocks", *clock, "--clock-offsets", ",".join(map(str, offsets)), duration=20)
+    assert summary["lockstep_timeouts"] in (0, None) or summary["lockstep_timeouts"] <= 2
+    sc = load_scenario(configs / "paper_2d_square.toml")
+    for i in range(4):
+        events = [r.data["text"] for r in read_messages(out / f"controller_{i + 1}.mcap", ["/controller/events"])]
+        assert not [e for e in events if "stale" in e], events
+        reported = [e for e in events if e.startswith("clock disagreement")]
+        for j in sc.graph().neighbours(i):
+            words = [e for e in reported if f"vehicle {j + 1}'s" in e]
+            assert words, (i, j, reported)
+            ahead = offsets[j] - offsets[i]
+            assert f"{abs(ahead):.2f}"[:3] in words[0] and ("ahead" in words[0]) == (ahead > 0)
+        steps = [r.data for r in read_messages(out / f"controller_{i + 1}.mcap", ["/controller/step"])]
+        assert len(steps) > 0.8 * 20 * 50 if clock == ("--lockstep",) else len(steps) > 0.6 * 20 * 50
+        assert all(len(s["bearings"]) == len(sc.graph().neighbours(i)) for s in steps[100:])

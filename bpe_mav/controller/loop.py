@@ -73,6 +73,8 @@ MAX_QUIET_S = 0.2
 READY_TEXT = "waiting for the HEARTBEAT"  # logged once the links are open (the launcher waits for it)
 RELAYED = (SYSTEM_TIME_ID, LOCAL_POSITION_NED_ID, GLOBAL_POSITION_INT_ID)  # what neighbours need of our vehicle
 ALTITUDE_GAIN = 1.0  # 1/s, vertical hold of 2-D formations
+CLOCK_SAMPLES = 50  # arrivals per neighbour whose median is its clock offset
+CLOCK_DISAGREEMENT_S = 0.1  # a neighbour's clock further off than this is re-timed and reported
 TAKEOFF_DONE_M = 0.2  # ArduCopter's takeoff is taken as over this close to the altitude, settled
 
 
@@ -182,6 +184,9 @@ class Controller:
         self.ref_offset: np.ndarray | None = None
         self.no_local_reported = False
         self.settled_since: float | None = None  # autopilot seconds since the takeoff looked done
+        self.own_fix_wall = 0.0  # wall time our latest position arrived
+        self.clock_samples = {j: deque(maxlen=CLOCK_SAMPLES) for j in self.neighbours}
+        self.clock_reported: dict[int, float] = {}
         # vehicle state from its messages
         self.heartbeat_wall: float | None = None
         self.armed = False
@@ -197,6 +202,7 @@ class Controller:
         # a step waiting for neighbours: (time_boot_ms, wall deadline, wall received, neighbours awaited)
         self.pending: tuple[int, float, float, set[int]] | None = None
         self.step_t_s: float | None = None  # own mission time of the latest step started
+        self.step_boot_ms: int | None = None  # ... and its time_boot_ms
         self.reordered = 0  # own positions older than one already had
         self.stop_requested = False
         self.link_lost = False
@@ -317,6 +323,7 @@ class Controller:
                 self.reordered += 1  # overtaken by a newer one on the link: too late to act on
                 return
             self.own_fix = self._fused_fix(self.index, msg)
+            self.own_fix_wall = time.monotonic()
             self.relative_alt_m = self.own_fix.relative_alt_m
             self.own_time_s = self.clock.mission_time_s(self.sysid, msg.time_boot_ms)
             if step:
@@ -422,11 +429,45 @@ class Controller:
                 return
             if self.table.update(src, fix):
                 self.fix_wall[src] = time.monotonic()
+                self._clock_sample(src, fix)
                 self.positions[src] = self.scenario.from_enu(fix.enu_m)
                 if self.recorder:
                     self.recorder.write("/controller/neighbour_fix", self._log_ns(), {
                         "vehicle": src + 1, "time_boot_ms": fix.time_boot_ms,
                         "t_s": self.table.mission_time_s(src), "position_m": self.positions[src].tolist()})
+
+    def _clock_sample(self, j: int, fix) -> None:
+        """How far neighbour j's clock is ahead of ours, from when its position arrives.
+
+        Each vehicle times its positions by its own GPS clock (SYSTEM_TIME). Real vehicles
+        agree to well under a millisecond; SITL instances started one after another were
+        0.7 s apart, more than the neighbour timeout. A relayed position is a few
+        milliseconds old when it arrives, so its time less our own clock now is the
+        disagreement (plus that latency); the median of the last 50 is used. Beyond
+        0.1 s the neighbour's fixes are re-timed onto our clock (never dropped for it), and
+        the disagreement is reported.
+        """
+        t_j = self.clock.mission_time_s(fix.sysid, fix.time_boot_ms)
+        if t_j is None or self.own_time_s is None:
+            return
+        now = self.own_time_s
+        if not self.cfg.lockstep:  # in lockstep our vehicle waits at its latest position
+            now += (time.monotonic() - self.own_fix_wall) * (self.clock_rate or 1.0)
+        q = self.clock_samples[j]
+        q.append(t_j - now)
+        if len(q) < 10 or len(q) % 10:
+            return
+        offset = statistics.median(q)
+        if abs(offset) < CLOCK_DISAGREEMENT_S:
+            offset = 0.0
+        old = self.table.clock_offset_s.get(j, 0.0)
+        if abs(offset - old) >= 0.02 or (offset == 0.0) != (old == 0.0):
+            self.table.clock_offset_s[j] = offset
+        reported = self.clock_reported.get(j)
+        if offset and (reported is None or abs(offset - reported) > CLOCK_DISAGREEMENT_S):
+            self.clock_reported[j] = offset
+            self.event(f"clock disagreement: vehicle {j + 1}'s GPS clock runs {abs(offset):.2f} s "
+                       f"{'ahead of' if offset > 0 else 'behind'} ours; its positions are re-timed onto our clock", logging.WARNING)
 
     # ------------------------------------------------------------ control
 
@@ -441,15 +482,16 @@ class Controller:
         elif time_boot_ms == self.last_step_ms:
             return  # a duplicate of a position already answered
         t_prev, self.step_t_s = self.step_t_s, self.own_time_s
+        ms_prev, self.step_boot_ms = self.step_boot_ms, time_boot_ms
         wait, expected = 0.0, set()
         if self.cfg.lockstep:
-            if self.steps and t_prev is not None:
+            if self.steps and t_prev is not None and ms_prev is not None:
                 # wait for the neighbours that keep pace: whose position of our previous instant
                 # is already here, as it was in nearly all recent steps. Over a lossy or jittery
                 # link it is not, and waiting for them would only stall the swarm: then the
                 # latest position there is, stamped with its time, is used.
                 for j in self.neighbours:
-                    ok = self._heard_since(j, t_prev)
+                    ok = self._heard_since(j, ms_prev)
                     q = self.pace[j]
                     if len(q) == q.maxlen:
                         self.pace_count[j] -= q[0]
@@ -465,19 +507,19 @@ class Controller:
         self.pending = (time_boot_ms, now + wait, now, expected)
         self._maybe_finish()
 
-    def _heard_since(self, j: int, t: float) -> bool:
-        t_j = self.table.mission_time_s(j)
-        return t_j is not None and t_j >= t - 1e-6
+    # Lockstep pacing compares boot times: the simulator's vehicles share a frame clock,
+    # while their GPS clocks (and so mission times) may disagree by any amount.
+
+    def _heard_since(self, j: int, boot_ms: int) -> bool:
+        fix = self.table.latest.get(j)
+        return fix is not None and fix.time_boot_ms >= boot_ms
 
     def _caught_up(self) -> set[int]:
         """Neighbours whose latest position is at least as recent as our own."""
-        t = self.own_time_s
-        out = set()
-        for j in self.neighbours:
-            t_j = self.table.mission_time_s(j)
-            if t is not None and t_j is not None and t_j >= t - 1e-6:
-                out.add(j)
-        return out
+        own = self.own_fix
+        if own is None:
+            return set()
+        return {j for j in self.neighbours if self._heard_since(j, own.time_boot_ms)}
 
     def _maybe_finish(self) -> None:
         if self.pending is None:

@@ -46,6 +46,7 @@ class NeighbourTable:
         self.clock = clock
         self.latest: dict[int, PositionFix] = {}
         self.fixes_in = 0
+        self.clock_offset_s: dict[int, float] = {}  # how far a neighbour's clock runs ahead of ours (re-timed by it)
 
     def update(self, index: int, fix: PositionFix) -> bool:
         """Keep ``fix`` if it is newer than what we have; True when kept."""
@@ -57,10 +58,12 @@ class NeighbourTable:
         return True
 
     def mission_time_s(self, index: int) -> float | None:
+        """The latest fix's time on our own mission clock (its own clock less the offset measured)."""
         fix = self.latest.get(index)
         if fix is None:
             return None
-        return self.clock.mission_time_s(fix.sysid, fix.time_boot_ms)
+        t = self.clock.mission_time_s(fix.sysid, fix.time_boot_ms)
+        return None if t is None else t - self.clock_offset_s.get(index, 0.0)
 
     def bearings(
         self, own_at: Callable[[float], np.ndarray], t_own_s: float, positions_of: dict[int, np.ndarray], timeout_s: float
