@@ -257,6 +257,49 @@ def analyze(paths: list[Path], *, window_s: float = 10.0, every_s: float = 0.1,
         arrays["excitation_grid"] = grid
         if truth is not None and truth.frames and not missing_edges:
             report["observer"], arrays["observer"] = _observer(scenario, steps, measured, grid, truth, dt)
+    if run.controllers:
+        report["response"], arrays["response"] = _responses(run)
+    return report, arrays
+
+
+RESPONSE_VEHICLES = 16  # vehicles whose response analyze fits (a few seconds each)
+
+
+def _responses(run: RunFiles) -> tuple[list[dict], dict]:
+    """Each vehicle's commanded against achieved velocity and its fitted response: what the
+    controller sent (/mavlink/out) against what the vehicle reported (/mavlink/in), fitted
+    by ``bpe_mav.identify`` per stretch of one kind of target."""
+    from bpe_mav.formation.response import simulate
+    from bpe_mav.identify import identify, read_tracks
+
+    report, arrays = [], {}
+    for v in sorted(run.controllers)[:RESPONSE_VEHICLES]:
+        tracks = {k: tr for k, tr in read_tracks(list(run.controllers[v])).items() if k == v}
+        tr = tracks.get(v)
+        if tr is None or not tr.cmd_t or not (tr.local_t or tr.global_t):
+            continue
+        try:
+            fits = identify(tracks)
+        except ValueError:
+            continue
+        report += [f.to_dict() for f in fits]
+        order = np.argsort(tr.cmd_t, kind="stable")
+        t_cmd, cmd = np.array(tr.cmd_t)[order], np.array(tr.cmd)[order]
+        if tr.local_t:
+            lo = np.argsort(tr.local_t, kind="stable")
+            t_meas, v_meas = np.array(tr.local_t)[lo], np.array(tr.local)[lo][:, 2:4]
+        else:
+            go = np.argsort(tr.global_t, kind="stable")
+            t_meas, v_meas = np.array(tr.global_t)[go], np.array(tr.global_v)[go]
+        model = []
+        for f in fits:  # the first-order velocity model of each stretch, as fitted
+            targets = np.zeros((len(t_cmd), 3, 2))
+            targets[:, 1] = cmd[:, 2:4]
+            sel = (t_meas >= f.start_s) & (t_meas <= f.end_s)
+            g, _, vm = simulate(f.velocity.response, False, t_cmd, targets, f.start_s, f.end_s, np.zeros(2), v_meas[sel][0])
+            model.append((g, vm))
+        arrays[v] = {"t_cmd": t_cmd, "v_cmd": cmd[:, 2:4], "t_meas": t_meas, "v_meas": v_meas, "model": model,
+                     "fits": fits}
     return report, arrays
 
 

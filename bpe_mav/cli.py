@@ -452,7 +452,7 @@ def _process_stats(out: Path, n: int) -> dict:
 
 def cmd_analyze(args: argparse.Namespace) -> int:
     from bpe_mav.analysis import analyze, write_csv
-    from bpe_mav.plots import plot_errors, plot_formation, plot_series
+    from bpe_mav.plots import plot_errors, plot_formation, plot_response, plot_series
 
     report, arrays = analyze(args.paths, window_s=args.window, min_separation_m=args.min_separation)
     sc = arrays["scenario"]
@@ -483,6 +483,16 @@ def cmd_analyze(args: argparse.Namespace) -> int:
     if "observer" in report:
         ob = report["observer"]
         print(f"  observer (Theorem 1) from bearings and commands alone: error {ob['initial_error_m']:.3g} -> {ob['final_error_m']:.3g} m")
+    from bpe_mav.identify import KINDS
+
+    for f in report.get("response", []):
+        vel = f["velocity"]
+        line = (f"  vehicle {f['sysid']} response to {KINDS[f['kind']]} targets ({f['start_s']:.0f}-{f['end_s']:.0f} s of its clock): "
+                f"delay {vel['delay_s']:.3f} s, lag {vel['tau_s']:.3f} s, commanded vs achieved velocity {vel['residual_m_s']:.3f} m/s RMS off the fit")
+        if "cascade" in f:
+            c = f["cascade"]
+            line += f"; position loop delay {c['delay_s']:.3f} s, tau {c['tau_s']:.3f} s, K {c['position_gain_per_s']:.3f}, gamma {c['accel_gain']:.3f}"
+        print(line)
     if args.json:
         _write_json(args.json, report)
     if args.plots:
@@ -502,6 +512,9 @@ def cmd_analyze(args: argparse.Namespace) -> int:
         if "observer" in arrays:
             t, err = arrays["observer"]
             plot_series(args.plots / "observer.png", [(t, err, "|zeta|")], title="Observer error (Theorem 1)", ylabel="m", log=True)
+        if arrays.get("response"):
+            plot_response(args.plots / "response.png", arrays["response"],
+                          title="Commanded against achieved velocity, and the fitted response")
         print(f"  plots in {args.plots}")
     if args.csv:
         files = write_csv(args.paths, args.csv)

@@ -106,3 +106,33 @@ def plot_series(
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
+
+
+def plot_response(path: Path, vehicles: dict, *, title: str, t0_s: float = 0.0) -> Path:
+    """Per vehicle, commanded against achieved velocity (north) and the fitted response.
+
+    vehicles: sysid -> {"t_cmd", "v_cmd" (M, 2: north, east), "t_meas", "v_meas", "model":
+    [(t, v (N, 2))], "fits"}; times on the vehicle's clock (s), shown from ``t0_s`` on.
+    """
+    plt = _pyplot()
+    rows = sorted(vehicles)[:6]
+    fig, axes = plt.subplots(len(rows), 1, figsize=(8, 1.9 * len(rows) + 0.6), sharex=True, squeeze=False)
+    for ax, v in zip(axes[:, 0], rows):
+        d = vehicles[v]
+        ax.step(d["t_cmd"] - t0_s, d["v_cmd"][:, 0], where="post", lw=0.8, color="0.55", label="commanded")
+        ax.plot(d["t_meas"] - t0_s, d["v_meas"][:, 0], lw=1.2, color="C0", label="achieved")
+        for k, (g, vm) in enumerate(d["model"]):
+            ax.plot(g - t0_s, vm[:, 0], "--", lw=1.0, color="C3", label="fitted response" if k == 0 else None)
+        fit = d["fits"][-1].velocity.response if d["fits"] else None
+        text = f"vehicle {v}" + (f": delay {fit.delay_s:.2f} s, lag {fit.tau_s:.2f} s" if fit else "")
+        ax.text(0.01, 0.92, text, transform=ax.transAxes, va="top", fontsize=8,
+                bbox={"facecolor": "white", "edgecolor": "none", "alpha": 0.8})
+        ax.set_ylabel("v north (m/s)")
+        ax.grid(True, lw=0.3)
+    axes[0, 0].legend(fontsize=7, loc="upper right", ncol=3)
+    axes[-1, 0].set_xlabel("vehicle time (s)")
+    fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path

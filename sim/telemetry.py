@@ -29,7 +29,7 @@ STREAMABLE = (HEARTBEAT, SYSTEM_TIME, SYS_STATUS, EXTENDED_SYS_STATE, ATTITUDE, 
               HOME_POSITION, LOCAL_POSITION_NED, GLOBAL_POSITION_INT)
 COLUMN = {mid: k for k, mid in enumerate(STREAMABLE)}
 
-# SYS_STATUS sensor bits (CLIENTS.md): gyro, accel, mag, baro, GPS, RC, pre-arm check; geofence in health
+# SYS_STATUS sensor bits (docs/clients.md): gyro, accel, mag, baro, GPS, RC, pre-arm check; geofence in health
 SENSORS = 0x1 | 0x2 | 0x4 | 0x8 | 0x20 | 0x10000 | 0x10000000
 PREARM_BIT, GEOFENCE_BIT = 0x10000000, 0x100000
 MAV_LANDED_STATE_ON_GROUND, MAV_LANDED_STATE_IN_AIR, MAV_LANDED_STATE_TAKEOFF, MAV_LANDED_STATE_LANDING = 1, 2, 3, 4

@@ -1,6 +1,6 @@
 """One simulated vehicle: point-mass dynamics and an autopilot-like state machine.
 
-Behaves like the autopilot of its profile (AUTOPILOTS.md, CLIENTS.md): HEARTBEAT with
+Behaves like the autopilot of its profile (docs/autopilots.md, docs/clients.md): HEARTBEAT with
 the profile's mode encoding, per-link message streams (on by default for PX4, off
 for ArduPilot until requested), COMMAND_LONG / COMMAND_INT with exactly one
 COMMAND_ACK each, arming refused until the position estimate is ready, velocity
@@ -226,7 +226,7 @@ class Vehicle:
         return handler(self, msg, t_s, link)
 
     def _ack(self, msg: m.MAVLink_message, command: int, result: int) -> m.MAVLink_command_ack_message:
-        # addressed to the sender (CLIENTS.md: MAVSDK drops ACKs not targeted at 245/190)
+        # addressed to the sender (docs/clients.md: MAVSDK drops ACKs not targeted at 245/190)
         return m.MAVLink_command_ack_message(command, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent())
 
     def _on_command(self, msg, t_s: float, link: int) -> list:

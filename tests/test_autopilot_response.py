@@ -87,6 +87,16 @@ def test_the_controller_flies_the_identified_responses(configs, tmp_path, flavou
     out_msgs = [r.data for r in read_messages(out / "controller_1.mcap", ["/mavlink/out"])
                 if r.data["type"] == "SET_POSITION_TARGET_LOCAL_NED"]
     assert out_msgs and {r["fields"]["type_mask"] for r in out_msgs[-100:]} == {0x0C00}
+    if response == "px4-sih":
+        # analyze shows why a flight lags the law: commanded against achieved velocity, and
+        # the response fitted from the controllers' own recordings is the one flown
+        proc = bpe_mav("analyze", str(out), "--json", str(out / "report.json"), "--plots", str(out / "plots"))
+        assert "response to position + velocity + acceleration targets" in proc.stdout
+        fits = json.loads((out / "report.json").read_text())["response"]
+        assert sorted(f["sysid"] for f in fits) == [1, 2, 3, 4]
+        for f in fits:
+            assert f["kind"] == "posvelacc" and f["cascade"]["delay_s"] == pytest.approx(0.43, abs=0.03)
+        assert (out / "plots" / "response.png").stat().st_size > 20_000
 
 
 @pytest.mark.parametrize("flavour,response", [("ardupilot", "arducopter"), ("px4", "px4-sih")])

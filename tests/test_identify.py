@@ -76,12 +76,12 @@ def test_formation_flights_give_the_figures_of_the_failure(formations):
         assert 1.05 <= f.velocity.response.tau_s <= 1.45 and f.velocity.response.delay_s < 0.05, f.to_dict()
 
 
-def test_the_shipped_models_are_what_identify_gives_on_the_recordings(formations):
+def test_the_shipped_models_are_what_identify_gives_on_the_recordings(formations, flights):
     """ARDUCOPTER and PX4_SIH (formation/response.py): velocity targets from the formation
     flights (median over the vehicles), targets with a position from the identification flight."""
     for formation, response, model in (("ardupilot-airborne", "ardupilot-response", ARDUCOPTER), ("px4-sih", "px4-response", PX4_SIH)):
         vel = response_model(*formations[formation]).velocity
-        tr = read_tracks([DATA / f"{response}.tlog.gz"])
+        tr = flights[response]
         pos = response_model(tr, identify(tr)).position
         for got, shipped in ((vel, model.velocity), (pos, model.position)):
             for k, v in shipped.to_dict().items():

@@ -58,8 +58,8 @@ def _nelder_mead(f, x0: np.ndarray, scale: np.ndarray, lo: np.ndarray, hi: np.nd
             else:
                 pts = [pts[0]] + [clip(pts[0] + 0.5 * (p - pts[0])) for p in pts[1:]]
                 vals = [vals[0]] + [f(p) for p in pts[1:]]
-        if max(vals) - min(vals) < 1e-9:
-            break
+        if max(vals) - min(vals) < 1e-9 or max(float(np.max(np.abs(p - pts[0]) / scale)) for p in pts[1:]) < 2e-3:
+            break  # the simplex has shrunk to 1/500 of its first size
     k = int(np.argmin(vals))
     return pts[k], float(vals[k])
 

@@ -261,7 +261,7 @@ def simulate(resp: Response, has_position: bool, t_cmd: np.ndarray, targets: np.
     b = discretize(resp, h, has_position)[1]
     if not has_position:
         w[:, 0] = 0.0
-    y = np.einsum("ab,nbc->nac", b, w)
+    y = b @ w  # (N, 2, c)
     powers, toeplitz = _block_operators(resp, h, has_position)
     x = _recurrence(powers, toeplitz, y, np.stack([p0, v0]).astype(float))
     return g, x[:, 0], x[:, 1]

@@ -5,7 +5,7 @@ Two loops, both vectorized over edges:
 - ``simulate_continuous``: the continuous law, integrated with fixed-step RK4.
 - ``simulate_sampled``: the law sampled at a control rate with a zero-order hold, as a
   controller flies it. The feedforward is the exact desired increment
-  ``(p*_i(t+dt) - p*_i(t)) / dt`` (DESIGN.md, "Discrete time and delay"). An optional
+  ``(p*_i(t+dt) - p*_i(t)) / dt`` (README, "Design": sampling and delay). An optional
   bearing delay is modelled exactly: under a zero-order hold positions are piecewise
   linear in time, so the delayed position is a linear interpolation of the stored
   samples. With ``stamp_bearings`` (the default) each bearing is paired with p*_ij

@@ -1,6 +1,6 @@
 """Autopilot profiles: how PX4 and ArduPilot Copter encode modes and take offboard control.
 
-Facts from AUTOPILOTS.md and CLIENTS.md (observed on ArduCopter SITL, PX4 sources):
+Facts from docs/autopilots.md and docs/clients.md (observed on ArduCopter and PX4 SITL):
 
 - ArduPilot (MAV_AUTOPILOT 3): custom_mode is the mode number; STABILIZE 0, GUIDED 4,
   LOITER 5, LAND 9, BRAKE 17. Set with MAV_CMD_DO_SET_MODE(1, mode). Streams are off
