@@ -168,11 +168,6 @@ class Vehicle:
         return None if p[0] != p[0] else p
 
     @property
-    def sp_acceleration(self) -> np.ndarray | None:
-        a = self.setpoint[7:10]
-        return None if a[0] != a[0] else a
-
-    @property
     def sp_time_s(self) -> float | None:
         t = self.setpoint[6]
         return None if t != t else float(t)
@@ -366,14 +361,14 @@ class Vehicle:
         # BODY_NED: this point mass keeps yaw 0, so body axes are the local NED axes; NED -> ENU
         nan = math.nan
         h = self.home
-        row = np.array((msg.vy if use_vel else nan, msg.vx, -msg.vz, h[0] + msg.y if use_pos else nan, h[1] + msg.x,
-                        h[2] - msg.z, t_s, msg.afy if use_acc else nan, msg.afx, -msg.afz))
-        if not use_vel:
-            row[1:3] = nan
-        if not use_pos:
-            row[4:6] = nan
-        if not use_acc:
-            row[8:10] = nan
+        row = np.full(SETPOINT_WIDTH, nan)
+        if use_vel:
+            row[0:3] = (msg.vy, msg.vx, -msg.vz)
+        if use_pos:
+            row[3:6] = (h[0] + msg.y, h[1] + msg.x, h[2] - msg.z)
+        row[6] = t_s
+        if use_acc:
+            row[7:10] = (msg.afy, msg.afx, -msg.afz)
         delay = plant.delay_steps(self.spec.response.for_kind(use_pos), self.spec.frame_s) * self.spec.frame_s
         if delay > 0 or self.pending:
             row[6] = t_s + delay

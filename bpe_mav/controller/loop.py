@@ -630,7 +630,7 @@ class Controller:
             self.saturated = bool(sat[0])
             self.event(f"speed limit {'reached: command saturated' if self.saturated else 'no longer reached'}", logging.DEBUG)
         if self.command_path == POSITION:
-            target = self._position_target(t, p_i, v, feedforward, p_star[3:6, i], fix)
+            target = self._position_target(t, p_i - p_star_i, v, feedforward, p_star[3:6, i], fix)
         else:
             target = Target(self._to_enu_velocity(v, fix))
         if self.recorder:
@@ -645,10 +645,11 @@ class Controller:
             })
         return target
 
-    def _position_target(self, t: float, p_i: np.ndarray, v: np.ndarray, feedforward: np.ndarray, p_lead: np.ndarray,
+    def _position_target(self, t: float, p_tilde: np.ndarray, v: np.ndarray, feedforward: np.ndarray, p_lead: np.ndarray,
                          fix) -> Target:
         """Position + velocity + acceleration targets (formation/command.py) for the law's velocity
-        ``v``; p_lead: p*_i one period before, at and one period after t + lead."""
+        ``v``; p_tilde: p_i - p*_i now (where a new reference starts); p_lead: p*_i one period
+        before, at and one period after t + lead."""
         dt = self.dt
         if self.fused[self.index].samples == 0:
             self._no_local()
@@ -656,7 +657,7 @@ class Controller:
             return Target(self._to_enu_velocity(v, fix))
         fb = v - feedforward
         if self.sigma is None or self.last_fb is None or not 0 < t - self.last_fb[0] <= 1.0:
-            self.sigma = p_i - self.motion.positions(t)[self.index]  # (re)start the reference where the vehicle is
+            self.sigma = p_tilde  # (re)start the reference where the vehicle is
             self.fb_rate = FeedbackRate()
             self.ref_offset = None
             step = 0.0
