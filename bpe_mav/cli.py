@@ -171,6 +171,8 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 def _response(text: str):
     from bpe_mav.formation.response import resolve
 
+    if text == "autopilot":
+        return text  # the identified model of the autopilot flown (the flavour's; the one detected)
     try:
         resolve(text)
     except ValueError as exc:
@@ -182,7 +184,8 @@ def _add_vehicle_flags(p: argparse.ArgumentParser, *, lead: bool = True) -> None
     g = p.add_argument_group("vehicle response and command path (override the scenario's [vehicle])")
     g.add_argument("--response", type=_response, metavar="MODEL",
                    help="how the vehicles follow targets: ideal (the paper's p' = v), arducopter, px4-sih, "
-                        "or a .json from 'identify --model'")
+                        "a .json from 'identify --model', or autopilot (the identified model of the autopilot flown: "
+                        "use it on real firmware)")
     from bpe_mav.formation.command import PATHS
 
     g.add_argument("--command", dest="command_path", choices=PATHS, help="position: position + velocity + acceleration targets led by the "

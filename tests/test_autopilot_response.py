@@ -145,3 +145,14 @@ def test_clocks_0_7_s_apart_are_reported_and_no_vehicle_is_dropped(configs, tmp_
         steps = [r.data for r in read_messages(out / f"controller_{i + 1}.mcap", ["/controller/step"])]
         assert len(steps) > 0.8 * 20 * 50 if clock == ("--lockstep",) else len(steps) > 0.6 * 20 * 50
         assert all(len(s["bearings"]) == len(sc.graph().neighbours(i)) for s in steps[100:])
+
+
+def test_response_autopilot_means_the_identified_model_of_the_autopilot_flown(configs):
+    """On real firmware the paper's scenario files (response = "ideal") need
+    --response autopilot: the flavour's (simulator) or the detected autopilot's model."""
+    cfg = str(configs / "paper_2d_square.toml")
+    for flavour, name in (("ardupilot", "arducopter"), ("px4", "px4-sih")):
+        proc = bpe_mav("simulate", cfg, "--response", "autopilot", "--flavour", flavour, "--duration", "5")
+        assert f"{name} response, position targets" in proc.stdout
+    proc = bpe_mav("simulate", cfg, "--response", "nonesuch", check=False)
+    assert proc.returncode == 2 and "unknown response model" in proc.stderr and "Traceback" not in proc.stderr
