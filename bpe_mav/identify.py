@@ -30,6 +30,7 @@ KINDS = {"velocity": "velocity only", "posvel": "position + velocity", "posvelac
          "position": "position only"}
 MIN_SEGMENT_S = 5.0
 GAP_S = 0.5  # commands further apart than this end a segment
+STILL_M_S = 0.02  # a stretch whose commanded velocity varies less than this (std) is not fitted
 
 
 def target_kind(type_mask: int) -> str:
@@ -164,8 +165,9 @@ def identify(tracks: dict[int, Track], *, window: tuple[float, float] | None = N
             if t1 - t0 < min_segment_s or kind == "position":
                 continue
             inside = (t_meas >= t0) & (t_meas <= t1)
-            if inside.sum() < 20:
-                continue
+            commanded = cmd[(t_cmd >= t0) & (t_cmd <= t1), 2:4]
+            if inside.sum() < 20 or float(commanded.std(axis=0).max()) < STILL_M_S:
+                continue  # too short, or a hold: a constant command says nothing of the response
             vel = fit_velocity(t_cmd, cmd[:, 2:4], t_meas, v_meas, t0, t1)
             cascade = None
             if kind != "velocity" and p_meas is not None:

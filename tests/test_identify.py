@@ -144,6 +144,21 @@ def test_identify_recovers_a_known_response_from_real_bytes(tmp_path):
     assert got.tau_s == pytest.approx(0.5, rel=0.1) and got.position_gain_per_s == pytest.approx(0.9, rel=0.1)
 
 
+def test_a_hold_is_not_fitted():
+    """A stretch of constant commands (a vehicle held before mission start) says nothing of
+    the response; fitting it gave a 10 s lag at the search's bound."""
+    from bpe_mav.identify import Track
+
+    tr = Track()
+    for k in range(1000):
+        tr.cmd_t.append(k * 0.02)
+        tr.cmd_mask.append(0x0DC7)
+        tr.cmd.append((0.0, 0.0, 0.0, 0.0, 0.0, 0.0))
+        tr.local_t.append(k * 0.02 + 0.01)
+        tr.local.append((0.0, 0.0, 0.001 * (k % 3), 0.0))
+    assert identify({1: tr}) == []
+
+
 def test_identify_says_what_is_missing_in_one_line(tmp_path):
     log = tmp_path / "telemetry_only.tlog"
     ap = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)

@@ -245,7 +245,7 @@ class Controller:
         if lead is None:
             lead = plant.command_lead_s(self.response, self.scenario.desired.rotation_rate_rad_s, self.dt)
         self.response_lead_s = lead if self.command_path == POSITION else 0.0
-        self.event(f"flying {self.command_path} targets for a {self.response.name} response"
+        self.event(f"flying {self.command_path} targets for the {self.response.name} response"
                    + (f", led {lead:.3f} s" if self.command_path == POSITION else ""))
 
     # ------------------------------------------------------------ recording

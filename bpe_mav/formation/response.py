@@ -81,12 +81,12 @@ IDEAL = ResponseModel()
 ARDUCOPTER = ResponseModel(
     "arducopter",
     velocity=Response(delay_s=0.161, tau_s=0.407, position_gain_per_s=0.0),
-    position=Response(delay_s=0.035, tau_s=0.538, position_gain_per_s=0.878, accel_gain=0.879),
+    position=Response(delay_s=0.031, tau_s=0.537, position_gain_per_s=0.865, accel_gain=0.874),
 )
 PX4_SIH = ResponseModel(
     "px4-sih",
     velocity=Response(delay_s=0.0, tau_s=1.144, position_gain_per_s=0.0),
-    position=Response(delay_s=0.430, tau_s=0.098, position_gain_per_s=0.073, accel_gain=1.136),
+    position=Response(delay_s=0.421, tau_s=0.105, position_gain_per_s=0.074, accel_gain=1.111),
 )
 MODELS = {m.name: m for m in (IDEAL, ARDUCOPTER, PX4_SIH)}
 
