@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import gc
 import logging
-import math
 import selectors
 import signal
 import time
