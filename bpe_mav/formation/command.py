@@ -2,14 +2,14 @@
 
 - ``velocity``: the law's velocity alone (SET_POSITION_TARGET_LOCAL_NED velocity only),
   as the paper's single integrator takes it. A real autopilot follows it with a lag
-  (ArduCopter 0.24 s + 0.40 s, PX4 1.1 s) that the law at k_p = 1 does not survive.
+  (ArduCopter 0.16 s + 0.41 s, PX4 1.1 s) that the law at k_p = 1 does not survive.
 - ``position``: position + velocity + acceleration targets. The position is the
   vehicle's reference rho, the integral of the law's own velocity (rho = p*_i(t) +
   sigma, sigma the integral of the feedback), taken L = ``lead_s`` ahead, so that the autopilot's position loop, which
   follows a smooth path about L late, puts the vehicle on rho now. The law's velocity
   is v = v*_ff + fb, the feedforward plus the bearing feedback fb; over L the
   feedforward is known exactly (the desired motion) and the feedback is extrapolated
-  with its measured rate fb' (differences between steps, smoothed):
+  with its measured rate fb' (the difference between steps):
 
       r = rho + p*_i(t + L) - p*_i(t) + c L fb + (c L)^2/2 fb'
       u = v*_ff(t + L) + fb + c L fb'
@@ -18,7 +18,7 @@
   The feedback is extrapolated over c L, c = FEEDBACK_HORIZON = 0.8, not the whole L:
   its fast modes (rates up to k_p lambda_max(L_B), 2-3 /s on the paper's square) decay
   faster than the quadratic predicts, and over PX4's 0.44 s the overshoot feeds the loop.
-  Offline on the paper's square, |delta(100 s)| with c = 0.7 / 0.8 / 0.9 / 1.0: PX4 SIH
+  Offline on the paper's square (the models as first fitted), |delta(100 s)| with c = 0.7 / 0.8 / 0.9 / 1.0: PX4 SIH
   0.045 / 0.042 / 0.047 / 0.21 m; ArduCopter 0.019 / 0.018 / 0.018 / 0.018 m.
 
   The feedback's rate matters: left out of the acceleration, a feedback of 0.3 m/s
@@ -62,20 +62,16 @@ def position_target(sigma: np.ndarray, feedback: np.ndarray, feedback_rate: np.n
 
 
 class FeedbackRate:
-    """The rate of change of the law's bearing feedback, by differences between steps,
-    smoothed by a first-order filter of ``tau_s`` (measured positions are noisy)."""
+    """The rate of change of the law's bearing feedback: the difference between steps.
+    (Smoothing it with a 0.1 s first-order filter left PX4's run at 0.66 m instead of 0.09 m.)"""
 
-    def __init__(self, tau_s: float = 0.0) -> None:  # measured: a 0.1 s filter leaves PX4's run 0.66 m off, none 0.09 m
-        self.tau_s = tau_s
+    def __init__(self) -> None:
         self.prev: np.ndarray | None = None
-        self.rate: np.ndarray | None = None
 
     def update(self, feedback: np.ndarray, dt: float) -> np.ndarray:
         if self.prev is None or dt <= 0:
-            self.prev, self.rate = feedback.copy(), np.zeros_like(feedback)
-            return self.rate
-        raw = (feedback - self.prev) / dt
+            rate = np.zeros_like(feedback)
+        else:
+            rate = (feedback - self.prev) / dt
         self.prev = feedback.copy()
-        alpha = dt / (self.tau_s + dt) if self.tau_s > 0 else 1.0
-        self.rate = self.rate + alpha * (raw - self.rate)
-        return self.rate
+        return rate

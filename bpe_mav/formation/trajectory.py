@@ -89,16 +89,6 @@ class SimilarityMotion:
         moved = rel @ np.swapaxes(gen @ r, -1, -2)
         return self.velocity_m_s + s * moved
 
-    def transport(self, s_s: float | np.ndarray) -> np.ndarray:
-        """exp(lambda s) R(omega s): (d, d), or (N, d, d) for N durations. It carries any
-        relative vector of the formation s seconds ahead: p*_ij(t + s) = transport(s) p*_ij(t)."""
-        s = np.asarray(s_s, dtype=float)
-        return np.exp(self.scale_rate_per_s * s)[..., None, None] * rotation(self.generator, self.rotation_rate_rad_s * s)
-
-    def transport_rate(self) -> np.ndarray:
-        """d/ds transport(s) at s = 0: lambda I + omega K (d, d)."""
-        return self.scale_rate_per_s * np.eye(self.d) + self.rotation_rate_rad_s * self.generator
-
     def relative(self, i: int, j: int, t_s: float) -> np.ndarray:
         """p*_ij(t) = p*_j(t) - p*_i(t), shape (d,) (m)."""
         t = float(t_s)
