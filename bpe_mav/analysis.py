@@ -396,7 +396,7 @@ def convert_tlog(tlog: Path, out: Path, scenario: Scenario | None, mission_start
     positions (GLOBAL_POSITION_INT of sysids 1..n, about the scenario origin) on /truth/swarm,
     timed like the controllers time them (each vehicle's SYSTEM_TIME maps its time_boot_ms to
     GPS time), so ``analyze`` treats a real flight like a simulated one."""
-    from bpe_mav.mavlink.clock import MissionClock
+    from bpe_mav.mavlink.clock import EARLIEST_GPS_TIME_US, MissionClock
     from bpe_mav.mavlink.codec import Codec
     from bpe_mav.mavlink.frames import EnuFrame, GeodeticOrigin
     from bpe_mav.record.mavlink import MAVLINK_RECORD_SCHEMA, mavlink_record
@@ -409,7 +409,7 @@ def convert_tlog(tlog: Path, out: Path, scenario: Scenario | None, mission_start
     if not frames:
         raise ConfigError(f"{tlog}: no MAVLink message found (not a telemetry log?)")
     if mission_start_unix_us is None:  # default: the first GPS time in the log, else its first record
-        times = [m.time_unix_usec for _, m in frames if m.get_type() == "SYSTEM_TIME" and m.time_unix_usec > 0]
+        times = [m.time_unix_usec for _, m in frames if m.get_type() == "SYSTEM_TIME" and m.time_unix_usec >= EARLIEST_GPS_TIME_US]
         mission_start_unix_us = times[0] if times else frames[0][0]
     start = mission_start_unix_us
     meta = {"run": {"process": "log", "source": str(tlog), "epoch_unix_us": start, "mission_start_unix_us": start}}

@@ -367,19 +367,55 @@ def cmd_controller(args: argparse.Namespace) -> int:
 # ---------------------------------------------------------------- run
 
 
+SITL_BRINGUP_S = {"ardupilot": 90.0, "px4": 30.0}  # boot, EKF, arming and the climb, with margin
+
+
+def _sitl_args(args: argparse.Namespace, scenario: Scenario):
+    """The firmware to start, and the flags that do not apply to real firmware refused."""
+    from bpe_mav.sitl import Firmware
+
+    if args.sitl_bin is None:
+        raise ConfigError(f"--sitl {args.sitl}: give the firmware binary with --sitl-bin PATH")
+    if args.lockstep:
+        raise ConfigError("--lockstep: real firmware runs in its own time; use --speedup K (default 1)")
+    for flag, value in (("--clock-offsets", args.clock_offsets),
+                        ("--loss/--latency/--jitter/--duplicate/--reorder", _impairment_argv(args) or None)):
+        if value:
+            raise ConfigError(f"{flag}: only for the built-in simulator (with --sitl the vehicles start on the ground and the link is real)")
+    return Firmware.locate(args.sitl, args.sitl_bin, args.sitl_data)
+
+
+def _homes(scenario: Scenario) -> list[tuple[float, float, float]]:
+    """Each vehicle's home: the ground point below its initial position."""
+    from bpe_mav.mavlink.frames import GeodeticOrigin, enu_to_geodetic
+
+    site = scenario.site
+    p0 = scenario.to_enu(scenario.initial_positions())
+    p0[:, 2] = 0.0
+    lat, lon, alt = enu_to_geodetic(p0, GeodeticOrigin(site.origin_lat_deg, site.origin_lon_deg, site.origin_alt_m))
+    return [(float(lat[i]), float(lon[i]), float(alt[i])) for i in range(scenario.n)]
+
+
 def cmd_run(args: argparse.Namespace) -> int:
     import time
 
-    from bpe_mav.analysis import load_truth, truth_summary
-    from bpe_mav.launcher import RunOptions, launch
+    from bpe_mav.analysis import convert_tlog, load_truth, truth_summary
+    from bpe_mav.launcher import RunOptions, launch, launch_sitl
 
     scenario = load_scenario(args.config)
+    firmware = _sitl_args(args, scenario) if args.sitl else None
     duration = args.duration if args.duration is not None else scenario.duration_s
-    bringup = args.bringup if args.bringup is not None else (0.0 if args.start == "paper" else (60.0 if args.flavour == "ardupilot" else 20.0))
+    flavour = args.sitl or args.flavour
+    if firmware is not None:
+        bringup = args.bringup if args.bringup is not None else SITL_BRINGUP_S[flavour]
+        if args.response is None:
+            args.response = "autopilot"  # fly (and predict) the identified response of the firmware flown
+    else:
+        bringup = args.bringup if args.bringup is not None else (0.0 if args.start == "paper" else (60.0 if flavour == "ardupilot" else 20.0))
     out = args.out or Path("runs") / scenario.name
     opts = RunOptions(
-        config=args.config, out=out, lockstep=not args.speedup, speedup=args.speedup or 1.0,
-        duration_s=duration, flavour=args.flavour, start=args.start, bringup_s=bringup,
+        config=args.config, out=out, lockstep=not args.speedup and firmware is None, speedup=args.speedup or 1.0,
+        duration_s=duration, flavour=flavour, start="ground" if firmware else args.start, bringup_s=bringup,
         base_port=args.base_port, swarm_base_port=args.swarm_base_port, gcs_port=args.gcs_port or None,
         sign=args.sign,
         controller_args=(*(("--naive-bearings",) if args.naive_bearings else ()), *_vehicle_argv(args)),
@@ -388,19 +424,28 @@ def cmd_run(args: argparse.Namespace) -> int:
         restart=args.restart,
     )
     mode = "lockstep" if opts.lockstep else f"real time x{opts.speedup:g}"
-    print(f"{scenario.name}: {scenario.n} {args.flavour} vehicles, {mode}, {duration:g} s"
+    world = f"real {flavour} SITL ({firmware.binary})" if firmware else f"{flavour} vehicles"
+    print(f"{scenario.name}: {scenario.n} {world}, {mode}, {duration:g} s"
           + (f" after {bringup:g} s of bring-up" if bringup else "") + f" -> {out}/")
-    epoch = int(time.time()) * 1_000_000
-    facts = launch(scenario.n, opts, epoch_unix_us=epoch)
-    truth = load_truth(out / "sim.mcap", scenario)
+    if firmware is None:
+        epoch = int(time.time()) * 1_000_000
+        facts = launch(scenario.n, opts, epoch_unix_us=epoch)
+        truth_path = out / "sim.mcap"
+    else:
+        start_s = int(time.time()) + 1
+        facts = launch_sitl(scenario.n, opts, firmware, _homes(scenario), start_unix_s=start_s)
+        truth_path = out / "truth.mcap"
+        counts = convert_tlog(out / "vehicles.tlog", truth_path, scenario, facts["mission_start_unix_us"])
+        print(f"recorded {counts['messages']} telemetry messages of the vehicles -> vehicles.tlog, truth.mcap")
+    truth = load_truth(truth_path, scenario)
     if truth.frames == 0:
-        raise ConfigError(f"{out / 'sim.mcap'}: no ground truth was recorded")
+        raise ConfigError(f"{truth_path}: no ground truth was recorded")
     summary = truth_summary(truth, scenario)
     rate = scenario.control.rate_hz
     link = _link_spec(args, scenario)
     # mean round trip, position down and command up; the simulator delivers on its frames
     delay = 2 * math.ceil(round((link.latency_s + link.jitter_s / 2) * rate, 6)) / rate
-    flown = vehicle_flight(scenario, args, args.flavour, rate)
+    flown = vehicle_flight(scenario, args, flavour, rate)
     offline = simulate_sampled(scenario.graph(), scenario.motion(), scenario.initial_positions(), kp=scenario.control.kp,
                                rate_hz=rate, duration_s=duration, max_speed_m_s=scenario.control.max_speed_m_s,
                                delay_s=delay, stamp_bearings=not args.naive_bearings, **flown.kwargs())
@@ -410,19 +455,23 @@ def cmd_run(args: argparse.Namespace) -> int:
     print_summary(summary, linearised_rate(scenario.graph(), scenario.motion(), scenario.control.kp))
     print(f"offline sampled law at {rate:g} Hz, {flown.describe()}" + (f", {delay:g} s delay" if delay else "") + f": |delta| {predicted.delta_norm[-1]:.4g} m, |p~| {predicted.p_tilde_norm[-1]:.4g} m, "
           f"time to 1e-2 {predicted.time_to_delta if predicted.time_to_delta is not None else 'not reached'}")
-    data = summary_json(scenario, summary, mode=f"mavlink {mode}", extra={
-        "flavour": args.flavour, "start": args.start, "wall_s": facts["wall_s"],
+    extra = {
+        "flavour": flavour, "start": opts.start, "wall_s": facts["wall_s"],
         "controller_restarts": facts["controller_restarts"], "deaths": facts["deaths"],
         "offline_delay_s": delay, "naive_bearings": args.naive_bearings,
         "response": flown.model.to_dict(), "command": flown.command, "lead_s": flown.lead_s,
         "offline_final_delta_norm": float(predicted.delta_norm[-1]),
         "offline_final_p_tilde_norm": float(predicted.p_tilde_norm[-1]),
-    })
-    data.update(_process_stats(out, scenario.n))
+    }
+    if firmware is not None:
+        extra["sitl"] = {"autopilot": flavour, "binary": str(firmware.binary), "data": str(firmware.data),
+                         "mission_start_unix_us": facts["mission_start_unix_us"], "telemetry_frames": facts["telemetry_frames"]}
+    data = summary_json(scenario, summary, mode=f"mavlink {mode}" + (f" sitl {flavour}" if firmware else ""), extra=extra)
+    data.update(_process_stats(out, scenario.n, truth_path))
     _write_json(out / "summary.json", data)
     from bpe_mav.plots import plot_errors, plot_formation
 
-    title = f"{scenario.name} (MAVLink, {mode})"
+    title = f"{scenario.name} (" + (f"{flavour} SITL" if firmware else "MAVLink") + f", {mode})"
     keep = truth.t_s >= -1e-9
     plot_formation(out / "formation.png", truth.t_s[keep], truth.positions_m[keep], scenario.motion().positions(truth.t_s[keep]), scenario.edges, title=title)
     plot_errors(out / "errors.png", summary.t_s, summary.p_tilde_norm, summary.delta_norm, title=title,
@@ -431,12 +480,12 @@ def cmd_run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _process_stats(out: Path, n: int) -> dict:
+def _process_stats(out: Path, n: int, truth_path: Path) -> dict:
     """Per-vehicle command counts (controllers) and link statistics (simulator)."""
     from bpe_mav.record.reader import read_messages, read_metadata
 
     stats = None
-    for rec in read_messages(out / "sim.mcap", ["/sim/stats"]):
+    for rec in read_messages(truth_path, ["/sim/stats"]):
         stats = rec.data
     vehicles = []
     for i in range(n):
@@ -668,7 +717,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--duration", type=_positive, metavar="S", help="mission seconds (default: the scenario's)")
     p.add_argument("--flavour", choices=("px4", "ardupilot"), default="px4")
     p.add_argument("--start", choices=("paper", "ground"), default="paper", help="paper: vehicles start flying at the initial positions; ground: arm and take off first")
-    p.add_argument("--bringup", type=_non_negative, metavar="S", help="seconds between the simulator's start and mission start (ground start default: ArduPilot 60, PX4 20)")
+    p.add_argument("--bringup", type=_non_negative, metavar="S", help="seconds between the simulator's start and mission start (ground start default: ArduPilot 60, PX4 20; --sitl: ArduPilot 90, PX4 30)")
     p.add_argument("--out", type=Path, metavar="DIR", help="output directory (default runs/SCENARIO)")
     p.add_argument("--base-port", type=_port, default=14540, metavar="P")
     p.add_argument("--swarm-base-port", type=_port, default=15540, metavar="P")
@@ -677,6 +726,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--naive-bearings", action="store_true", help="controllers pair bearings with the current p*_ij (for comparison)")
     p.add_argument("--restart", action="store_true", help="start a controller that dies again (default: a death stops the run)")
     p.add_argument("--clock-offsets", type=_offsets, metavar="S1,S2,...", help="the simulated vehicles' GPS clocks this far apart (see sim --clock-offsets)")
+    g = p.add_argument_group("real firmware in software-in-the-loop instead of the built-in simulator")
+    g.add_argument("--sitl", choices=("ardupilot", "px4"), help="start one instance of this firmware per vehicle (homes below the initial positions, "
+                   "sysid I, one shared start time), record their telemetry as ground truth; the vehicles start on the ground")
+    g.add_argument("--sitl-bin", type=Path, metavar="PATH", help="the firmware's SITL binary: ArduPilot's build/sitl/bin/arducopter, PX4's build/px4_sitl_default/bin/px4")
+    g.add_argument("--sitl-data", type=Path, metavar="PATH", help="ArduPilot: the parameter defaults file (default: Tools/autotest/default_params/copter.parm "
+                   "of the binary's source tree); PX4: the build's etc/ folder (default: beside bin/)")
     _add_vehicle_flags(p)
     _add_impairment_flags(p)
     p.set_defaults(func=cmd_run)

@@ -8,6 +8,10 @@ RESTART_DELAY_S, recording to a new file (controller_I.rK.mcap), and otherwise t
 Ctrl-C, stops everything; children also die with the launcher (PR_SET_PDEATHSIG), so no
 process is orphaned. Leaves in the output directory every process's MCAP file and log,
 ``summary.json`` and the plots.
+
+With real firmware (``launch_sitl``) the simulator's place is taken by one SITL
+instance per vehicle and a recorder of their telemetry; the run ends when every
+vehicle's own clock has reached the end of the mission.
 """
 
 from __future__ import annotations
@@ -60,12 +64,12 @@ def _die_with_parent() -> None:  # runs in the child before exec
         pass
 
 
-def _spawn(args: list[str], log_path: Path, *, stdout_pipe: bool = False) -> subprocess.Popen:
+def _spawn(args: list[str], log_path: Path, *, stdout_pipe: bool = False, cwd: Path | None = None,
+           env: dict[str, str] | None = None) -> subprocess.Popen:
     logf = open(log_path, "wb")
-    env = dict(os.environ, PYTHONUNBUFFERED="1")
     return subprocess.Popen(
         args, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE if stdout_pipe else logf, stderr=logf,
-        preexec_fn=_die_with_parent, env=env,
+        preexec_fn=_die_with_parent, env=dict(os.environ, PYTHONUNBUFFERED="1", **(env or {})), cwd=cwd,
     )
 
 
@@ -123,43 +127,94 @@ def describe_exit(code: int) -> str:
     return f"exited with code {code}"
 
 
+class _Controllers:
+    """One controller process per vehicle: started, watched (a death is reported, or, with
+    ``restart``, answered by a new process recording to controller_I.rK.mcap), stopped."""
+
+    def __init__(self, n: int, opts: RunOptions, *, mission_start_us: int, key_args: list[str],
+                 links: list[str], progress) -> None:
+        self.opts, self.links, self.progress = opts, links, progress
+        self.py = [sys.executable, "-m", "bpe_mav.cli"]
+        self.mission_start_us, self.key_args = mission_start_us, key_args
+        self.restarts = [0] * n
+        self.deaths: list[str] = []
+        self._due: dict[int, float] = {}  # controller index -> when to restart it
+        self.procs = [self._start(i) for i in range(n)]
+
+    def _name(self, i: int) -> str:
+        return f"controller_{i + 1}" + (f".r{self.restarts[i]}" if self.restarts[i] else "")
+
+    def _start(self, i: int) -> subprocess.Popen:
+        o = self.opts
+        name = self._name(i)
+        args = self.py + ["controller", str(o.config), "--vehicle", str(i + 1), "--link", self.links[i],
+                          "--mission-start-us", str(self.mission_start_us), "--swarm-base-port", str(o.swarm_base_port),
+                          "--record", str(o.out / f"{name}.mcap"), *self.key_args, *o.controller_args]
+        if o.lockstep:
+            args.append("--lockstep")
+        return _spawn(args, o.out / f"{name}.log")
+
+    def await_ready(self) -> None:
+        _await_ready(self.procs, [self.opts.out / f"controller_{i + 1}.log" for i in range(len(self.procs))])
+
+    def check(self) -> None:
+        """Report or restart the controllers that died; RunError when a death ends the run."""
+        for i, c in enumerate(self.procs):
+            code = c.poll()
+            if code is None:
+                continue
+            name = self._name(i)
+            logp = self.opts.out / f"{name}.log"
+            what = f"controller {i + 1} {describe_exit(code)}"
+            last = _last_line(logp)
+            if not self.opts.restart:
+                raise RunError(f"{what}: {last or 'no message'} (log: {logp})")
+            if i not in self._due:
+                self.deaths.append(what)
+                self.progress(f"  {what}{': ' + last if last and code > 0 else ''}; restarting it in {RESTART_DELAY_S:g} s ({name}.mcap kept)")
+                self._due[i] = time.monotonic() + RESTART_DELAY_S
+            elif time.monotonic() >= self._due[i]:
+                del self._due[i]
+                self.restarts[i] += 1
+                self.procs[i] = self._start(i)
+
+    def stop(self) -> None:
+        _stop(self.procs)
+
+    def facts(self) -> dict:
+        return {"controller_exit_codes": [c.returncode for c in self.procs],
+                "controller_restarts": self.restarts, "deaths": self.deaths}
+
+
+def _signing(opts: RunOptions) -> list[str]:
+    if not opts.sign:
+        return []
+    key = opts.out / "signing.key"
+    key.write_text(os.urandom(32).hex() + "\n")
+    key.chmod(0o600)
+    return ["--key-file", str(key)]
+
+
 def launch(n: int, opts: RunOptions, *, epoch_unix_us: int, progress=print) -> dict:
-    """Run the swarm; returns process facts (exit codes, wall time). Raises RunError on failure."""
+    """Run the swarm on the built-in simulator; returns process facts (exit codes, wall
+    time). Raises RunError on failure."""
     out = opts.out
     out.mkdir(parents=True, exist_ok=True)
-    py = [sys.executable, "-m", "bpe_mav.cli"]
     mission_start = epoch_unix_us + int(round(opts.bringup_s * 1e6))
-    key_args: list[str] = []
-    if opts.sign:
-        key = out / "signing.key"
-        key.write_text(os.urandom(32).hex() + "\n")
-        key.chmod(0o600)
-        key_args = ["--key-file", str(key)]
-    def start_controller(i: int, generation: int) -> subprocess.Popen:
-        name = f"controller_{i + 1}" + (f".r{generation}" if generation else "")
-        args = py + ["controller", str(opts.config), "--vehicle", str(i + 1),
-                     "--link", f"udpin:127.0.0.1:{opts.base_port + i}", "--mission-start-us", str(mission_start),
-                     "--swarm-base-port", str(opts.swarm_base_port), "--record", str(out / f"{name}.mcap"),
-                     *key_args, *opts.controller_args]
-        if opts.lockstep:
-            args.append("--lockstep")
-        return _spawn(args, out / f"{name}.log")
-
-    controllers = [start_controller(i, 0) for i in range(n)]
-    restarts = [0] * n
-    deaths: list[str] = []
-    due: dict[int, float] = {}  # controller index -> when to restart it
-    sim_args = py + ["sim", str(opts.config), "--flavour", opts.flavour, "--start", opts.start,
-                     "--duration", str(opts.duration_s + opts.bringup_s), "--base-port", str(opts.base_port),
-                     "--epoch-us", str(epoch_unix_us), "--mission-start-us", str(mission_start), "--record", str(out / "sim.mcap"), "--progress", "10",
-                     "--gcs-port", str(opts.gcs_port or 0), *key_args, *opts.sim_args]
+    key_args = _signing(opts)
+    controllers = _Controllers(n, opts, mission_start_us=mission_start, key_args=key_args, progress=progress,
+                               links=[f"udpin:127.0.0.1:{opts.base_port + i}" for i in range(n)])
+    sim_args = [sys.executable, "-m", "bpe_mav.cli", "sim", str(opts.config), "--flavour", opts.flavour, "--start", opts.start,
+                "--duration", str(opts.duration_s + opts.bringup_s), "--base-port", str(opts.base_port),
+                "--epoch-us", str(epoch_unix_us), "--mission-start-us", str(mission_start), "--record", str(out / "sim.mcap"), "--progress", "10",
+                "--gcs-port", str(opts.gcs_port or 0), *key_args, *opts.sim_args]
     sim_args += ["--lockstep"] if opts.lockstep else ["--speedup", str(opts.speedup)]
-    _await_ready(controllers, [out / f"controller_{i + 1}.log" for i in range(n)])
-    wall0 = time.monotonic()
-    sim = _spawn(sim_args, out / "sim.log", stdout_pipe=True)
-    os.set_blocking(sim.stdout.fileno(), False)
-    everything = [sim, *controllers]
+    sim = None
     try:
+        controllers.await_ready()
+        wall0 = time.monotonic()
+        sim = _spawn(sim_args, out / "sim.log", stdout_pipe=True)
+        os.set_blocking(sim.stdout.fileno(), False)
         buffer = b""
         while sim.poll() is None:
             chunk = sim.stdout.read() or b""
@@ -169,34 +224,74 @@ def launch(n: int, opts: RunOptions, *, epoch_unix_us: int, progress=print) -> d
                 text = line.decode(errors="replace").strip()
                 if text.startswith("sim t="):
                     progress(f"  {text.removeprefix('sim ')}")
-            for i, c in enumerate(controllers):
-                code = c.poll()
-                if code is not None:
-                    name = f"controller_{i + 1}" + (f".r{restarts[i]}" if restarts[i] else "")
-                    logp = out / f"{name}.log"
-                    what = f"controller {i + 1} {describe_exit(code)}"
-                    last = _last_line(logp)
-                    if not opts.restart:
-                        raise RunError(f"{what}: {last or 'no message'} (log: {logp})")
-                    if i not in due:
-                        deaths.append(what)
-                        progress(f"  {what}{': ' + last if last and code > 0 else ''}; restarting it in {RESTART_DELAY_S:g} s ({name}.mcap kept)")
-                        due[i] = time.monotonic() + RESTART_DELAY_S
-                    elif time.monotonic() >= due[i]:
-                        del due[i]
-                        restarts[i] += 1
-                        controllers[i] = start_controller(i, restarts[i])
-                        everything[1 + i] = controllers[i]
+            controllers.check()
             time.sleep(0.05)
         if sim.returncode != 0:
             raise RunError(f"the simulator exited with code {sim.returncode}: {_last_line(out / 'sim.log')} (log: {out / 'sim.log'})")
         wall = time.monotonic() - wall0
-    except KeyboardInterrupt:
-        _stop(everything)
-        raise
     except BaseException:
-        _stop(everything)
+        _stop([p for p in (sim, *controllers.procs) if p is not None])
         raise
-    _stop(controllers)
-    return {"wall_s": wall, "controller_exit_codes": [c.returncode for c in controllers],
-            "controller_restarts": restarts, "deaths": deaths}
+    controllers.stop()
+    return {"wall_s": wall, **controllers.facts()}
+
+
+def launch_sitl(n: int, opts: RunOptions, firmware, homes: list[tuple[float, float, float]], *,
+                start_unix_s: int, progress=print) -> dict:
+    """Run the swarm on real firmware: one SITL instance per vehicle (``bpe_mav.sitl``), a
+    recorder of every vehicle's telemetry (``vehicles.tlog``) and the controllers, until
+    every vehicle's clock has reached the end of the mission. Raises RunError on failure."""
+    from bpe_mav.sitl import TelemetryRecorder
+
+    out = opts.out
+    out.mkdir(parents=True, exist_ok=True)
+    firmware.check_count(n)
+    mission_start = int(round((start_unix_s + opts.bringup_s) * 1e6))
+    instances: list[subprocess.Popen] = []
+    recorder = None
+    controllers = None
+    try:
+        for i in range(n):
+            work = out / f"sitl_{i + 1}"
+            work.mkdir(exist_ok=True)
+            argv, env = firmware.command(i, home=homes[i], start_unix_s=start_unix_s, speedup=opts.speedup)
+            instances.append(_spawn(argv, out / f"sitl_{i + 1}.log", cwd=work, env=env))
+        recorder = TelemetryRecorder(firmware.telemetry_links(n), n, out / "vehicles.tlog", mission_start)
+        recorder.start()
+        controllers = _Controllers(n, opts, mission_start_us=mission_start, key_args=_signing(opts), progress=progress,
+                                   links=[firmware.controller_link(i) for i in range(n)])
+        controllers.await_ready()
+        wall0 = time.monotonic()
+        # the vehicles keep their own time (autopilot time runs at about the speed-up);
+        # a generous wall-clock bound stops a run whose clocks never get there
+        bound = (opts.bringup_s + opts.duration_s) / opts.speedup * 1.5 + 60.0
+        next_report, heard_deadline = 0.0, wall0 + 60.0
+        while not recorder.reached(opts.duration_s):
+            for i, p in enumerate(instances):
+                if p.poll() is not None:
+                    raise RunError(f"firmware instance {i + 1} {describe_exit(p.returncode)}: {_last_line(out / f'sitl_{i + 1}.log') or 'no message'} (log: {out / f'sitl_{i + 1}.log'})")
+            controllers.check()
+            if recorder.error:
+                raise RunError(recorder.error)
+            now = time.monotonic()
+            if now > heard_deadline and len(recorder.heard) < n:
+                silent = sorted(set(range(1, n + 1)) - recorder.heard)
+                raise RunError(f"no telemetry from vehicle(s) {', '.join(map(str, silent))} after 60 s (logs: {out}/sitl_*.log)")
+            if now - wall0 > bound:
+                raise RunError(f"the vehicles' clocks did not reach mission time {opts.duration_s:g} s within {bound:.0f} s of wall time "
+                               f"(newest: {', '.join(f'{k}: {t:.1f} s' for k, t in sorted(recorder.mission_t_s.items())) or 'no position'})")
+            times = recorder.mission_t_s
+            if len(times) == n and min(times.values()) >= next_report:
+                progress(f"  t={min(times.values()):.1f} s (the vehicles' mission time), {now - wall0:.0f} s wall")
+                next_report += 10.0
+            time.sleep(0.05)
+        wall = time.monotonic() - wall0
+    except BaseException:
+        _stop([*(controllers.procs if controllers else []), *instances])
+        if recorder is not None:
+            recorder.stop()
+        raise
+    controllers.stop()  # the controllers hold their vehicles' positions as they leave
+    _stop(instances)
+    recorder.stop()
+    return {"wall_s": wall, "mission_start_unix_us": mission_start, "telemetry_frames": recorder.writer.frames, **controllers.facts()}

@@ -74,6 +74,8 @@ READY_TEXT = "waiting for the HEARTBEAT"  # logged once the links are open (the 
 RELAYED = (SYSTEM_TIME_ID, LOCAL_POSITION_NED_ID, GLOBAL_POSITION_INT_ID)  # what neighbours need of our vehicle
 ALTITUDE_GAIN = 1.0  # 1/s, vertical hold of 2-D formations
 CLOCK_SAMPLES = 50  # arrivals per neighbour whose median is its clock offset
+RATE_BASELINE_MS = 1000  # vehicle time over which the vehicle's clock rate is measured against the wall clock
+CLOCK_JUMP_US = 20_000  # a SYSTEM_TIME offset moving more than this is a clock jump: samples start afresh
 CLOCK_DISAGREEMENT_S = 0.1  # a neighbour's clock further off than this is re-timed and reported
 TAKEOFF_DONE_M = 0.2  # ArduCopter's takeoff is taken as over this close to the altitude, settled
 
@@ -186,6 +188,7 @@ class Controller:
         self.settled_since: float | None = None  # autopilot seconds since the takeoff looked done
         self.own_fix_wall = 0.0  # wall time our latest position arrived
         self.clock_samples = {j: deque(maxlen=CLOCK_SAMPLES) for j in self.neighbours}
+        self.clock_basis: dict[int, tuple[int, int]] = {}  # neighbour -> (our, its) clock offsets of its samples
         self.clock_reported: dict[int, float] = {}
         # vehicle state from its messages
         self.heartbeat_wall: float | None = None
@@ -222,7 +225,7 @@ class Controller:
         self.step_cadence = Cadence(1000.0 * self.dt)  # real time: positions faster than the control rate
         self.relay_cadence = Cadence(1000.0 * self.dt)  # neighbours need our vehicle no faster than they step
         self.quiet_until = 0.0  # real time: sleep until then (the next position due is not here before)
-        self.step_wall: tuple[float, int] | None = None  # (wall arrival, time_boot_ms) of the previous step's position
+        self.step_wall: tuple[float, int] | None = None  # (wall arrival, time_boot_ms) of the clock rate's baseline
         self.clock_rate: float | None = None  # vehicle seconds per wall second (1 in real time, K at --speedup K)
         self.wait_timeouts = 0  # lockstep steps that went on without a neighbour
         self.pace = {j: deque(maxlen=PACE_STEPS) for j in self.neighbours}  # was j's position of our last instant here by our next?
@@ -445,7 +448,8 @@ class Controller:
         milliseconds old when it arrives, so its time less our own clock now is the
         disagreement (plus that latency); the median of the last 50 is used. Beyond
         0.1 s the neighbour's fixes are re-timed onto our clock (never dropped for it), and
-        the disagreement is reported.
+        the disagreement is reported. A clock that jumps (an autopilot's time before and
+        after its GPS fix) starts the samples afresh: they are only compared on one basis.
         """
         t_j = self.clock.mission_time_s(fix.sysid, fix.time_boot_ms)
         if t_j is None or self.own_time_s is None:
@@ -454,8 +458,13 @@ class Controller:
         if not self.cfg.lockstep:  # in lockstep our vehicle waits at its latest position
             now += (time.monotonic() - self.own_fix_wall) * (self.clock_rate or 1.0)
         q = self.clock_samples[j]
+        basis = (self.clock.offset_us(self.sysid), self.clock.offset_us(fix.sysid))
+        old_basis = self.clock_basis.get(j)
+        if old_basis is None or any(abs(a - b) > CLOCK_JUMP_US for a, b in zip(basis, old_basis)):
+            q.clear()
+            self.clock_basis[j] = basis
         q.append(t_j - now)
-        if len(q) < 10 or len(q) % 10:
+        if len(q) < 20 or len(q) % 10:
             return
         offset = statistics.median(q)
         if abs(offset) < CLOCK_DISAGREEMENT_S:
@@ -559,11 +568,15 @@ class Controller:
         planned = self.quiet_until + QUIET_MARGIN_S  # when this position was expected
         if 0.0 <= wall - planned <= 0.05:
             wall = planned  # read late (the timer woke us late): time the next sleep from its arrival, or lateness adds up
-        prev, self.step_wall = self.step_wall, (wall, boot_ms)
-        if prev is None or not 0 < boot_ms - prev[1] <= 1000 or wall <= prev[0]:
+        anchor = self.step_wall
+        if anchor is None or not 0 < boot_ms - anchor[1] <= RATE_BASELINE_MS * 5 or wall <= anchor[0]:
+            self.step_wall = (wall, boot_ms)  # a new baseline (start, reboot, gap)
+        elif boot_ms - anchor[1] >= RATE_BASELINE_MS:  # over a second: a late wakeup is a few % of it, not 100%
+            rate = (boot_ms - anchor[1]) / 1000.0 / (wall - anchor[0])
+            self.clock_rate = rate if self.clock_rate is None else 0.5 * self.clock_rate + 0.5 * rate
+            self.step_wall = (wall, boot_ms)
+        if self.clock_rate is None:
             return
-        rate = (boot_ms - prev[1]) / 1000.0 / (wall - prev[0])
-        self.clock_rate = rate if self.clock_rate is None else 0.8 * self.clock_rate + 0.2 * rate
         due_ms = self.step_cadence.next_ms
         if due_ms is not None:
             self.quiet_until = wall + min(MAX_QUIET_S, (due_ms - boot_ms) / 1000.0 / self.clock_rate - QUIET_MARGIN_S)

@@ -9,6 +9,9 @@ own vehicle's and its neighbours', relayed with their positions).
 from __future__ import annotations
 
 
+EARLIEST_GPS_TIME_US = 1_420_070_400_000_000  # 2015-01-01 UTC (the MAVLink signing epoch)
+
+
 class MissionClock:
     """Offsets per sysid and the shared mission start (Unix microseconds)."""
 
@@ -17,9 +20,14 @@ class MissionClock:
         self._offset_us: dict[int, int] = {}
 
     def observe(self, sysid: int, time_unix_usec: int, time_boot_ms: int) -> None:
-        """Record a SYSTEM_TIME of ``sysid``; a zero Unix time (no GPS yet) is ignored."""
-        if time_unix_usec > 0:
+        """Record a SYSTEM_TIME of ``sysid``. A Unix time before 2015 is no GPS time yet
+        and is ignored: PX4 sends 0, ArduPilot a few microseconds, until its GPS fix."""
+        if time_unix_usec >= EARLIEST_GPS_TIME_US:
             self._offset_us[sysid] = int(time_unix_usec) - int(time_boot_ms) * 1000
+
+    def offset_us(self, sysid: int) -> int | None:
+        """Unix time less boot time of ``sysid`` (None before its SYSTEM_TIME)."""
+        return self._offset_us.get(sysid)
 
     def knows(self, sysid: int) -> bool:
         return sysid in self._offset_us

@@ -43,3 +43,29 @@ def read_tlog(path: Path, codec: Codec | None = None) -> Iterator[tuple[int, obj
         for msg in msgs:
             yield ts, msg
         i += 8 + size
+
+
+class TlogWriter:
+    """Writes a telemetry log as MAVProxy does: per frame, its arrival time (big-endian
+    uint64 Unix microseconds) and the frame's bytes. Flushed on close."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = Path(path)
+        try:
+            self._file = open(self.path, "wb")
+        except OSError as exc:
+            raise ConfigError(f"{path}: cannot write: {exc.strerror or exc}") from None
+        self.frames = 0
+
+    def write(self, unix_us: int, frame: bytes) -> None:
+        self._file.write(_TS.pack(unix_us) + frame)
+        self.frames += 1
+
+    def close(self) -> None:
+        self._file.close()
+
+    def __enter__(self) -> "TlogWriter":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
