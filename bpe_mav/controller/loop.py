@@ -46,7 +46,7 @@ from bpe_mav.controller.cadence import Cadence
 from bpe_mav.controller.neighbours import REBOOT_STEP_MS, NeighbourTable
 from bpe_mav.errors import BpeMavError
 from bpe_mav.formation import response as plant
-from bpe_mav.formation.command import POSITION, FeedbackRate, choose, position_target
+from bpe_mav.formation.command import FADE_IN_S, POSITION, FeedbackRate, choose, feedback_weight, position_target
 from bpe_mav.formation.control import agent_velocity, saturate
 from bpe_mav.formation.scenario import Scenario
 from bpe_mav.mavlink.autopilot import PROFILES, AutopilotProfile, profile_for
@@ -177,6 +177,7 @@ class Controller:
         self.command_path = config.command or scenario.vehicle.command  # "auto" is resolved with the response
         self.response: plant.ResponseModel | None = None  # known once the autopilot is (see _resolve_response)
         self.response_lead_s = 0.0
+        self.fade_in_s = 0.0  # the bearing feedback's fade-in on the position path (command.py)
         self.sigma: np.ndarray | None = None  # the integral of the law's feedback: the reference is p*_i + sigma
         self.fb_rate = FeedbackRate()
         self.last_fb: tuple[float, np.ndarray] | None = None  # (mission time, feedback) of the previous step
@@ -248,6 +249,7 @@ class Controller:
         if lead is None:
             lead = plant.command_lead_s(self.response, self.scenario.desired.rotation_rate_rad_s, self.dt)
         self.response_lead_s = lead if self.command_path == POSITION else 0.0
+        self.fade_in_s = 0.0 if self.response.ideal else FADE_IN_S
         self.event(f"flying {self.command_path} targets for the {self.response.name} response"
                    + (f", led {lead:.3f} s" if self.command_path == POSITION else ""))
 
@@ -643,6 +645,7 @@ class Controller:
             self.saturated = bool(sat[0])
             self.event(f"speed limit {'reached: command saturated' if self.saturated else 'no longer reached'}", logging.DEBUG)
         if self.command_path == POSITION:
+            v = feedforward + feedback_weight(t, self.fade_in_s) * (v - feedforward)  # faded in from mission start
             target = self._position_target(t, p_i - p_star_i, v, feedforward, p_star[3:6, i], fix)
         else:
             target = Target(self._to_enu_velocity(v, fix))

@@ -21,6 +21,9 @@
   Offline on the paper's square (the models as first fitted), |delta(100 s)| with c = 0.7 / 0.8 / 0.9 / 1.0: PX4 SIH
   0.045 / 0.042 / 0.047 / 0.21 m; ArduCopter 0.019 / 0.018 / 0.018 / 0.018 m.
 
+  The feedback is faded in over the first FADE_IN_S of the mission (``feedback_weight``),
+  so that the reference starts as a path the autopilot can fly.
+
   The feedback's rate matters: left out of the acceleration, a feedback of 0.3 m/s
   turning with the formation leaves ArduCopter's cascade 8 cm behind rho. (It does not
   simply turn with the formation: the error's fast modes, up to k_p lambda_max(L_B),
@@ -35,6 +38,7 @@ import numpy as np
 
 
 VELOCITY, POSITION, AUTO = "velocity", "position", "auto"
+FADE_IN_S = 10.0  # the bearing feedback's fade-in from mission start (see feedback_weight)
 FEEDBACK_HORIZON = 0.8  # the share of the lead over which the feedback is extrapolated (see above)
 PATHS = (VELOCITY, POSITION)
 
@@ -45,6 +49,28 @@ def choose(command: str, ideal: bool) -> str:
     if command != AUTO:
         return command
     return VELOCITY if ideal else POSITION
+
+
+def feedback_weight(t_s: float, fade_in_s: float) -> float:
+    """w(t) = 3 x^2 - 2 x^3, x = t / fade_in_s clipped to [0, 1]: the share of the bearing
+    feedback the position path flies at mission time t (fb -> w(t) fb, the gain k_p w(t)).
+    fade_in_s: FADE_IN_S for an autopilot's response, 0 (w = 1) for the ideal vehicle,
+    which flies the paper's law as it reads.
+
+    At t = 0 the law at k_p = 1 jumps to the velocity of the whole initial error (2 m/s on
+    the paper's square) and its fast modes turn it at up to 5 m/s^2 (PX4's lagged loop:
+    17 m/s^2) in the first seconds. Real ArduCopter, which plans with 2.5 m/s^2
+    (WPNAV_ACCEL), overshot such a reference by up to 4 m, and the transient's tail set
+    the error at 100 s. Faded in, the law asks for at most 0.7 m/s^2 (PX4 0.8), the
+    vehicles come no closer than 0.60 m (0.15 m and 0.11 m without), and |delta(100 s)|
+    stays 0.023 m (ArduCopter; 0.020 without) and 0.045 m (PX4 SIH; 0.040) offline. One
+    weight shared by every vehicle through mission time keeps the law's invariants: the
+    feedback still sums to zero over the swarm, so the centroid is not moved (limiting
+    each vehicle's acceleration instead moved it, and left 0.55 m)."""
+    if fade_in_s <= 0:
+        return 1.0
+    x = min(max(t_s / fade_in_s, 0.0), 1.0)
+    return x * x * (3.0 - 2.0 * x)
 
 
 def position_target(sigma: np.ndarray, feedback: np.ndarray, feedback_rate: np.ndarray, p_star_lead: np.ndarray,

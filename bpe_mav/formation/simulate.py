@@ -21,7 +21,7 @@ import numpy as np
 
 from bpe_mav.formation import response as plant
 from bpe_mav.formation.bearing import bearings, edge_vectors
-from bpe_mav.formation.command import POSITION, VELOCITY, FeedbackRate, position_target
+from bpe_mav.formation.command import POSITION, VELOCITY, FADE_IN_S, FeedbackRate, feedback_weight, position_target
 from bpe_mav.formation.control import formation_velocity, saturate
 from bpe_mav.formation.graph import Graph
 from bpe_mav.formation.response import IDEAL, ResponseModel
@@ -95,6 +95,7 @@ def simulate_sampled(
             v_lead = (p_next - p_lead) / dt  # the exact increment, as the feedforward
             a_lead = (p_next - 2 * p_lead + motion.positions(t_lead - dt)) / (dt * dt)
             fb_rate = FeedbackRate()
+            fade_s = 0.0 if response.ideal else FADE_IN_S
         nan = np.full((n, d), np.nan)
     for k in range(steps):
         if lag == 0.0:
@@ -107,6 +108,8 @@ def simulate_sampled(
         g = bearings(p_meas, tails, heads)
         u = formation_velocity(n, tails, heads, g, desired_edges[k], feedforward[k], kp=kp)
         u, saturated[k] = saturate(u, max_speed_m_s)
+        if flown and command == POSITION:
+            u = feedforward[k] + feedback_weight(t[k], fade_s) * (u - feedforward[k])
         commands[k] = u
         used[k] = g
         if not flown:
