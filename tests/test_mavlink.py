@@ -111,6 +111,10 @@ def test_mission_clock_puts_every_vehicle_on_one_timeline():
     assert clock.mission_time_s(2, 912_500) == pytest.approx(2.5)
     clock.observe(4, 0, 100)  # no GPS time yet: ignored
     assert not clock.knows(4)
+    clock.observe(4, 2_622, 2_622)  # ArduPilot before its GPS fix: microseconds, not GPS time
+    assert not clock.knows(4)
+    clock.observe(4, 1_700_000_000_000_000, 10_000)  # then GPS time
+    assert clock.mission_time_s(4, 20_000) == pytest.approx(0.0)
 
 
 def test_position_fusion_averages_out_quantisation_and_ignores_hovering():

@@ -170,3 +170,32 @@ def test_auto_command_path():
 def test_model_json_round_trip():
     m = ResponseModel.from_dict(PX4_SIH.to_dict())
     assert m == PX4_SIH
+
+
+def test_feedback_fade_in_is_smooth_and_keeps_the_reference_flyable(configs):
+    """The position path fades the bearing feedback in (command.feedback_weight): w rises from
+    0 to 1 over FADE_IN_S with zero slope at both ends, the law's velocity then turns at
+    under 1 m/s^2 (over 4 without), the vehicles keep 0.5 m apart (under 0.2 m without), and
+    the final error stays within 0.01 m of the unfaded path's; the ideal vehicle is not faded."""
+    from bpe_mav.config import load_scenario
+    from bpe_mav.formation.command import FADE_IN_S, feedback_weight
+    from bpe_mav.formation.metrics import summarize
+    from bpe_mav.formation.response import ARDUCOPTER, command_lead_s
+
+    w = np.array([feedback_weight(t, FADE_IN_S) for t in np.linspace(-1, FADE_IN_S + 1, 241)])
+    assert w[0] == 0.0 and w[-1] == 1.0 and np.all(np.diff(w) >= 0)
+    eps = 1e-4
+    assert feedback_weight(eps, FADE_IN_S) < 1e-6 and 1 - feedback_weight(FADE_IN_S - eps, FADE_IN_S) < 1e-6
+    assert feedback_weight(0.0, 0.0) == 1.0
+    sc = load_scenario(configs / "paper_2d_square.toml")
+    lead = command_lead_s(ARDUCOPTER, sc.desired.rotation_rate_rad_s, 0.02)
+    out = {}
+    for fade in (None, 0.0):
+        run = simulate_sampled(sc.graph(), sc.motion(), sc.initial_positions(), kp=1.0, rate_hz=50.0, duration_s=100.0,
+                               response=ARDUCOPTER, command=POSITION, lead_s=lead, fade_in_s=fade)
+        s = summarize(run.t_s, run.positions_m, run.desired_m, run.saturated)
+        accel = np.linalg.norm(np.diff(run.commands_m_s[:501], axis=0), axis=-1).max() * 50.0
+        out[fade] = (accel, s.min_distance_m, s.delta_norm[-1])
+    assert out[None][0] < 1.0 < 4.0 < out[0.0][0]
+    assert out[None][1] > 0.5 > 0.2 > out[0.0][1]
+    assert abs(out[None][2] - out[0.0][2]) < 0.01 and out[None][2] < 0.03

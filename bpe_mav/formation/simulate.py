@@ -59,11 +59,14 @@ def simulate_sampled(
     response: ResponseModel = IDEAL,
     command: str = VELOCITY,
     lead_s: float = 0.0,
+    fade_in_s: float | None = None,
 ) -> Run:
     """The law at ``rate_hz`` with a zero-order hold; one sample per control step.
 
     ``response``: the vehicles' response to the targets (response.py; IDEAL: p' = v).
     ``command``: what is sent for the law's velocity (command.py), ``lead_s`` ahead.
+    ``fade_in_s``: the position path's feedback fade-in (default: command.FADE_IN_S for
+    an autopilot's response, none for the ideal vehicle, as the controllers fly it).
     """
     dt = 1.0 / rate_hz
     steps = int(round(duration_s * rate_hz))
@@ -95,7 +98,7 @@ def simulate_sampled(
             v_lead = (p_next - p_lead) / dt  # the exact increment, as the feedforward
             a_lead = (p_next - 2 * p_lead + motion.positions(t_lead - dt)) / (dt * dt)
             fb_rate = FeedbackRate()
-            fade_s = 0.0 if response.ideal else FADE_IN_S
+            fade_s = fade_in_s if fade_in_s is not None else (0.0 if response.ideal else FADE_IN_S)
         nan = np.full((n, d), np.nan)
     for k in range(steps):
         if lag == 0.0:
