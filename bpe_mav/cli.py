@@ -235,6 +235,12 @@ def _port(text: str) -> int:
     return p
 
 
+def _port_block(flag: str, base: int, n: int) -> None:
+    """Vehicle i uses port base + i: all n of them must fit below 65536."""
+    if base + n - 1 > 65535:
+        raise ConfigError(f"{flag} {base}: {n} vehicles need ports {base}-{base + n - 1}, past 65535; give a lower {flag}")
+
+
 def _offsets(text: str) -> tuple[float, ...]:
     try:
         out = tuple(float(x) for x in text.split(","))
@@ -297,6 +303,7 @@ def cmd_sim(args: argparse.Namespace) -> int:
     if (args.config is None) == (args.count is None):
         raise ConfigError("give a scenario file or --count N (not both)")
     scenario = load_scenario(args.config) if args.config is not None else grid_scenario(args.count)
+    _port_block("--base-port", args.base_port, scenario.n)
     epoch = args.epoch_us if args.epoch_us is not None else int(time.time()) * 1_000_000
     cfg = SimConfig(
         flavour=args.flavour, start=args.start, lockstep=args.lockstep, speedup=args.speedup or 1.0,
@@ -344,6 +351,7 @@ def cmd_controller(args: argparse.Namespace) -> int:
         if args.mission_start is None:
             raise ConfigError("give the shared mission start: --mission-start UNIX_SECONDS (the same on every vehicle)")
         start = int(round(args.mission_start * 1e6))
+    _port_block("--swarm-base-port", args.swarm_base_port, scenario.n)
     cfg = ControllerConfig(
         vehicle=args.vehicle - 1, link=args.link or f"udpin:0.0.0.0:{14540 + args.vehicle - 1}",
         mission_start_unix_us=start, autopilot=args.autopilot, lockstep=args.lockstep,
@@ -404,6 +412,9 @@ def cmd_run(args: argparse.Namespace) -> int:
 
     scenario = load_scenario(args.config)
     firmware = _sitl_args(args, scenario) if args.sitl else None
+    _port_block("--swarm-base-port", args.swarm_base_port, scenario.n)
+    if firmware is None:
+        _port_block("--base-port", args.base_port, scenario.n)
     duration = args.duration if args.duration is not None else scenario.duration_s
     flavour = args.sitl or args.flavour
     if firmware is not None:
@@ -412,7 +423,9 @@ def cmd_run(args: argparse.Namespace) -> int:
             args.response = "autopilot"  # fly (and predict) the identified response of the firmware flown
     else:
         bringup = args.bringup if args.bringup is not None else (0.0 if args.start == "paper" else (60.0 if flavour == "ardupilot" else 20.0))
-    out = args.out or Path("runs") / scenario.name
+    from bpe_mav.launcher import prepare_out
+
+    out = prepare_out(args.out or Path("runs") / scenario.name, explicit=args.out is not None, overwrite=args.overwrite)
     opts = RunOptions(
         config=args.config, out=out, lockstep=not args.speedup and firmware is None, speedup=args.speedup or 1.0,
         duration_s=duration, flavour=flavour, start="ground" if firmware else args.start, bringup_s=bringup,
@@ -440,6 +453,10 @@ def cmd_run(args: argparse.Namespace) -> int:
     truth = load_truth(truth_path, scenario)
     if truth.frames == 0:
         raise ConfigError(f"{truth_path}: no ground truth was recorded")
+    if truth.t_s[-1] < duration - 2.0 / scenario.control.rate_hz:
+        world = "the simulator" if firmware is None else "the vehicles' telemetry"
+        raise ConfigError(f"the run was cut short: {world} ended at mission time {truth.t_s[-1]:.1f} s of {duration:g} s "
+                          f"(recordings kept in {out}/; see {'sim.log' if firmware is None else 'sitl_*.log'})")
     summary = truth_summary(truth, scenario)
     rate = scenario.control.rate_hz
     link = _link_spec(args, scenario)
@@ -622,6 +639,8 @@ def cmd_identify(args: argparse.Namespace) -> int:
 def cmd_convert(args: argparse.Namespace) -> int:
     from bpe_mav.analysis import convert_tlog
 
+    if args.output.resolve() == args.tlog.resolve():
+        raise ConfigError(f"-o {args.output}: that is the input log; give another file")
     scenario = load_scenario(args.config) if args.config else None
     start = int(round(args.mission_start * 1e6)) if args.mission_start is not None else None
     counts = convert_tlog(args.tlog, args.output, scenario, start)
@@ -718,7 +737,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--flavour", choices=("px4", "ardupilot"), default="px4")
     p.add_argument("--start", choices=("paper", "ground"), default="paper", help="paper: vehicles start flying at the initial positions; ground: arm and take off first")
     p.add_argument("--bringup", type=_non_negative, metavar="S", help="seconds between the simulator's start and mission start (ground start default: ArduPilot 60, PX4 20; --sitl: ArduPilot 90, PX4 30)")
-    p.add_argument("--out", type=Path, metavar="DIR", help="output directory (default runs/SCENARIO)")
+    p.add_argument("--out", type=Path, metavar="DIR", help="output directory (default runs/SCENARIO, or runs/SCENARIO-2, -3, ... when that holds an earlier run)")
+    p.add_argument("--overwrite", action="store_true", help="with --out: replace the earlier run's files there (default: refuse)")
     p.add_argument("--base-port", type=_port, default=14540, metavar="P")
     p.add_argument("--swarm-base-port", type=_port, default=15540, metavar="P")
     p.add_argument("--gcs-port", type=_port, default=14550, metavar="P", help="0: no ground-station stream")

@@ -57,6 +57,52 @@ class RunOptions:
     controller_args: tuple[str, ...] = ()
 
 
+# what a run writes into its directory: nothing else there is touched
+RUN_PATTERNS = ("*.mcap", "*.log", "summary.json", "*.png", "analysis", "csv", "signing.key", "sitl_*", "vehicles.tlog")
+
+
+def earlier_run(out: Path) -> list[Path]:
+    """The files of an earlier run in ``out`` (empty when there are none)."""
+    if not out.is_dir():
+        return []
+    return sorted({p for pattern in RUN_PATTERNS for p in out.glob(pattern)})
+
+
+def prepare_out(out: Path, *, explicit: bool, overwrite: bool) -> Path:
+    """The directory this run writes to, with no earlier run's files in it, so that nothing
+    stale is read or left as this run's (a controller_2.r1.mcap from an earlier --restart
+    run was counted in the next one's summary). The default directory (runs/NAME) moves on
+    to NAME-2, NAME-3, ...; a directory given with --out is refused, or with ``overwrite``
+    cleared of the earlier run's files (only those). A BpeMavError names what is wrong."""
+    import shutil
+
+    from bpe_mav.errors import ConfigError
+
+    if out.exists() and not out.is_dir():
+        raise ConfigError(f"--out {out}: not a directory")
+    if earlier_run(out):
+        if not explicit:
+            k = 2
+            while earlier_run(out.with_name(f"{out.name}-{k}")):
+                k += 1
+            out = out.with_name(f"{out.name}-{k}")
+        elif not overwrite:
+            found = earlier_run(out)
+            raise ConfigError(f"--out {out}: holds an earlier run ({', '.join(p.name for p in found[:3])}"
+                              f"{', ...' if len(found) > 3 else ''}); give a new directory, or --overwrite to replace it")
+        else:
+            for p in earlier_run(out):
+                shutil.rmtree(p) if p.is_dir() else p.unlink()
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        probe = out / ".bpe-mav-write-test"
+        probe.write_bytes(b"")
+        probe.unlink()
+    except OSError as exc:
+        raise ConfigError(f"--out {out}: cannot write there: {exc.strerror or exc}") from None
+    return out
+
+
 def _die_with_parent() -> None:  # runs in the child before exec
     try:
         ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG

@@ -1,8 +1,10 @@
 """The check and simulate commands: verdicts, JSON keys, series and plots."""
 
 import json
+import os
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
@@ -96,3 +98,92 @@ def test_wrong_host_lists_get_one_line(configs, args, message):
                           capture_output=True, text=True, timeout=60)
     assert proc.returncode != 0 and message in proc.stderr and "Traceback" not in proc.stderr
     assert len(proc.stderr.strip().splitlines()) == 1
+
+
+@pytest.mark.parametrize("args,message", [
+    (["run", "{cfg}", "--swarm-base-port", "65534"], "--swarm-base-port 65534: 4 vehicles need ports 65534-65537, past 65535"),
+    (["run", "{cfg}", "--base-port", "65533"], "--base-port 65533: 4 vehicles need ports 65533-65536"),
+    (["sim", "{cfg}", "--base-port", "65535", "--duration", "1"], "--base-port 65535: 4 vehicles need ports"),
+    (["controller", "{cfg}", "--vehicle", "1", "--mission-start", "0", "--swarm-base-port", "65533"], "--swarm-base-port 65533: 4 vehicles"),
+])
+def test_port_blocks_past_65535_are_one_line(configs, tmp_path, args, message):
+    cfg = str(configs / "paper_2d_square.toml")
+    proc = subprocess.run([sys.executable, "-m", "bpe_mav.cli", *[a.replace("{cfg}", cfg) for a in args], *(["--out", str(tmp_path)] if args[0] == "run" else [])],
+                          capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2 and message in proc.stderr and "Traceback" not in proc.stderr, proc.stderr
+
+
+def test_convert_refuses_to_overwrite_its_input(tmp_path):
+    log = tmp_path / "flight.tlog"
+    data = (Path(__file__).parent / "data" / "px4-response.tlog.gz").read_bytes()
+    log.write_bytes(data)
+    proc = subprocess.run([sys.executable, "-m", "bpe_mav.cli", "convert", str(log), "-o", str(tmp_path / "." / "flight.tlog")],
+                          capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2 and "that is the input log" in proc.stderr and log.read_bytes() == data
+
+
+def test_a_run_whose_simulator_is_stopped_early_fails_and_says_so(configs, tmp_path):
+    """SIGTERM to the simulator under `run`: it stops cleanly (exit 0), but the flight is
+    3 s of 100: the run fails with that in one line, and keeps what was recorded."""
+    import signal
+    import time
+
+    from conftest import free_port_block, pid_of, run_args
+
+    out = tmp_path / "run"
+    run = subprocess.Popen([sys.executable, "-m", "bpe_mav.cli", "run", str(configs / "paper_2d_square.toml"), "--speedup", "1",
+                            "--out", str(out), *run_args(free_port_block())], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        sim = pid_of("sim", str(out / "sim.mcap"), wait_s=60)
+        deadline = time.monotonic() + 60
+        while not (out / "sim.mcap").exists() and time.monotonic() < deadline:
+            time.sleep(0.05)
+        time.sleep(3.0)  # a few seconds of flight
+        os.kill(sim, signal.SIGTERM)
+        stdout, stderr = run.communicate(timeout=120)
+    finally:
+        if run.poll() is None:
+            run.kill()
+    assert run.returncode == 2, stderr
+    assert "the run was cut short: the simulator ended at mission time" in stderr and "of 100 s" in stderr
+    assert len(stderr.strip().splitlines()) == 1 and "Traceback" not in stderr
+    assert (out / "sim.mcap").stat().st_size > 0 and (out / "controller_1.mcap").exists()
+
+
+def test_a_run_never_mixes_with_an_earlier_one(configs, tmp_path):
+    """runs/NAME moves on to NAME-2, NAME-3; an --out that holds a run is refused, or with
+    --overwrite cleared of that run's files only; a file or an unwritable place is one line."""
+    from bpe_mav.errors import ConfigError
+    from bpe_mav.launcher import prepare_out
+
+    default = tmp_path / "runs" / "paper_2d_square"
+    assert prepare_out(default, explicit=False, overwrite=False) == default
+    (default / "controller_2.r1.mcap").write_bytes(b"old")
+    second = prepare_out(default, explicit=False, overwrite=False)
+    assert second == default.with_name("paper_2d_square-2") and second.is_dir()
+    (second / "summary.json").write_text("{}")
+    assert prepare_out(default, explicit=False, overwrite=False) == default.with_name("paper_2d_square-3")
+    with pytest.raises(ConfigError, match="holds an earlier run .controller_2.r1.mcap.; give a new directory, or --overwrite"):
+        prepare_out(default, explicit=True, overwrite=False)
+    (default / "analysis").mkdir()
+    (default / "notes.txt").write_text("mine")
+    assert prepare_out(default, explicit=True, overwrite=True) == default
+    assert sorted(p.name for p in default.iterdir()) == ["notes.txt"]
+    (tmp_path / "afile").write_text("")
+    with pytest.raises(ConfigError, match="not a directory"):
+        prepare_out(tmp_path / "afile", explicit=True, overwrite=False)
+    locked = tmp_path / "locked"
+    locked.mkdir()
+    locked.chmod(0o500)
+    try:
+        if os.geteuid() != 0:  # root writes anywhere
+            with pytest.raises(ConfigError, match="cannot write there"):
+                prepare_out(locked / "run", explicit=True, overwrite=False)
+    finally:
+        locked.chmod(0o700)
+    out = tmp_path / "given"
+    out.mkdir()
+    (out / "sim.mcap").write_bytes(b"old")
+    proc = subprocess.run([sys.executable, "-m", "bpe_mav.cli", "run", str(configs / "paper_2d_square.toml"), "--out", str(out)],
+                          capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2 and "holds an earlier run (sim.mcap)" in proc.stderr and (out / "sim.mcap").read_bytes() == b"old"

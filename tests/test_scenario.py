@@ -65,6 +65,8 @@ CASES = {
     "axis_in_2d.toml": "desired.rotation_axis: only for dimension = 3",
     "shape_count.toml": "desired.positions_m: has 3 agents but initial.positions_m has 4",
     "missing_control.toml": "control: missing table",
+    "name_escapes.toml": "name: must be 1-100 letters, digits",  # it names runs/NAME: no way out of runs/
+    "name_absolute.toml": "name: must be 1-100 letters, digits",
 }
 
 

@@ -308,6 +308,18 @@ def _text(value: Any, key: str) -> str:
     return value
 
 
+_NAME_CHARS = frozenset("abcdefghijklmnopqrstuvwxyzABCDEFGHIJKLMNOPQRSTUVWXYZ0123456789_-.")
+
+
+def _run_name(value: Any, key: str) -> str:
+    """The scenario's name, which names its output directory (runs/NAME): letters, digits,
+    '_', '-' and '.', not starting with '.', so that it cannot leave the output root."""
+    name = _text(value, key)
+    if not name or not set(name) <= _NAME_CHARS or name.startswith(".") or len(name) > 100:
+        raise _Bad(key, f"must be 1-100 letters, digits, '_', '-' or '.' (not first), got {value!r}: it names the run's directory")
+    return name
+
+
 def _response_name(value: Any, key: str) -> str:
     from bpe_mav.formation.response import resolve
 
@@ -380,7 +392,7 @@ def parse_scenario(text: str, source: str = "<scenario>") -> Scenario:
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{source}: not valid TOML: {exc}") from None
     top = _Table(raw, "", source)
-    name = top.get("name", _text)
+    name = top.get("name", _run_name)
     description = top.get("description", _text, "")
     d = top.get("dimension", _dimension)
     duration = top.get("duration_s", _positive, 100.0)
