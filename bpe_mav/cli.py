@@ -97,7 +97,7 @@ def cmd_check(args: argparse.Namespace) -> int:
     print(f"BPE: {verdict}, mu(T) = {report.mu:.4g} s ({report.mu / t:.4f} T)", file=out)
     if args.json:
         _write_json(args.json, excitation_json(scenario, report))
-    return 0
+    return 0 if report.bpe else 1
 
 
 # ---------------------------------------------------------------- simulate
@@ -661,14 +661,18 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("-v", "--verbose", action="store_true", help="log debug messages")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
-    p = sub.add_parser("check", help="is the desired formation bearing persistently exciting?")
+    p = sub.add_parser("check", help="is the desired formation bearing persistently exciting?",
+                       description="Reports the graph, the lemma that applies and each bearing's PE margin over every window of T seconds. "
+                                   "Exit status: 0 when the desired formation is BPE, 1 when it is not, 2 for a bad scenario or flag.")
     p.add_argument("config", type=Path, help="scenario TOML file")
     p.add_argument("--window", type=_positive, default=10.0, metavar="S", help="PE window T in seconds (default 10)")
     p.add_argument("--horizon", type=_positive, default=None, metavar="S", help="window starts cover [0, S - T] (default: the scenario's duration)")
     p.add_argument("--json", type=Path, metavar="PATH", help="also write the report as JSON")
     p.set_defaults(func=cmd_check)
 
-    p = sub.add_parser("simulate", help="offline closed-loop simulation of the law (no MAVLink)")
+    p = sub.add_parser("simulate", help="offline closed-loop simulation of the law (no MAVLink)",
+                       description="The paper's law in numpy, sampled at the control rate (or continuous, RK4), through the vehicles' "
+                                   "response model: the prediction that run prints beside every flight.")
     p.add_argument("config", type=Path, help="scenario TOML file")
     mode = p.add_mutually_exclusive_group()
     mode.add_argument("--rate", type=_positive, metavar="HZ", help="control rate of the sampled law (default: the scenario's)")
@@ -682,10 +686,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--plots", type=Path, metavar="DIR", help="write formation.png and errors.png here")
     p.set_defaults(func=cmd_simulate)
 
-    p = sub.add_parser("sim", help="the multi-vehicle MAVLink simulator (PX4 or ArduPilot flavour)")
+    p = sub.add_parser("sim", help="the multi-vehicle MAVLink simulator (PX4 or ArduPilot flavour)",
+                       description="Point-mass vehicles that speak MAVLink over UDP like SITL autopilots: vehicle i streams to P+i and "
+                                   "takes SET_POSITION_TARGET_LOCAL_NED there; a ground-station stream of every vehicle goes to the GCS port. "
+                                   "Real time (--speedup) or lockstep with the controllers.")
     p.add_argument("config", type=Path, nargs="?", help="scenario TOML file")
     p.add_argument("--count", type=int, metavar="N", help="instead of a scenario: N vehicles on a 5 m grid")
-    p.add_argument("--flavour", choices=("px4", "ardupilot"), default="px4")
+    p.add_argument("--flavour", choices=("px4", "ardupilot"), default="px4", help="which autopilot the vehicles behave like: modes, bring-up, streams (default px4)")
     p.add_argument("--start", choices=("paper", "ground"), default="paper", help="paper: armed, airborne, in offboard mode at the initial positions; ground: disarmed at home")
     clock = p.add_mutually_exclusive_group()
     clock.add_argument("--lockstep", action="store_true", help="advance a frame only when every participating vehicle answered")
@@ -694,7 +701,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--duration", type=_positive, metavar="S", help="stop after S simulated seconds (default: run until Ctrl-C)")
     p.add_argument("--base-port", type=_port, default=14540, metavar="P", help="vehicle i streams to P+i (default 14540)")
     p.add_argument("--controller-host", default="127.0.0.1", metavar="HOST", help="where the controllers listen: one host, or one per vehicle, comma-separated (default 127.0.0.1)")
-    p.add_argument("--gcs-host", default="127.0.0.1", metavar="HOST")
+    p.add_argument("--gcs-host", default="127.0.0.1", metavar="HOST", help="where the ground-station stream goes (default 127.0.0.1)")
     p.add_argument("--gcs-port", type=_port, default=14550, metavar="P", help="ground-station stream of every vehicle (0: off; default 14550)")
     p.add_argument("--epoch-us", type=int, metavar="US", help="Unix time of frame 0 in microseconds (default: now)")
     p.add_argument("--mission-start-us", type=int, metavar="US", help="mission start, recorded so analyses use mission time (default: frame 0)")
@@ -708,7 +715,9 @@ def build_parser() -> argparse.ArgumentParser:
     _add_impairment_flags(p)
     p.set_defaults(func=cmd_sim)
 
-    p = sub.add_parser("controller", help="fly one vehicle with the bearing-only law")
+    p = sub.add_parser("controller", help="fly one vehicle with the bearing-only law",
+                       description="One vehicle's controller: reads its own and its neighbours' positions, turns them into bearings, "
+                                   "runs the law and sends targets, on a link to the built-in simulator, ArduPilot or PX4 (SITL or real).")
     p.add_argument("config", type=Path, help="scenario TOML file")
     p.add_argument("--vehicle", type=int, required=True, metavar="I", help="vehicle number, 1-based (MAVLink sysid I)")
     p.add_argument("--link", metavar="URL", help="connection string: udpin:0.0.0.0:14540 (PX4 SITL), tcp:127.0.0.1:5760 (ArduPilot SITL), udpout:, serial: (default udpin:0.0.0.0:14540+I-1)")
@@ -728,19 +737,21 @@ def build_parser() -> argparse.ArgumentParser:
     _add_vehicle_flags(p)
     p.set_defaults(func=cmd_controller)
 
-    p = sub.add_parser("run", help="fly a scenario through MAVLink: simulator + one controller per vehicle")
+    p = sub.add_parser("run", help="fly a scenario through MAVLink: simulator + one controller per vehicle",
+                       description="Starts the simulator (or, with --sitl, real firmware instances) and one controller process per "
+                                   "vehicle, records everything to MCAP and writes summary.json and the plots, beside the offline prediction.")
     p.add_argument("config", type=Path, help="scenario TOML file")
     clock = p.add_mutually_exclusive_group()
     clock.add_argument("--lockstep", action="store_true", help="deterministic, as fast as the processes answer (the default)")
     clock.add_argument("--speedup", type=_positive, metavar="K", help="real time times K instead of lockstep")
     p.add_argument("--duration", type=_positive, metavar="S", help="mission seconds (default: the scenario's)")
-    p.add_argument("--flavour", choices=("px4", "ardupilot"), default="px4")
+    p.add_argument("--flavour", choices=("px4", "ardupilot"), default="px4", help="the simulator's autopilot flavour (default px4; --sitl sets it)")
     p.add_argument("--start", choices=("paper", "ground"), default="paper", help="paper: vehicles start flying at the initial positions; ground: arm and take off first")
     p.add_argument("--bringup", type=_non_negative, metavar="S", help="seconds between the simulator's start and mission start (ground start default: ArduPilot 60, PX4 20; --sitl: ArduPilot 90, PX4 30)")
     p.add_argument("--out", type=Path, metavar="DIR", help="output directory (default runs/SCENARIO, or runs/SCENARIO-2, -3, ... when that holds an earlier run)")
     p.add_argument("--overwrite", action="store_true", help="with --out: replace the earlier run's files there (default: refuse)")
-    p.add_argument("--base-port", type=_port, default=14540, metavar="P")
-    p.add_argument("--swarm-base-port", type=_port, default=15540, metavar="P")
+    p.add_argument("--base-port", type=_port, default=14540, metavar="P", help="vehicle i's link to its controller on UDP P+i (default 14540)")
+    p.add_argument("--swarm-base-port", type=_port, default=15540, metavar="P", help="controller i hears its neighbours on UDP P+i (default 15540)")
     p.add_argument("--gcs-port", type=_port, default=14550, metavar="P", help="0: no ground-station stream")
     p.add_argument("--sign", action="store_true", help="create a signing key in the output directory; every process signs and verifies")
     p.add_argument("--naive-bearings", action="store_true", help="controllers pair bearings with the current p*_ij (for comparison)")
@@ -756,11 +767,13 @@ def build_parser() -> argparse.ArgumentParser:
     _add_impairment_flags(p)
     p.set_defaults(func=cmd_run)
 
-    p = sub.add_parser("analyze", help="explain a run from its MCAP recordings")
+    p = sub.add_parser("analyze", help="explain a run from its MCAP recordings",
+                       description="Convergence, PE margins of the desired and measured bearings, link quality, the observer and each "
+                                   "vehicle's fitted response, from a run directory or MCAP files.")
     p.add_argument("paths", type=Path, nargs="+", metavar="RUN_DIR_OR_FILES", help="a run directory or MCAP files")
     p.add_argument("--window", type=_positive, default=10.0, metavar="S", help="PE window T in seconds (default 10)")
-    p.add_argument("--json", type=Path, metavar="PATH")
-    p.add_argument("--plots", type=Path, metavar="DIR")
+    p.add_argument("--json", type=Path, metavar="PATH", help="write the report as JSON")
+    p.add_argument("--plots", type=Path, metavar="DIR", help="write the figures (formation, errors, excitation, link, response) here")
     p.add_argument("--csv", type=Path, metavar="DIR", help="one CSV per channel")
     p.add_argument("--min-separation", type=_non_negative, metavar="M", help="report every pair closer than M metres (default: the scenario's [safety])")
     p.set_defaults(func=cmd_analyze)
@@ -776,9 +789,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--model", type=Path, metavar="PATH", help="write the response model as JSON (for --response PATH)")
     p.set_defaults(func=cmd_identify)
 
-    p = sub.add_parser("convert", help="a telemetry log (.tlog) as MCAP, for analyze")
+    p = sub.add_parser("convert", help="a telemetry log (.tlog) as MCAP, for analyze",
+                       description="Every MAVLink message of a MAVProxy, QGroundControl or pymavlink tlog on /mavlink/in; with --config, "
+                                   "the swarm's positions on /truth/swarm, timed by each vehicle's SYSTEM_TIME.")
     p.add_argument("tlog", type=Path, help="MAVProxy / QGroundControl / pymavlink telemetry log")
-    p.add_argument("-o", "--output", type=Path, required=True, metavar="LOG.mcap")
+    p.add_argument("-o", "--output", type=Path, required=True, metavar="LOG.mcap", help="the MCAP file to write (not the input)")
     p.add_argument("--config", type=Path, metavar="SCENARIO", help="the scenario flown: adds the swarm's positions for analyze")
     p.add_argument("--mission-start", type=float, metavar="UNIX_S", help="mission t = 0 (default: the log's first record)")
     p.set_defaults(func=cmd_convert)

@@ -26,7 +26,7 @@ def test_check_paper_2d_is_bpe(configs, tmp_path, capsys):
 
 def test_check_static_square_is_not_bpe(configs, tmp_path, capsys):
     out = tmp_path / "check.json"
-    assert main(["check", str(configs / "static_square_tree.toml"), "--json", str(out)]) == 0
+    assert main(["check", str(configs / "static_square_tree.toml"), "--json", str(out)]) == 1  # scripts can test it
     assert "BPE: NO" in capsys.readouterr().out
     data = json.loads(out.read_text())
     assert data["bpe"] is False and data["mu"] < 1e-9
@@ -187,3 +187,18 @@ def test_a_run_never_mixes_with_an_earlier_one(configs, tmp_path):
     proc = subprocess.run([sys.executable, "-m", "bpe_mav.cli", "run", str(configs / "paper_2d_square.toml"), "--out", str(out)],
                           capture_output=True, text=True, timeout=60)
     assert proc.returncode == 2 and "holds an earlier run (sim.mcap)" in proc.stderr and (out / "sim.mcap").read_bytes() == b"old"
+
+
+def test_every_subcommand_and_option_says_what_it_is():
+    import argparse
+
+    from bpe_mav.cli import build_parser
+
+    missing = []
+    for group in build_parser()._subparsers._group_actions:
+        for name, sub in group.choices.items():
+            if not sub.description:
+                missing.append(f"{name}: no description")
+            missing += [f"{name} {act.option_strings or act.dest}" for act in sub._actions
+                        if act.help is None and not isinstance(act, argparse._HelpAction)]
+    assert missing == []
