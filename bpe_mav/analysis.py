@@ -84,10 +84,20 @@ def find_files(paths: list[Path]) -> RunFiles:
         else:
             raise ConfigError(f"{p}: no such file or directory")
     run = RunFiles()
+    scenario_of: dict[str, Path] = {}  # a recorded scenario -> the first file that has it
     for f in files:
-        meta = read_metadata(f).get("run", {})
+        everything = read_metadata(f)
+        meta = everything.get("run", {})
         kind = meta.get("process")
+        recorded = everything.get("scenario", {}).get("json")
+        if kind in ("sim", "log", "controller") and recorded is not None:
+            scenario_of.setdefault(recorded, f)
+            if len(scenario_of) > 1:
+                first = next(iter(scenario_of.values()))
+                raise ConfigError(f"{first} and {f} record different scenarios: give the files of one run")
         if kind in ("sim", "log"):  # a converted telemetry log carries its truth like the simulator
+            if run.sim is not None:
+                raise ConfigError(f"two ground-truth recordings, {run.sim} and {f}: give the files of one run")
             run.sim = f
         elif kind == "controller":
             run.controllers.setdefault(int(meta["vehicle"]), []).append(f)

@@ -170,3 +170,19 @@ def test_tlog_reader_resynchronises_after_damage(tmp_path):
     got = list(read_tlog(path, rx))
     assert [msg.time_boot_ms for _, msg in got] == list(range(10)) and got[5][0] == 1_700_000_000_000_005
     assert rx.stats.malformed > 0
+
+
+def test_analyze_refuses_files_of_two_runs(run_dir, configs, tmp_path):
+    """Two truth files, or recordings of different scenarios, are not one run: one line
+    naming both files, instead of silently picking one or a traceback."""
+    mixed = tmp_path / "mixed"
+    mixed.mkdir()
+    shutil.copy(run_dir / "sim.mcap", mixed / "sim.mcap")
+    shutil.copy(run_dir / "sim.mcap", mixed / "sim_old.mcap")
+    proc = bpe_mav("analyze", str(mixed), check=False)
+    assert proc.returncode == 2 and "two ground-truth recordings" in proc.stderr and "sim_old.mcap" in proc.stderr
+    other = tmp_path / "static.mcap"
+    bpe_mav("convert", str(Path(__file__).parent / "data" / "px4-sih.tlog.gz"), "-o", str(other),
+            "--config", str(configs / "static_square_tree.toml"))
+    proc = bpe_mav("analyze", str(run_dir / "controller_1.mcap"), str(other), check=False)
+    assert proc.returncode == 2 and "record different scenarios" in proc.stderr and "Traceback" not in proc.stderr
