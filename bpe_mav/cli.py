@@ -125,6 +125,22 @@ def print_summary(summary: Summary, predicted_rate: float, *, file=None) -> None
         print(f"  saturated {100 * s.saturated_fraction:.1f}% of agent-steps", file=file)
 
 
+def warn_if_unstable(scenario: Scenario, rate_hz: float) -> float:
+    """Warn (stderr) when the sampled law is unstable at this rate: k_p dt lambda_max(L_B) >= 2
+    for the initial or the desired bearings. Returns the larger of the two."""
+    from bpe_mav.formation.bearing import bearings
+    from bpe_mav.formation.control import sampled_gain
+
+    graph = scenario.graph()
+    worst = max(sampled_gain(graph, bearings(p, graph.tails, graph.heads), scenario.control.kp, 1.0 / rate_hz)
+                for p in (scenario.initial_positions(), scenario.motion().positions(0.0)))
+    if worst >= 2.0:
+        print(f"bpe-mav: warning: k_p dt lambda_max(L_B) = {worst:.3g} >= 2: the law sampled at {rate_hz:g} Hz is unstable (its fastest mode overshoots each step); "
+              f"lower control.kp (now {scenario.control.kp:g}) below {2.0 * scenario.control.kp / worst:.3g} or raise the rate",
+              file=sys.stderr)
+    return worst
+
+
 def cmd_simulate(args: argparse.Namespace) -> int:
     scenario = load_scenario(args.config)
     graph, motion, p0 = scenario.graph(), scenario.motion(), scenario.initial_positions()
@@ -137,6 +153,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         mode = "continuous"
     else:
         rate = args.rate if args.rate is not None else scenario.control.rate_hz
+        warn_if_unstable(scenario, rate)
         flown = vehicle_flight(scenario, args, args.flavour, rate)
         run = simulate_sampled(
             graph, motion, p0, kp=kp, rate_hz=rate, duration_s=duration,
@@ -436,6 +453,7 @@ def cmd_run(args: argparse.Namespace) -> int:
                   *((f"--clock-offsets={','.join(map(repr, args.clock_offsets))}",) if args.clock_offsets else ())),
         restart=args.restart,
     )
+    warn_if_unstable(scenario, scenario.control.rate_hz)
     mode = "lockstep" if opts.lockstep else f"real time x{opts.speedup:g}"
     world = f"real {flavour} SITL ({firmware.binary})" if firmware else f"{flavour} vehicles"
     print(f"{scenario.name}: {scenario.n} {world}, {mode}, {duration:g} s"
@@ -471,7 +489,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     print(f"MAVLink run ({facts['wall_s']:.1f} s wall, {speed / facts['wall_s']:.1f}x real time):")
     print_summary(summary, linearised_rate(scenario.graph(), scenario.motion(), scenario.control.kp))
     print(f"offline sampled law at {rate:g} Hz, {flown.describe()}" + (f", {delay:g} s delay" if delay else "") + f": |delta| {predicted.delta_norm[-1]:.4g} m, |p~| {predicted.p_tilde_norm[-1]:.4g} m, "
-          f"time to 1e-2 {predicted.time_to_delta if predicted.time_to_delta is not None else 'not reached'}")
+          f"time to 1e-2 {f'{predicted.time_to_delta:.2f} s' if predicted.time_to_delta is not None else 'not reached'}")
     extra = {
         "flavour": flavour, "start": opts.start, "wall_s": facts["wall_s"],
         "controller_restarts": facts["controller_restarts"], "deaths": facts["deaths"],

@@ -202,3 +202,24 @@ def test_every_subcommand_and_option_says_what_it_is():
             missing += [f"{name} {act.option_strings or act.dest}" for act in sub._actions
                         if act.help is None and not isinstance(act, argparse._HelpAction)]
     assert missing == []
+
+
+def test_an_unstable_sampled_law_is_warned_about(configs, tmp_path):
+    """k_p dt lambda_max(L_B) >= 2: the sampled law overshoots its fastest mode every step
+    (k_p = 1e6 ended at 7e4 m, silently). The warning names the bound; k_p = 1 has none."""
+    from bpe_mav.config import load_scenario
+    from bpe_mav.formation.bearing import bearings
+    from bpe_mav.formation.control import sampled_gain
+
+    sc = load_scenario(configs / "paper_2d_square.toml")
+    g = bearings(sc.motion().positions(0.0), sc.graph().tails, sc.graph().heads)
+    assert sampled_gain(sc.graph(), g, 1.0, 0.02) == pytest.approx(0.04)  # the desired square: lambda_max(L_B) = 2
+    g0 = bearings(sc.initial_positions(), sc.graph().tails, sc.graph().heads)
+    assert sampled_gain(sc.graph(), g0, 1.0, 0.02) == pytest.approx(0.0575, abs=1e-3)  # the initial positions
+    bad = tmp_path / "kp.toml"
+    bad.write_text((configs / "paper_2d_square.toml").read_text().replace("kp = 1.0", "kp = 1e6"))
+    for cfg, warned in ((bad, True), (configs / "paper_2d_square.toml", False)):
+        proc = subprocess.run([sys.executable, "-m", "bpe_mav.cli", "simulate", str(cfg), "--duration", "1"],
+                              capture_output=True, text=True, timeout=60)
+        assert proc.returncode == 0
+        assert ("k_p dt lambda_max(L_B) = 5.75e+04 >= 2" in proc.stderr and "below 34.8" in proc.stderr) == warned, proc.stderr
