@@ -363,6 +363,8 @@ def cmd_controller(args: argparse.Namespace) -> int:
     from bpe_mav.mavlink.codec import load_key
 
     scenario = load_scenario(args.config)
+    if args.vehicle > MAX_SYSID:
+        raise ConfigError(f"--vehicle {args.vehicle}: MAVLink system ids go up to {MAX_SYSID}; a controller flies vehicles 1-{MAX_SYSID}")
     start = args.mission_start_us
     if start is None:
         if args.mission_start is None:
@@ -392,6 +394,7 @@ def cmd_controller(args: argparse.Namespace) -> int:
 # ---------------------------------------------------------------- run
 
 
+MAX_SYSID = 255  # MAVLink system ids are one byte; 0 is broadcast
 SITL_BRINGUP_S = {"ardupilot": 90.0, "px4": 30.0}  # boot, EKF, arming and the climb, with margin
 
 
@@ -428,6 +431,8 @@ def cmd_run(args: argparse.Namespace) -> int:
     from bpe_mav.launcher import RunOptions, launch, launch_sitl
 
     scenario = load_scenario(args.config)
+    if scenario.n > MAX_SYSID:
+        raise ConfigError(f"{args.config}: {scenario.n} vehicles; one controller per vehicle needs a MAVLink system id each (1-{MAX_SYSID})")
     firmware = _sitl_args(args, scenario) if args.sitl else None
     _port_block("--swarm-base-port", args.swarm_base_port, scenario.n)
     if firmware is None:

@@ -223,3 +223,20 @@ def test_an_unstable_sampled_law_is_warned_about(configs, tmp_path):
                               capture_output=True, text=True, timeout=60)
         assert proc.returncode == 0
         assert ("k_p dt lambda_max(L_B) = 5.75e+04 >= 2" in proc.stderr and "below 34.8" in proc.stderr) == warned, proc.stderr
+
+
+def test_more_vehicles_than_mavlink_system_ids_is_one_line(configs, tmp_path):
+    """A controller per vehicle needs a sysid each (1-255): vehicle 300 was a struct.error."""
+    import numpy as np
+
+    n = 300
+    xy = [[float(5 * (i % 20)), float(5 * (i // 20))] for i in range(n)]
+    edges = [[i + 1, i + 2] for i in range(n - 1)]
+    text = (f'name = "big"\ndimension = 2\n[graph]\nedges = {edges}\n[desired]\npositions_m = {xy}\n'
+            f'rotation_rate_rad_s = 0.1\n[initial]\npositions_m = {(np.array(xy) + 0.5).tolist()}\n[control]\nkp = 1.0\nrate_hz = 10.0\n')
+    cfg = tmp_path / "big.toml"
+    cfg.write_text(text)
+    for args, message in ((["controller", str(cfg), "--vehicle", "300", "--mission-start", "0"], "--vehicle 300: MAVLink system ids go up to 255"),
+                          (["run", str(cfg), "--out", str(tmp_path / "out")], "300 vehicles; one controller per vehicle needs a MAVLink system id each")):
+        proc = subprocess.run([sys.executable, "-m", "bpe_mav.cli", *args], capture_output=True, text=True, timeout=60)
+        assert proc.returncode == 2 and message in proc.stderr and "Traceback" not in proc.stderr, proc.stderr
