@@ -110,12 +110,25 @@ def _die_with_parent() -> None:  # runs in the child before exec
         pass
 
 
+# Our own children: isolated from the user's working directory (-P: no script or current
+# directory first on sys.path, so a folder named sim/ or bpe_mav/ where the user stands is
+# not imported in place of ours), and given the directory this package was imported from.
+_PACKAGE_ROOT = str(Path(__file__).resolve().parent.parent)
+PYTHON = [sys.executable, "-P", "-m", "bpe_mav.cli"]
+
+
+def _python_env() -> dict[str, str]:
+    path = os.environ.get("PYTHONPATH")
+    return {"PYTHONPATH": _PACKAGE_ROOT + (os.pathsep + path if path else "")}
+
+
 def _spawn(args: list[str], log_path: Path, *, stdout_pipe: bool = False, cwd: Path | None = None,
            env: dict[str, str] | None = None) -> subprocess.Popen:
     logf = open(log_path, "wb")
     return subprocess.Popen(
         args, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE if stdout_pipe else logf, stderr=logf,
-        preexec_fn=_die_with_parent, env=dict(os.environ, PYTHONUNBUFFERED="1", **(env or {})), cwd=cwd,
+        preexec_fn=_die_with_parent, env=dict(os.environ, PYTHONUNBUFFERED="1", **(_python_env() if args[:2] == PYTHON[:2] else {}), **(env or {})),
+        cwd=cwd,
     )
 
 
@@ -180,7 +193,7 @@ class _Controllers:
     def __init__(self, n: int, opts: RunOptions, *, mission_start_us: int, key_args: list[str],
                  links: list[str], progress) -> None:
         self.opts, self.links, self.progress = opts, links, progress
-        self.py = [sys.executable, "-m", "bpe_mav.cli"]
+        self.py = PYTHON
         self.mission_start_us, self.key_args = mission_start_us, key_args
         self.restarts = [0] * n
         self.deaths: list[str] = []
@@ -250,7 +263,7 @@ def launch(n: int, opts: RunOptions, *, epoch_unix_us: int, progress=print) -> d
     key_args = _signing(opts)
     controllers = _Controllers(n, opts, mission_start_us=mission_start, key_args=key_args, progress=progress,
                                links=[f"udpin:127.0.0.1:{opts.base_port + i}" for i in range(n)])
-    sim_args = [sys.executable, "-m", "bpe_mav.cli", "sim", str(opts.config), "--flavour", opts.flavour, "--start", opts.start,
+    sim_args = [*PYTHON, "sim", str(opts.config), "--flavour", opts.flavour, "--start", opts.start,
                 "--duration", str(opts.duration_s + opts.bringup_s), "--base-port", str(opts.base_port),
                 "--epoch-us", str(epoch_unix_us), "--mission-start-us", str(mission_start), "--record", str(out / "sim.mcap"), "--progress", "10",
                 "--gcs-port", str(opts.gcs_port or 0), *key_args, *opts.sim_args]

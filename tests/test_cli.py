@@ -240,3 +240,20 @@ def test_more_vehicles_than_mavlink_system_ids_is_one_line(configs, tmp_path):
                           (["run", str(cfg), "--out", str(tmp_path / "out")], "300 vehicles; one controller per vehicle needs a MAVLink system id each")):
         proc = subprocess.run([sys.executable, "-m", "bpe_mav.cli", *args], capture_output=True, text=True, timeout=60)
         assert proc.returncode == 2 and message in proc.stderr and "Traceback" not in proc.stderr, proc.stderr
+
+
+def test_run_works_from_a_directory_with_a_sim_folder(configs, tmp_path):
+    """The children cannot pick up the user's files (the parent here is started with -P, as the
+    bpe-mav entry point is, so only the children could): a sim/ package where the user stands
+    (it made every run fail with "No module named 'sim.server'")."""
+    from conftest import free_port_block, run_args
+
+    (tmp_path / "sim").mkdir()
+    (tmp_path / "sim" / "__init__.py").write_text("raise ImportError('the user s own sim package')\n")
+    (tmp_path / "bpe_mav").mkdir()
+    (tmp_path / "bpe_mav" / "__init__.py").write_text("raise ImportError('the user s own bpe_mav')\n")
+    proc = subprocess.run([sys.executable, "-P", "-m", "bpe_mav.cli", "run", str(configs / "paper_2d_square.toml"),
+                           "--duration", "2", "--out", "out", *run_args(free_port_block())],
+                          cwd=tmp_path, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    assert (tmp_path / "out" / "summary.json").exists() and "Traceback" not in proc.stderr
