@@ -672,6 +672,15 @@ def cmd_convert(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_scenarios(args: argparse.Namespace) -> int:
+    from bpe_mav.config import shipped_scenarios
+
+    for name, path in shipped_scenarios().items():
+        sc = load_scenario(path)
+        print(f"{name:22} {sc.n} agents, {sc.dimension}-D, {sc.duration_s:g} s: {sc.description}")
+    return 0
+
+
 # ---------------------------------------------------------------- main
 
 
@@ -684,10 +693,15 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("-v", "--verbose", action="store_true", help="log debug messages")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
+    p = sub.add_parser("scenarios", help="list the scenarios shipped with bpe-mav (give their names instead of a file)",
+                       description="The scenarios shipped with the package; every command that takes a scenario file takes their name too "
+                                   "(bpe-mav run paper_2d_square).")
+    p.set_defaults(func=cmd_scenarios)
+
     p = sub.add_parser("check", help="is the desired formation bearing persistently exciting?",
                        description="Reports the graph, the lemma that applies and each bearing's PE margin over every window of T seconds. "
                                    "Exit status: 0 when the desired formation is BPE, 1 when it is not, 2 for a bad scenario or flag.")
-    p.add_argument("config", type=Path, help="scenario TOML file")
+    p.add_argument("config", type=Path, help="scenario TOML file, or a shipped scenario's name (bpe-mav scenarios)")
     p.add_argument("--window", type=_positive, default=10.0, metavar="S", help="PE window T in seconds (default 10)")
     p.add_argument("--horizon", type=_positive, default=None, metavar="S", help="window starts cover [0, S - T] (default: the scenario's duration)")
     p.add_argument("--json", type=Path, metavar="PATH", help="also write the report as JSON")
@@ -696,7 +710,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("simulate", help="offline closed-loop simulation of the law (no MAVLink)",
                        description="The paper's law in numpy, sampled at the control rate (or continuous, RK4), through the vehicles' "
                                    "response model: the prediction that run prints beside every flight.")
-    p.add_argument("config", type=Path, help="scenario TOML file")
+    p.add_argument("config", type=Path, help="scenario TOML file, or a shipped scenario's name (bpe-mav scenarios)")
     mode = p.add_mutually_exclusive_group()
     mode.add_argument("--rate", type=_positive, metavar="HZ", help="control rate of the sampled law (default: the scenario's)")
     mode.add_argument("--continuous", action="store_true", help="the continuous-time law (RK4)")
@@ -713,7 +727,7 @@ def build_parser() -> argparse.ArgumentParser:
                        description="Point-mass vehicles that speak MAVLink over UDP like SITL autopilots: vehicle i streams to P+i and "
                                    "takes SET_POSITION_TARGET_LOCAL_NED there; a ground-station stream of every vehicle goes to the GCS port. "
                                    "Real time (--speedup) or lockstep with the controllers.")
-    p.add_argument("config", type=Path, nargs="?", help="scenario TOML file")
+    p.add_argument("config", type=Path, nargs="?", help="scenario TOML file, or a shipped scenario's name (bpe-mav scenarios)")
     p.add_argument("--count", type=int, metavar="N", help="instead of a scenario: N vehicles on a 5 m grid")
     p.add_argument("--flavour", choices=("px4", "ardupilot"), default="px4", help="which autopilot the vehicles behave like: modes, bring-up, streams (default px4)")
     p.add_argument("--start", choices=("paper", "ground"), default="paper", help="paper: armed, airborne, in offboard mode at the initial positions; ground: disarmed at home")
@@ -741,7 +755,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("controller", help="fly one vehicle with the bearing-only law",
                        description="One vehicle's controller: reads its own and its neighbours' positions, turns them into bearings, "
                                    "runs the law and sends targets, on a link to the built-in simulator, ArduPilot or PX4 (SITL or real).")
-    p.add_argument("config", type=Path, help="scenario TOML file")
+    p.add_argument("config", type=Path, help="scenario TOML file, or a shipped scenario's name (bpe-mav scenarios)")
     p.add_argument("--vehicle", type=int, required=True, metavar="I", help="vehicle number, 1-based (MAVLink sysid I)")
     p.add_argument("--link", metavar="URL", help="connection string: udpin:0.0.0.0:14540 (PX4 SITL), tcp:127.0.0.1:5760 (ArduPilot SITL), udpout:, serial: (default udpin:0.0.0.0:14540+I-1)")
     p.add_argument("--autopilot", choices=("px4", "ardupilot"), help="default: detect from HEARTBEAT")
@@ -763,7 +777,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("run", help="fly a scenario through MAVLink: simulator + one controller per vehicle",
                        description="Starts the simulator (or, with --sitl, real firmware instances) and one controller process per "
                                    "vehicle, records everything to MCAP and writes summary.json and the plots, beside the offline prediction.")
-    p.add_argument("config", type=Path, help="scenario TOML file")
+    p.add_argument("config", type=Path, help="scenario TOML file, or a shipped scenario's name (bpe-mav scenarios)")
     clock = p.add_mutually_exclusive_group()
     clock.add_argument("--lockstep", action="store_true", help="deterministic, as fast as the processes answer (the default)")
     clock.add_argument("--speedup", type=_positive, metavar="K", help="real time times K instead of lockstep")

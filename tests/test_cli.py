@@ -257,3 +257,16 @@ def test_run_works_from_a_directory_with_a_sim_folder(configs, tmp_path):
                           cwd=tmp_path, capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stderr
     assert (tmp_path / "out" / "summary.json").exists() and "Traceback" not in proc.stderr
+
+
+def test_shipped_scenarios_by_name_from_anywhere(tmp_path):
+    """The scenarios ship with the package: listed by `scenarios`, taken by name from a
+    directory without configs/, and an unknown name lists the shipped ones."""
+    cli = [sys.executable, "-P", "-m", "bpe_mav.cli"]
+    listed = subprocess.run([*cli, "scenarios"], cwd=tmp_path, capture_output=True, text=True, timeout=60)
+    assert listed.returncode == 0 and [line.split()[0] for line in listed.stdout.splitlines()] == [
+        "paper_2d_square", "paper_3d_pyramid", "static_square_tree"]
+    check = subprocess.run([*cli, "check", "paper_2d_square"], cwd=tmp_path, capture_output=True, text=True, timeout=60)
+    assert check.returncode == 0 and "BPE: yes, mu(T) = 4.173 s" in check.stdout
+    unknown = subprocess.run([*cli, "check", "paper_2d"], cwd=tmp_path, capture_output=True, text=True, timeout=60)
+    assert unknown.returncode == 2 and "shipped scenarios: paper_2d_square, paper_3d_pyramid, static_square_tree" in unknown.stderr

@@ -240,7 +240,7 @@ class SerialLink:
         try:
             import serial  # type: ignore[import-not-found]
         except ImportError:
-            raise LinkError(f"{url}: serial links need pyserial (pip install pyserial)") from None
+            raise LinkError(f"{url}: serial links need pyserial (pip install 'bpe-mav[serial]')") from None
         self.url = url
         self.stats = LinkStats()
         try:
