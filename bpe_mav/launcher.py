@@ -310,6 +310,14 @@ def launch_sitl(n: int, opts: RunOptions, firmware, homes: list[tuple[float, flo
     recorder = None
     controllers = None
     try:
+        # The controllers first, then every instance in one quick loop: an ArduPilot instance
+        # starts its clock when its first link connects, and the controllers, already
+        # trying, connect at once. (Started after the instances, the controllers' own
+        # start-up left the vehicles' GPS clocks 0.09-0.17 s apart, and each vehicle
+        # flew the formation that far out of phase: |delta| stayed at 0.1 m.)
+        controllers = _Controllers(n, opts, mission_start_us=mission_start, key_args=_signing(opts), progress=progress,
+                                   links=[firmware.controller_link(i) for i in range(n)])
+        controllers.await_ready()
         for i in range(n):
             work = out / f"sitl_{i + 1}"
             work.mkdir(exist_ok=True)
@@ -317,9 +325,6 @@ def launch_sitl(n: int, opts: RunOptions, firmware, homes: list[tuple[float, flo
             instances.append(_spawn(argv, out / f"sitl_{i + 1}.log", cwd=work, env=env))
         recorder = TelemetryRecorder(firmware.telemetry_links(n), n, out / "vehicles.tlog", mission_start)
         recorder.start()
-        controllers = _Controllers(n, opts, mission_start_us=mission_start, key_args=_signing(opts), progress=progress,
-                                   links=[firmware.controller_link(i) for i in range(n)])
-        controllers.await_ready()
         wall0 = time.monotonic()
         # the vehicles keep their own time (autopilot time runs at about the speed-up);
         # a generous wall-clock bound stops a run whose clocks never get there

@@ -199,3 +199,28 @@ def test_feedback_fade_in_is_smooth_and_keeps_the_reference_flyable(configs):
     assert out[None][0] < 1.0 < 4.0 < out[0.0][0]
     assert out[None][1] > 0.5 > 0.2 > out[0.0][1]
     assert abs(out[None][2] - out[0.0][2]) < 0.01 and out[None][2] < 0.03
+
+
+def test_tracking_integral_takes_out_fixed_and_turning_offsets(configs):
+    """command.TrackingIntegral on a vehicle that sits off its target by b + R(t) b_r (a fixed
+    offset and one turning with the formation, as real ArduCopter did): the correction
+    converges to -(b + R(t) b_r) at the rate 1/tau, waits for its start, and is clipped."""
+    from bpe_mav.config import load_scenario
+    from bpe_mav.formation.command import TRACKING_TAU_S, TrackingIntegral
+    from bpe_mav.formation.trajectory import rotation
+
+    motion = load_scenario(configs / "paper_2d_square.toml").motion()
+    b, b_r = np.array([0.027, -0.017]), np.array([0.012, 0.004])
+    integral = TrackingIntegral(motion, start_s=10.0)
+    dt, corr = 0.02, np.zeros(2)
+    for k in range(int(round(10 * TRACKING_TAU_S / dt))):
+        t = k * dt
+        offset = b + rotation(motion.generator, motion.rotation_rate_rad_s * t) @ b_r
+        corr = integral.update(t, corr + offset, dt)  # the vehicle sits at target + offset: e = corr + offset
+        if t < 10.0:
+            assert np.all(corr == 0.0)
+    assert np.abs(corr + offset).max() < 2e-4  # 10 tau after (less the start): e^-9.5 of 3 cm
+    big = TrackingIntegral(motion, start_s=0.0)
+    for k in range(5000):
+        c = big.update(k * dt, np.array([5.0, 0.0]), dt)
+    assert np.abs(big.fixed).max() <= 0.3 + 1e-12 and np.abs(big.turning).max() <= 0.3 + 1e-12 and np.abs(c).max() <= 0.6 + 1e-12

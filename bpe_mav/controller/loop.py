@@ -46,7 +46,7 @@ from bpe_mav.controller.cadence import Cadence
 from bpe_mav.controller.neighbours import REBOOT_STEP_MS, NeighbourTable
 from bpe_mav.errors import BpeMavError
 from bpe_mav.formation import response as plant
-from bpe_mav.formation.command import FADE_IN_S, POSITION, FeedbackRate, choose, feedback_weight, position_target
+from bpe_mav.formation.command import FADE_IN_S, POSITION, FeedbackRate, TrackingIntegral, choose, feedback_weight, position_target
 from bpe_mav.formation.control import agent_velocity, saturate
 from bpe_mav.formation.scenario import Scenario
 from bpe_mav.mavlink.autopilot import PROFILES, AutopilotProfile, profile_for
@@ -178,6 +178,7 @@ class Controller:
         self.response: plant.ResponseModel | None = None  # known once the autopilot is (see _resolve_response)
         self.response_lead_s = 0.0
         self.fade_in_s = 0.0  # the bearing feedback's fade-in on the position path (command.py)
+        self.tracking: TrackingIntegral | None = None  # the position path's tracking integral (command.py)
         self.sigma: np.ndarray | None = None  # the integral of the law's feedback: the reference is p*_i + sigma
         self.fb_rate = FeedbackRate()
         self.last_fb: tuple[float, np.ndarray] | None = None  # (mission time, feedback) of the previous step
@@ -676,6 +677,7 @@ class Controller:
             self.sigma = p_tilde  # (re)start the reference where the vehicle is
             self.fb_rate = FeedbackRate()
             self.ref_offset = None
+            self.tracking = None if self.response.ideal else TrackingIntegral(self.motion, start_s=self.fade_in_s)
             step = 0.0
         else:
             step = t - self.last_fb[0]
@@ -685,6 +687,8 @@ class Controller:
         a_star = (p_lead[2] - 2 * p_lead[1] + p_lead[0]) / (dt * dt)
         ff_lead = (p_lead[2] - p_lead[1]) / dt
         r, u, a = position_target(self.sigma, fb, rate, p_lead[1], ff_lead, a_star, self.lead_s + self.response_lead_s)
+        if self.tracking is not None:  # how far the vehicle sits from its reference rho = p*_i + sigma
+            r = r + self.tracking.update(t, p_tilde - self.sigma, step)
         return Target(self._pad(u), self.scenario.to_enu(r), self._pad(a))
 
     def _no_local(self) -> None:

@@ -22,7 +22,9 @@
   0.045 / 0.042 / 0.047 / 0.21 m; ArduCopter 0.019 / 0.018 / 0.018 / 0.018 m.
 
   The feedback is faded in over the first FADE_IN_S of the mission (``feedback_weight``),
-  so that the reference starts as a path the autopilot can fly.
+  so that the reference starts as a path the autopilot can fly; after it, an integral of
+  how far the vehicle sits from rho (``TrackingIntegral``) takes out the autopilot's
+  steady tracking errors.
 
   The feedback's rate matters: left out of the acceleration, a feedback of 0.3 m/s
   turning with the formation leaves ArduCopter's cascade 8 cm behind rho. (It does not
@@ -39,6 +41,8 @@ import numpy as np
 
 VELOCITY, POSITION, AUTO = "velocity", "position", "auto"
 FADE_IN_S = 10.0  # the bearing feedback's fade-in from mission start (see feedback_weight)
+TRACKING_TAU_S = 20.0  # time constant of the tracking integral (see TrackingIntegral)
+TRACKING_CLIP_M = 0.3  # the most either part of the tracking integral may move a target
 FEEDBACK_HORIZON = 0.8  # the share of the lead over which the feedback is extrapolated (see above)
 PATHS = (VELOCITY, POSITION)
 
@@ -71,6 +75,52 @@ def feedback_weight(t_s: float, fade_in_s: float) -> float:
         return 1.0
     x = min(max(t_s / fade_in_s, 0.0), 1.0)
     return x * x * (3.0 - 2.0 * x)
+
+
+class TrackingIntegral:
+    """Integral action on how far the vehicle sits from its reference, e = p - rho, added to
+    the position target: the autopilot's steady tracking errors taken out.
+
+    A real autopilot does not put the vehicle exactly on a moving target. ArduCopter SITL
+    flying the paper's square sat 2-3 cm off its targets, in the same direction on every
+    vehicle, and flew the formation's circles 1.2-1.3% too large; the law cannot see
+    either (a common offset and a scale leave the bearings alone), and together they held
+    |delta| at 0.10-0.13 m. Offline, the arducopter model with those two errors added ends
+    at 0.098 m, as flown. Two integrators, the internal model of both kinds of error:
+    one of e itself (constant offsets), one of e in the frame turning with the desired
+    formation, R(t)^T e (errors that turn with it: a wrong radius, a residual lag), each
+    with time constant TRACKING_TAU_S and clipped to TRACKING_CLIP_M:
+
+        c(t) = -(1/tau) int e dt - R(t) (1/tau) int R^T e dt
+
+    Offline with the two errors: 0.0073 m at 100 s (0.098 without); with 20 ms more delay
+    as well, 0.0092 m (0.151); the models as identified: ArduCopter 0.0064 m (0.023), PX4
+    SIH 0.053 m (0.045), PX4 with a 0.1 m offset and a 5% radius error 0.025 m (0.28). It
+    starts after ``start_s`` (the feedback's fade-in: the transient is no steady error).
+    Pure: the caller feeds e per step, per vehicle (rows)."""
+
+    def __init__(self, motion, start_s: float, tau_s: float = TRACKING_TAU_S, clip_m: float = TRACKING_CLIP_M) -> None:
+        from bpe_mav.formation.trajectory import rotation
+
+        self._rotation, self._generator = rotation, motion.generator
+        self.rate = float(motion.rotation_rate_rad_s)
+        self.start_s, self.tau_s, self.clip_m = start_s, tau_s, clip_m
+        self.fixed: np.ndarray | None = None
+        self.turning: np.ndarray | None = None
+
+    def update(self, t_s: float, error: np.ndarray, dt: float) -> np.ndarray:
+        """The correction to add to the position target at mission time t_s for the error
+        e = p - rho now (rows: vehicles, or one vehicle's (d,))."""
+        if self.fixed is None:
+            self.fixed = np.zeros_like(error, dtype=float)
+            self.turning = np.zeros_like(error, dtype=float)
+        r = self._rotation(self._generator, self.rate * t_s)
+        if t_s > self.start_s and dt > 0:
+            k = dt / self.tau_s
+            self.fixed = np.clip(self.fixed - k * error, -self.clip_m, self.clip_m)
+            if self.rate != 0.0:  # without a rotation the turning frame is the fixed one
+                self.turning = np.clip(self.turning - k * (error @ r), -self.clip_m, self.clip_m)
+        return self.fixed + self.turning @ r.T
 
 
 def position_target(sigma: np.ndarray, feedback: np.ndarray, feedback_rate: np.ndarray, p_star_lead: np.ndarray,

@@ -21,7 +21,7 @@ import numpy as np
 
 from bpe_mav.formation import response as plant
 from bpe_mav.formation.bearing import bearings, edge_vectors
-from bpe_mav.formation.command import POSITION, VELOCITY, FADE_IN_S, FeedbackRate, feedback_weight, position_target
+from bpe_mav.formation.command import POSITION, VELOCITY, FADE_IN_S, FeedbackRate, TrackingIntegral, feedback_weight, position_target
 from bpe_mav.formation.control import formation_velocity, saturate
 from bpe_mav.formation.graph import Graph
 from bpe_mav.formation.response import IDEAL, ResponseModel
@@ -99,6 +99,7 @@ def simulate_sampled(
             a_lead = (p_next - 2 * p_lead + motion.positions(t_lead - dt)) / (dt * dt)
             fb_rate = FeedbackRate()
             fade_s = fade_in_s if fade_in_s is not None else (0.0 if response.ideal else FADE_IN_S)
+            tracking = None if response.ideal else TrackingIntegral(motion, start_s=fade_s)
         nan = np.full((n, d), np.nan)
     for k in range(steps):
         if lag == 0.0:
@@ -123,7 +124,10 @@ def simulate_sampled(
                 sigma = positions[0] - desired[0]
             fb = u - feedforward[k]
             rate = fb_rate.update(fb, dt)
-            sent.append(position_target(sigma, fb, rate, p_lead[k], v_lead[k], a_lead[k], lead_s))
+            r, uu, aa = position_target(sigma, fb, rate, p_lead[k], v_lead[k], a_lead[k], lead_s)
+            if tracking is not None:  # how far the (measured) vehicle sits from rho = p* + sigma
+                r = r + tracking.update(t[k], p_meas - (desired[k] + sigma), dt)
+            sent.append((r, uu, aa))
             sigma = sigma + dt * fb
         else:
             sent.append((nan, u, nan))
