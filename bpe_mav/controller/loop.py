@@ -74,6 +74,7 @@ READY_TEXT = "waiting for the HEARTBEAT"  # logged once the links are open (the 
 RELAYED = (SYSTEM_TIME_ID, LOCAL_POSITION_NED_ID, GLOBAL_POSITION_INT_ID)  # what neighbours need of our vehicle
 ALTITUDE_GAIN = 1.0  # 1/s, vertical hold of 2-D formations
 CLOCK_SAMPLES = 50  # arrivals per neighbour whose median is its clock offset
+HOLD_REACH_M = 5.0  # before mission start, a vehicle this close to its initial position holds there
 RATE_BASELINE_MS = 1000  # vehicle time over which the vehicle's clock rate is measured against the wall clock
 CLOCK_JUMP_US = 20_000  # a SYSTEM_TIME offset moving more than this is a clock jump: samples start afresh
 CLOCK_DISAGREEMENT_S = 0.1  # a neighbour's clock further off than this is re-timed and reported
@@ -602,7 +603,7 @@ class Controller:
         if self.safety.min_separation_m > 0:
             self._monitor_separation(p_i, t)
         if t < 0.0 or self.phase == "hold":
-            return self._hold(fix)  # before the mission starts, or after a separation breach
+            return self._hold(fix, before_start=t < 0.0 and self.phase == "fly")  # before the mission starts, or after a breach
         self.hold_enu = None
         self._remember(t, p_i)
         bearings, stale = self.table.bearings(self._own_at, t, self.positions, self.cfg.neighbour_timeout_s)
@@ -775,10 +776,14 @@ class Controller:
             return np.asarray(v, dtype=float)
         return np.array([v[0], v[1], ALTITUDE_GAIN * (self.scenario.site.altitude_m - fix.enu_m[2])])
 
-    def _hold(self, fix) -> Target:
+    def _hold(self, fix, *, before_start: bool = False) -> Target:
         """Hold where the vehicle is (2-D: at the formation's altitude). With the position
         path as a position (PX4's velocity estimate wanders by 0.3-0.5 m/s: a vehicle held with
-        zero velocity drifted metres), else with zero velocity."""
+        zero velocity drifted metres), else with zero velocity. Before the mission starts
+        the hold is the vehicle's initial position when that is within HOLD_REACH_M, so
+        that the mission starts from the scenario's initial conditions: real PX4 SIH
+        vehicles, climbing above their homes, came up 1.3 m off on average (the EKF's drift)
+        and two came within 0.02 m of each other in the first seconds."""
         if self.command_path != POSITION:
             out = np.zeros(3)
             if self.scenario.dimension == 2:
@@ -787,6 +792,10 @@ class Controller:
         if self.hold_enu is None:
             self.ref_offset = None
             self.hold_enu = np.array(fix.enu_m, dtype=float)
+            if before_start:
+                start = self.scenario.to_enu(self.scenario.initial_positions())[self.index]
+                if float(np.linalg.norm(start[:2] - self.hold_enu[:2])) <= HOLD_REACH_M:
+                    self.hold_enu = np.array(start, dtype=float)
             if self.scenario.dimension == 2:
                 self.hold_enu[2] = self.scenario.site.altitude_m
         self.sigma = None  # the reference restarts where the vehicle is when the mission (re)starts
