@@ -58,7 +58,8 @@ class RunOptions:
 
 
 # what a run writes into its directory: nothing else there is touched
-RUN_PATTERNS = ("*.mcap", "*.log", "summary.json", "*.png", "analysis", "csv", "signing.key", "sitl_*", "vehicles.tlog")
+RUN_PATTERNS = ("controller_*.mcap", "controller_*.log", "sim.mcap", "sim.log", "truth.mcap", "summary.json", "formation.png",
+                "errors.png", "analysis", "csv", "signing.key", "sitl_*", "vehicles.tlog")
 
 
 def earlier_run(out: Path) -> list[Path]:
