@@ -855,6 +855,13 @@ def main(argv: Sequence[str] | None = None) -> int:
 
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 141
+    except OSError as exc:  # a file that cannot be written or read, anywhere below: one line naming it
+        where = exc.filename if exc.filename is not None else ""
+        print(f"bpe-mav {args.command}: error: {where}{': ' if where else ''}{exc.strerror or exc}", file=sys.stderr)
+        return 2
+    except MemoryError:
+        print(f"bpe-mav {args.command}: error: out of memory (a duration, rate or swarm too large for this machine?)", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":

@@ -270,3 +270,14 @@ def test_shipped_scenarios_by_name_from_anywhere(tmp_path):
     assert check.returncode == 0 and "BPE: yes, mu(T) = 4.173 s" in check.stdout
     unknown = subprocess.run([*cli, "check", "paper_2d"], cwd=tmp_path, capture_output=True, text=True, timeout=60)
     assert unknown.returncode == 2 and "shipped scenarios: paper_2d_square, paper_3d_pyramid, static_square_tree" in unknown.stderr
+
+
+def test_an_output_place_that_cannot_be_written_is_one_line(configs, tmp_path):
+    """simulate --plots/--json under a file (NotADirectoryError even as root): one line naming the path."""
+    blocker = tmp_path / "afile"
+    blocker.write_text("")
+    for flag, value in (("--plots", blocker / "plots"), ("--json", blocker / "run.json")):
+        proc = subprocess.run([sys.executable, "-m", "bpe_mav.cli", "simulate", str(configs / "paper_2d_square.toml"), "--duration", "1",
+                               flag, str(value)], capture_output=True, text=True, timeout=60)
+        assert proc.returncode == 2 and "Traceback" not in proc.stderr and str(blocker) in proc.stderr, proc.stderr
+        assert len(proc.stderr.strip().splitlines()) == 1
