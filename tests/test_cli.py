@@ -281,3 +281,10 @@ def test_an_output_place_that_cannot_be_written_is_one_line(configs, tmp_path):
                                flag, str(value)], capture_output=True, text=True, timeout=60)
         assert proc.returncode == 2 and "Traceback" not in proc.stderr and str(blocker) in proc.stderr, proc.stderr
         assert len(proc.stderr.strip().splitlines()) == 1
+
+
+def test_a_mission_too_long_for_memory_is_one_line(configs):
+    """--duration 1e12 at 50 Hz asks numpy for hundreds of TiB: one line, no traceback."""
+    proc = subprocess.run([sys.executable, "-m", "bpe_mav.cli", "simulate", str(configs / "paper_2d_square.toml"), "--duration", "1e12"],
+                          capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2 and proc.stderr.strip() == "bpe-mav simulate: error: out of memory (a duration, rate or swarm too large for this machine?)"
