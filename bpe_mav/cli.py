@@ -398,7 +398,7 @@ MAX_SYSID = 255  # MAVLink system ids are one byte; 0 is broadcast
 SITL_BRINGUP_S = {"ardupilot": 90.0, "px4": 30.0}  # boot, EKF, arming and the climb, with margin
 
 
-def _sitl_args(args: argparse.Namespace, scenario: Scenario):
+def _sitl_args(args: argparse.Namespace):
     """The firmware to start, and the flags that do not apply to real firmware refused."""
     from bpe_mav.sitl import Firmware
 
@@ -433,7 +433,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     scenario = load_scenario(args.config)
     if scenario.n > MAX_SYSID:
         raise ConfigError(f"{args.config}: {scenario.n} vehicles; one controller per vehicle needs a MAVLink system id each (1-{MAX_SYSID})")
-    firmware = _sitl_args(args, scenario) if args.sitl else None
+    firmware = _sitl_args(args) if args.sitl else None
     _port_block("--swarm-base-port", args.swarm_base_port, scenario.n)
     if firmware is None:
         _port_block("--base-port", args.base_port, scenario.n)

@@ -38,6 +38,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from bpe_mav.formation.trajectory import rotation
+
 
 VELOCITY, POSITION, AUTO = "velocity", "position", "auto"
 FADE_IN_S = 10.0  # the bearing feedback's fade-in from mission start (see feedback_weight)
@@ -100,9 +102,7 @@ class TrackingIntegral:
     Pure: the caller feeds e per step, per vehicle (rows)."""
 
     def __init__(self, motion, start_s: float, tau_s: float = TRACKING_TAU_S, clip_m: float = TRACKING_CLIP_M) -> None:
-        from bpe_mav.formation.trajectory import rotation
-
-        self._rotation, self._generator = rotation, motion.generator
+        self._generator = motion.generator
         self.rate = float(motion.rotation_rate_rad_s)
         self.start_s, self.tau_s, self.clip_m = start_s, tau_s, clip_m
         self.fixed: np.ndarray | None = None
@@ -114,7 +114,7 @@ class TrackingIntegral:
         if self.fixed is None:
             self.fixed = np.zeros_like(error, dtype=float)
             self.turning = np.zeros_like(error, dtype=float)
-        r = self._rotation(self._generator, self.rate * t_s)
+        r = rotation(self._generator, self.rate * t_s)
         if t_s > self.start_s and dt > 0:
             k = dt / self.tau_s
             self.fixed = np.clip(self.fixed - k * error, -self.clip_m, self.clip_m)
