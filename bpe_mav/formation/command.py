@@ -69,7 +69,7 @@ def feedback_weight(t_s: float, fade_in_s: float) -> float:
     (WPNAV_ACCEL), overshot such a reference by up to 4 m, and the transient's tail set
     the error at 100 s. Faded in, the law asks for at most 0.7 m/s^2 (PX4 0.8), the
     vehicles come no closer than 0.60 m (0.15 m and 0.11 m without), and |delta(100 s)|
-    stays 0.023 m (ArduCopter; 0.020 without) and 0.046 m (PX4 SIH; 0.040) offline. One
+    stays 0.023 m (ArduCopter; 0.020 without) and 0.046 m (PX4 SIH; 0.040) offline (both before the tracking integral below). One
     weight shared by every vehicle through mission time keeps the law's invariants: the
     feedback still sums to zero over the swarm, so the centroid is not moved (limiting
     each vehicle's acceleration instead moved it, and left 0.55 m)."""
