@@ -85,9 +85,13 @@ def incidence_matrix(graph: Graph) -> np.ndarray:
 
 
 def laplacian(graph: Graph, d: int) -> np.ndarray:
-    """L = Hbar^T Hbar with Hbar = H (x) I_d, shape (dn, dn) (eq. Laplacian)."""
-    h = incidence_matrix(graph)
-    return np.kron(h.T @ h, np.eye(d))
+    """L = Hbar^T Hbar with Hbar = H (x) I_d, shape (dn, dn) (eq. Laplacian): degrees on the
+    diagonal, -1 for each edge (built without the m x n incidence matrix)."""
+    t, h = graph.tails, graph.heads
+    lap = np.diag(np.bincount(t, minlength=graph.n) + np.bincount(h, minlength=graph.n)).astype(float)
+    np.add.at(lap, (t, h), -1.0)
+    np.add.at(lap, (h, t), -1.0)
+    return np.kron(lap, np.eye(d))
 
 
 def components(graph: Graph) -> int:
@@ -115,13 +119,3 @@ def is_connected(graph: Graph) -> bool:
 def is_acyclic(graph: Graph) -> bool:
     """True when the graph has no circuit: a forest has ``m = n - components`` edges."""
     return graph.m == graph.n - components(graph)
-
-
-def edge_range_basis(graph: Graph) -> np.ndarray:
-    """Orthonormal basis of range(H), shape (m, rank H) (``rank H = n - 1`` when connected).
-
-    Used to evaluate the BPE margin on ``w = Hbar x`` (Definition 3).
-    """
-    u, s, _ = np.linalg.svd(incidence_matrix(graph), full_matrices=False)
-    rank = int(np.sum(s > 1e-9 * max(1.0, s[0])))
-    return u[:, :rank]
