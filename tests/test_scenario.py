@@ -67,6 +67,9 @@ CASES = {
     "missing_control.toml": "control: missing table",
     "name_escapes.toml": "name: must be 1-100 letters, digits",  # it names runs/NAME: no way out of runs/
     "name_absolute.toml": "name: must be 1-100 letters, digits",
+    "huge_position.toml": "initial.positions_m[0][0]: must be within +-1e+06 m, got 1e+300",
+    "runaway_growth.toml": "desired: the formation reaches 5.18e+21 m from the origin by t = 100 s",
+    "collapse.toml": "desired.scale_rate_per_s: -0.5 /s shrinks an edge to 2.73e-22 m by t = 100 s",
 }
 
 

@@ -23,6 +23,13 @@ Vector = tuple[float, ...]
 
 _REQUIRED = object()
 
+# The local frame's reach: positions beyond 1,000 km of the origin are not a formation
+# (and 1e300 would overflow every norm). Speeds beyond 1 km/s are not a drone's.
+MAX_COORDINATE_M = 1e6
+MAX_SPEED_M_S = 1e3
+# Two agents closer than this coincide: their bearing is undefined.
+COINCIDENT_M = 1e-6
+
 
 @dataclass(frozen=True, slots=True, kw_only=True)
 class DesiredMotion:
@@ -347,20 +354,26 @@ def _dimension(value: Any, key: str) -> int:
     return int(value)
 
 
-def _vector(d: int) -> Callable[[Any, str], Vector]:
+def _vector(d: int, limit: float = MAX_COORDINATE_M, unit: str = "m") -> Callable[[Any, str], Vector]:
     def convert(value: Any, key: str) -> Vector:
         if not isinstance(value, list) or len(value) != d:
             raise _Bad(key, f"must be a list of {d} numbers (dimension = {d}), got {value!r}")
-        return tuple(_number(x, f"{key}[{i}]") for i, x in enumerate(value))
+        out = tuple(_number(x, f"{key}[{i}]") for i, x in enumerate(value))
+        for i, x in enumerate(out):
+            if abs(x) > limit:
+                raise _Bad(f"{key}[{i}]", f"must be within +-{limit:g} {unit}, got {value[i]!r}")
+        return out
 
     return convert
 
 
 def _points(d: int) -> Callable[[Any, str], tuple[Vector, ...]]:
+    one = _vector(d)
+
     def convert(value: Any, key: str) -> tuple[Vector, ...]:
         if not isinstance(value, list) or len(value) < 2:
             raise _Bad(key, f"must be a list of at least 2 points, got {value!r}")
-        return tuple(_vector(d)(p, f"{key}[{i}]") for i, p in enumerate(value))
+        return tuple(one(p, f"{key}[{i}]") for i, p in enumerate(value))
 
     return convert
 
@@ -376,13 +389,50 @@ def _edges(value: Any, key: str) -> tuple[tuple[int, int], ...]:
     return tuple(out)
 
 
-def _check_distinct(points: tuple[Vector, ...], key: str, source: str, pairs: list[tuple[int, int]] | None = None) -> None:
+def _check_distinct(points: tuple[Vector, ...], key: str, source: str) -> None:
+    """No two agents within COINCIDENT_M of each other: O(n 3^d) with a grid of that cell size
+    (two points that close share a cell or touch neighbouring ones)."""
     p = np.array(points)
-    n = len(points)
-    check = pairs if pairs is not None else [(i, j) for i in range(n) for j in range(i + 1, n)]
-    for i, j in check:
-        if np.linalg.norm(p[i] - p[j]) < 1e-6:
-            raise ConfigError(f"{source}: {key}: agents {i + 1} and {j + 1} coincide at {list(points[i])}")
+    cells = np.floor(p / COINCIDENT_M).astype(np.int64)
+    grid: dict[tuple[int, ...], list[int]] = {}
+    for i, c in enumerate(map(tuple, cells.tolist())):
+        grid.setdefault(c, []).append(i)
+    d = p.shape[1]
+    steps = np.array(np.meshgrid(*([[-1, 0, 1]] * d), indexing="ij")).reshape(d, -1).T.tolist()
+    for c, members in grid.items():
+        for step in steps:
+            for j in grid.get(tuple(a + b for a, b in zip(c, step)), ()):
+                for i in members:
+                    if i < j and np.linalg.norm(p[i] - p[j]) < COINCIDENT_M:
+                        raise ConfigError(f"{source}: {key}: agents {i + 1} and {j + 1} coincide at {list(points[i])}")
+
+
+def _check_edges_apart(points: tuple[Vector, ...], edges: list[tuple[int, int]], key: str, source: str) -> None:
+    """The two agents of every edge are apart (their bearing is defined)."""
+    p = np.array(points)
+    e = np.array(edges)
+    short = np.flatnonzero(np.linalg.norm(p[e[:, 1]] - p[e[:, 0]], axis=1) < COINCIDENT_M)
+    if short.size:
+        i, j = edges[int(short[0])]
+        raise ConfigError(f"{source}: {key}: agents {i + 1} and {j + 1} coincide at {list(points[i])}")
+
+
+def _check_reach(desired: DesiredMotion, edges: list[tuple[int, int]], duration_s: float, source: str) -> None:
+    """The desired formation stays in the local frame and its edges keep a length over the
+    mission: |c + v t + e^(lambda t) R (q - c)| <= MAX_COORDINATE_M for t in [0, duration]."""
+    q = np.array(desired.positions_m)
+    c = np.array(desired.center_m)
+    growth = math.exp(min(700.0, max(desired.scale_rate_per_s * duration_s, 0.0)))
+    reach = float(np.abs(c).max() + np.abs(desired.velocity_m_s).max() * duration_s + growth * np.linalg.norm(q - c, axis=1).max())
+    if reach > MAX_COORDINATE_M:
+        raise ConfigError(f"{source}: desired: the formation reaches {reach:.3g} m from the origin by t = {duration_s:g} s "
+                          f"(velocity_m_s, scale_rate_per_s over duration_s), past {MAX_COORDINATE_M:g} m")
+    if desired.scale_rate_per_s < 0:
+        e = np.array(edges)
+        shortest = float(np.linalg.norm(q[e[:, 1]] - q[e[:, 0]], axis=1).min()) * math.exp(desired.scale_rate_per_s * duration_s)
+        if shortest < COINCIDENT_M:
+            raise ConfigError(f"{source}: desired.scale_rate_per_s: {desired.scale_rate_per_s:g} /s shrinks an edge to {shortest:.3g} m "
+                              f"by t = {duration_s:g} s: its agents coincide")
 
 
 def parse_scenario(text: str, source: str = "<scenario>") -> Scenario:
@@ -411,7 +461,7 @@ def parse_scenario(text: str, source: str = "<scenario>") -> Scenario:
     if len(shape) != n:
         dt.fail(dt.key("positions_m"), f"has {len(shape)} agents but initial.positions_m has {n}")
     center = dt.get("center_m", _vector(d), (0.0,) * d)
-    velocity = dt.get("velocity_m_s", _vector(d), (0.0,) * d)
+    velocity = dt.get("velocity_m_s", _vector(d, MAX_SPEED_M_S, "m/s"), (0.0,) * d)
     rate = dt.get("rotation_rate_rad_s", _number, 0.0)
     axis = dt.get("rotation_axis", _vector(3), (0.0, 0.0, 1.0))
     if d == 2 and "rotation_axis" in dt.data:
@@ -461,21 +511,32 @@ def parse_scenario(text: str, source: str = "<scenario>") -> Scenario:
     vt.done()
     top.done()
 
-    edges = []
+    edges: list[tuple[int, int]] = []
+    seen: set[tuple[int, int]] = set()
     for k, (i, j) in enumerate(edges_1):
         for a in (i, j):
             if not 1 <= a <= n:
                 raise ConfigError(f"{source}: graph.edges[{k}]: agent {a} does not exist (agents are 1..{n})")
         if i == j:
             raise ConfigError(f"{source}: graph.edges[{k}]: [{i}, {j}] joins an agent to itself")
-        if (i - 1, j - 1) in edges or (j - 1, i - 1) in edges:
+        if (min(i, j), max(i, j)) in seen:
             raise ConfigError(f"{source}: graph.edges[{k}]: [{i}, {j}] repeats an earlier edge")
+        seen.add((min(i, j), max(i, j)))
         edges.append((i - 1, j - 1))
     graph = Graph(n, tuple(edges))
     if not is_connected(graph):
         raise ConfigError(f"{source}: graph.edges: the graph is not connected (it needs a spanning tree, Assumption 1)")
     _check_distinct(initial, "initial.positions_m", source)
-    _check_distinct(shape, "desired.positions_m", source, edges)
+    _check_edges_apart(shape, edges, "desired.positions_m", source)
+    desired = DesiredMotion(
+        positions_m=shape,
+        center_m=center,
+        velocity_m_s=velocity,
+        rotation_rate_rad_s=rate,
+        rotation_axis=axis,
+        scale_rate_per_s=scale_rate,
+    )
+    _check_reach(desired, edges, duration, source)
 
     return Scenario(
         name=name,
@@ -483,14 +544,7 @@ def parse_scenario(text: str, source: str = "<scenario>") -> Scenario:
         dimension=d,
         duration_s=duration,
         edges=tuple(edges),
-        desired=DesiredMotion(
-            positions_m=shape,
-            center_m=center,
-            velocity_m_s=velocity,
-            rotation_rate_rad_s=rate,
-            rotation_axis=axis,
-            scale_rate_per_s=scale_rate,
-        ),
+        desired=desired,
         initial_positions_m=initial,
         control=control,
         site=site,
