@@ -51,6 +51,10 @@ def _write_json(path: Path, data: dict) -> None:
         raise ConfigError(f"{path}: cannot write: {exc}") from None
 
 
+# check lists every edge's margin up to this many edges, then the smallest ones.
+EDGES_LISTED = 20
+
+
 def _edge_label(scenario: Scenario, k: int) -> str:
     i, j = scenario.edges[k]
     return f"{i + 1}-{j + 1}"
@@ -66,6 +70,7 @@ def excitation_json(scenario: Scenario, report: ExcitationReport) -> dict:
         "window_s": report.window_s,
         "mu": report.mu,
         "mu_per_window": report.mu / report.window_s,
+        "mu_stride_s": report.mu_stride_s,
         "edges": [
             {"edge": [i + 1, j + 1], "pe_margin": float(mk), "pe": bool(pe)}
             for (i, j), mk, pe in zip(scenario.edges, report.edge_margins, report.edge_is_pe)
@@ -91,10 +96,16 @@ def cmd_check(args: argparse.Namespace) -> int:
     print(f"graph: {shape}; rank L_B = {report.bearing_laplacian_rank} (bearing rigid: {report.rigid_rank})", file=out)
     print(f"  {report.lemma}", file=out)
     print(f"window T = {t:g} s, starts over [0, {horizon - t:g}] s", file=out)
-    for k, (mk, pe) in enumerate(zip(report.edge_margins, report.edge_is_pe)):
-        print(f"  edge {_edge_label(scenario, k):>7}  PE margin {mk:9.4g} s ({mk / t:6.4f} T)  {'PE' if pe else 'not PE'}", file=out)
+    margins, pe = report.edge_margins, report.edge_is_pe
+    shown = range(len(margins)) if len(margins) <= EDGES_LISTED else (
+        [int(k) for k in np.argsort(margins, kind="stable")[:EDGES_LISTED]])
+    if len(margins) > EDGES_LISTED:
+        print(f"  {len(margins)} edges, {int(pe.sum())} PE; the {EDGES_LISTED} smallest margins (all edges: --json):", file=out)
+    for k in shown:
+        print(f"  edge {_edge_label(scenario, k):>7}  PE margin {margins[k]:9.4g} s ({margins[k] / t:6.4f} T)  {'PE' if pe[k] else 'not PE'}", file=out)
     verdict = "yes" if report.bpe else "NO"
-    print(f"BPE: {verdict}, mu(T) = {report.mu:.4g} s ({report.mu / t:.4f} T)", file=out)
+    searched = "" if report.mu_stride_s <= 1.5 * report.sample_s else f", over window starts {report.mu_stride_s:.3g} s apart (a graph this large)"
+    print(f"BPE: {verdict}, mu(T) = {report.mu:.4g} s ({report.mu / t:.4f} T){searched}", file=out)
     if args.json:
         _write_json(args.json, excitation_json(scenario, report))
     return 0 if report.bpe else 1
@@ -141,18 +152,30 @@ def warn_if_unstable(scenario: Scenario, rate_hz: float) -> float:
     return worst
 
 
+def require_offline_memory(scenario: Scenario, duration_s: float, rate_hz: float | None, command: str) -> None:
+    """Refuse, before any work, an offline law whose series would not fit in memory."""
+    from bpe_mav.formation.simulate import samples_of, series_bytes
+    from bpe_mav.resources import require_memory
+
+    samples = samples_of(duration_s, rate_hz)
+    what = f"the offline law of {command} ({duration_s:g} s" + (f" at {rate_hz:g} Hz" if rate_hz else ", continuous") + f", {scenario.n} agents)"
+    require_memory(series_bytes(scenario.n, len(scenario.edges), scenario.dimension, samples), what,
+                   "shorten duration_s (--duration)" + (" or lower control.rate_hz (--rate)" if rate_hz else ""))
+
+
 def cmd_simulate(args: argparse.Namespace) -> int:
     scenario = load_scenario(args.config)
     graph, motion, p0 = scenario.graph(), scenario.motion(), scenario.initial_positions()
     duration = args.duration if args.duration is not None else scenario.duration_s
     kp, vmax = scenario.control.kp, scenario.control.max_speed_m_s
+    rate = args.rate if args.rate is not None else scenario.control.rate_hz
+    require_offline_memory(scenario, duration, None if args.continuous else rate, "simulate")
     if args.continuous:
         if args.delay:
             raise ConfigError("--delay applies to the sampled law only (drop --continuous)")
         run = simulate_continuous(graph, motion, p0, kp=kp, duration_s=duration, max_speed_m_s=vmax)
         mode = "continuous"
     else:
-        rate = args.rate if args.rate is not None else scenario.control.rate_hz
         warn_if_unstable(scenario, rate)
         flown = vehicle_flight(scenario, args, args.flavour, rate)
         run = simulate_sampled(
@@ -252,6 +275,14 @@ def _port(text: str) -> int:
     return p
 
 
+def _base_port(text: str) -> int:
+    """A base port: vehicle i uses base + i, so 0 (any port) makes no sense."""
+    p = _port(text)
+    if p == 0:
+        raise argparse.ArgumentTypeError("must be 1-65535 (vehicle i uses this port + i)")
+    return p
+
+
 def _port_block(flag: str, base: int, n: int) -> None:
     """Vehicle i uses port base + i: all n of them must fit below 65536."""
     if base + n - 1 > 65535:
@@ -328,7 +359,7 @@ def cmd_sim(args: argparse.Namespace) -> int:
         controller_host=args.controller_host, gcs_host=args.gcs_host, gcs_port=args.gcs_port or None,
         epoch_unix_us=epoch, mission_start_unix_us=args.mission_start_us if args.mission_start_us is not None else epoch,
         ready_s=args.ready_s,
-        progress_every_s=args.progress,
+        progress_every_s=args.progress or None,
     )
     from dataclasses import replace
 
@@ -434,10 +465,12 @@ def cmd_run(args: argparse.Namespace) -> int:
     if scenario.n > MAX_SYSID:
         raise ConfigError(f"{args.config}: {scenario.n} vehicles; one controller per vehicle needs a MAVLink system id each (1-{MAX_SYSID})")
     firmware = _sitl_args(args) if args.sitl else None
-    _port_block("--swarm-base-port", args.swarm_base_port, scenario.n)
+    taken: list[tuple[int, int]] = []
+    args.swarm_base_port = _run_ports("--swarm-base-port", args.swarm_base_port, 15540, scenario.n, taken)
     if firmware is None:
-        _port_block("--base-port", args.base_port, scenario.n)
+        args.base_port = _run_ports("--base-port", args.base_port, 14540, scenario.n, taken)
     duration = args.duration if args.duration is not None else scenario.duration_s
+    require_offline_memory(scenario, duration, scenario.control.rate_hz, "run")  # its prediction, before anything starts
     flavour = args.sitl or args.flavour
     if firmware is not None:
         bringup = args.bringup if args.bringup is not None else SITL_BRINGUP_S[flavour]
@@ -509,6 +542,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     data = summary_json(scenario, summary, mode=f"mavlink {mode}" + (f" sitl {flavour}" if firmware else ""), extra=extra)
     data.update(_process_stats(out, scenario.n, truth_path))
     _write_json(out / "summary.json", data)
+    warn_rejected([(v["vehicle"], v.get("sim_setpoints_rejected", 0), v.get("sim_setpoints_applied", 0)) for v in data["vehicles"]])
     from bpe_mav.plots import plot_errors, plot_formation
 
     title = f"{scenario.name} (" + (f"{flavour} SITL" if firmware else "MAVLink") + f", {mode})"
@@ -518,6 +552,37 @@ def cmd_run(args: argparse.Namespace) -> int:
                 reference=(predicted.t_s, predicted.delta_norm, f"|delta| offline {rate:g} Hz"))
     print(f"wrote {out}/summary.json, formation.png, errors.png and the MCAP files")
     return 0
+
+
+def _run_ports(flag: str, given: int | None, default: int, n: int, taken: list[tuple[int, int]]) -> int:
+    """The base of n UDP ports for ``run``: the one given, which must be free; else the
+    default, or a free block when another swarm holds it (said in one line). Appends the
+    block to ``taken``."""
+    from bpe_mav.launcher import busy_port, free_block
+
+    base = default if given is None else given
+    _port_block(flag, base, n)
+    busy = busy_port(base, n)
+    if busy is not None and given is not None:
+        raise ConfigError(f"{flag} {given}: UDP port {busy} is in use (another swarm or autopilot?): give another {flag}, "
+                          "or leave it out to use free ports")
+    if busy is not None:
+        base = free_block(n, taken)
+        print(f"UDP port {busy} is in use (another swarm?): {flag} {base} instead of {default}")
+    taken.append((base, base + n - 1))
+    return base
+
+
+def warn_rejected(counts: list[tuple[int, int, int]]) -> None:
+    """Warn (stderr) when vehicles rejected setpoints: [(vehicle, rejected, applied)]."""
+    from sim.server import vehicle_list
+
+    bad = [(v, r, a) for v, r, a in counts if r]
+    if bad:
+        rejected, applied = sum(r for _, r, _ in bad), sum(a for _, _, a in counts)
+        print(f"bpe-mav: warning: the vehicles rejected {rejected} setpoints and applied {applied} (vehicles {vehicle_list([v for v, _, _ in bad])}): "
+              "a non-finite target or one over the autopilot's limits, e.g. from an unstable law (see summary.json sim_setpoints_rejected)",
+              file=sys.stderr)
 
 
 def _process_stats(out: Path, n: int, truth_path: Path) -> dict:
@@ -553,6 +618,8 @@ def cmd_analyze(args: argparse.Namespace) -> int:
         print(f"  note: {note}")
     if "summary" in arrays:
         print_summary(arrays["summary"], linearised_rate(sc.graph(), sc.motion(), sc.control.kp))
+    if report.get("links"):
+        warn_rejected([(v["vehicle"], v["setpoints_rejected"], v["setpoints_applied"]) for v in report["links"]])
     for v in report["vehicles"]:
         if v["steps"]:
             print(f"  vehicle {v['vehicle']}: {v['steps']} commands at {v['command_rate_hz']:.1f} Hz (jitter {v['command_interval_jitter_ms']:.2f} ms), "
@@ -736,7 +803,7 @@ def build_parser() -> argparse.ArgumentParser:
     clock.add_argument("--speedup", type=_positive, metavar="K", help="real time times K (default 1)")
     p.add_argument("--rate", type=_positive, metavar="HZ", help="frame rate (default: the scenario's control rate)")
     p.add_argument("--duration", type=_positive, metavar="S", help="stop after S simulated seconds (default: run until Ctrl-C)")
-    p.add_argument("--base-port", type=_port, default=14540, metavar="P", help="vehicle i streams to P+i (default 14540)")
+    p.add_argument("--base-port", type=_base_port, default=14540, metavar="P", help="vehicle i streams to P+i (default 14540)")
     p.add_argument("--controller-host", default="127.0.0.1", metavar="HOST", help="where the controllers listen: one host, or one per vehicle, comma-separated (default 127.0.0.1)")
     p.add_argument("--gcs-host", default="127.0.0.1", metavar="HOST", help="where the ground-station stream goes (default 127.0.0.1)")
     p.add_argument("--gcs-port", type=_port, default=14550, metavar="P", help="ground-station stream of every vehicle (0: off; default 14550)")
@@ -746,7 +813,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--response", type=_response, metavar="MODEL", help="how the vehicles follow targets: ideal, arducopter, px4-sih or an 'identify --model' .json (default: the scenario's [vehicle] response; 'autopilot' there: the flavour's)")
     p.add_argument("--clock-offsets", type=_offsets, metavar="S1,S2,...", help="seconds added to each vehicle's GPS clock (SYSTEM_TIME), one per vehicle: SITL instances started one after another disagree by up to 0.7 s")
     p.add_argument("--record", type=Path, metavar="PATH", help="write ground truth to this MCAP file")
-    p.add_argument("--progress", type=_positive, metavar="S", help="print a progress line every S simulated seconds")
+    p.add_argument("--progress", type=_non_negative, default=10.0, metavar="S", help="print a progress line every S simulated seconds (default 10; 0: none)")
     p.add_argument("--key-file", type=Path, metavar="PATH", help="MAVLink 2 signing key (64 hex digits): sign everything, accept only signed input")
     p.add_argument("--stats", type=Path, metavar="PATH", help="write the final counters and timing as JSON")
     _add_impairment_flags(p)
@@ -764,7 +831,7 @@ def build_parser() -> argparse.ArgumentParser:
     start.add_argument("--mission-start-us", type=int, metavar="UNIX_US", help=argparse.SUPPRESS)
     p.add_argument("--lockstep", action="store_true", help="wait (bounded) for the neighbours' positions of the same instant")
     p.add_argument("--swarm-hosts", metavar="H1,H2,...", help="host of each vehicle's controller (default: all 127.0.0.1)")
-    p.add_argument("--swarm-base-port", type=_port, default=15540, metavar="P", help="controller j hears neighbours on P+j-1 (default 15540)")
+    p.add_argument("--swarm-base-port", type=_base_port, default=15540, metavar="P", help="controller j hears neighbours on P+j-1 (default 15540)")
     p.add_argument("--connect-timeout", type=_positive, default=30.0, metavar="S", help="give up without a HEARTBEAT after S seconds (default 30)")
     p.add_argument("--no-takeoff", action="store_true", help="never arm or take off; only fly a vehicle already in GUIDED/OFFBOARD")
     p.add_argument("--record", type=Path, metavar="PATH", help="write this controller's MCAP file")
@@ -787,8 +854,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--bringup", type=_non_negative, metavar="S", help="seconds between the simulator's start and mission start (ground start default: ArduPilot 60, PX4 20; --sitl: ArduPilot 90, PX4 30)")
     p.add_argument("--out", type=Path, metavar="DIR", help="output directory (default runs/SCENARIO, or runs/SCENARIO-2, -3, ... when that holds an earlier run)")
     p.add_argument("--overwrite", action="store_true", help="with --out: replace the earlier run's files there (default: refuse)")
-    p.add_argument("--base-port", type=_port, default=14540, metavar="P", help="vehicle i's link to its controller on UDP P+i (default 14540)")
-    p.add_argument("--swarm-base-port", type=_port, default=15540, metavar="P", help="controller i hears its neighbours on UDP P+i (default 15540)")
+    p.add_argument("--base-port", type=_base_port, metavar="P", help="vehicle i's link to its controller on UDP P+i (default 14540, or free ports if those are taken)")
+    p.add_argument("--swarm-base-port", type=_base_port, metavar="P", help="controller i hears its neighbours on UDP P+i (default 15540, or free ports if those are taken)")
     p.add_argument("--gcs-port", type=_port, default=14550, metavar="P", help="0: no ground-station stream")
     p.add_argument("--sign", action="store_true", help="create a signing key in the output directory; every process signs and verifies")
     p.add_argument("--naive-bearings", action="store_true", help="controllers pair bearings with the current p*_ij (for comparison)")

@@ -20,6 +20,7 @@ import ctypes
 import logging
 import os
 import signal
+import socket
 import subprocess
 import sys
 import time
@@ -255,6 +256,27 @@ def _signing(opts: RunOptions) -> list[str]:
     return ["--key-file", str(key)]
 
 
+def busy_port(base: int, n: int) -> int | None:
+    """The first of the UDP ports base..base+n-1 that another process holds, or None."""
+    for port in range(base, base + n):
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+            try:
+                s.bind(("0.0.0.0", port))
+            except OSError:
+                return port
+    return None
+
+
+def free_block(n: int, taken: list[tuple[int, int]]) -> int:
+    """A base port of n free UDP ports from 20000 up that overlaps none of ``taken``
+    ((first, last) ranges). BpeMavError when there is none."""
+    step = 100 * (1 + (n - 1) // 100)
+    for base in range(20000, 65536 - n, step):
+        if all(base + n - 1 < a or base > b for a, b in taken) and busy_port(base, n) is None:
+            return base
+    raise BpeMavError(f"no block of {n} free UDP ports between 20000 and 65535")
+
+
 def launch(n: int, opts: RunOptions, *, epoch_unix_us: int, progress=print) -> dict:
     """Run the swarm on the built-in simulator; returns process facts (exit codes, wall
     time). Raises RunError on failure."""
@@ -276,16 +298,21 @@ def launch(n: int, opts: RunOptions, *, epoch_unix_us: int, progress=print) -> d
         sim = _spawn(sim_args, out / "sim.log", stdout_pipe=True)
         os.set_blocking(sim.stdout.fileno(), False)
         buffer = b""
-        while sim.poll() is None:
-            chunk = sim.stdout.read() or b""
-            buffer += chunk
+
+        def relay() -> None:
+            nonlocal buffer
+            buffer += sim.stdout.read() or b""
             while b"\n" in buffer:
                 line, buffer = buffer.split(b"\n", 1)
                 text = line.decode(errors="replace").strip()
                 if text.startswith("sim t="):
                     progress(f"  {text.removeprefix('sim ')}")
+
+        while sim.poll() is None:
+            relay()
             controllers.check()
             time.sleep(0.05)
+        relay()  # what it wrote just before it ended (the last progress line)
         if sim.returncode != 0:
             raise RunError(f"the simulator exited with code {sim.returncode}: {_last_line(out / 'sim.log')} (log: {out / 'sim.log'})")
         wall = time.monotonic() - wall0

@@ -31,7 +31,8 @@ from bpe_mav.mavlink.autopilot import PROFILES
 from bpe_mav.mavlink.bulk import frame_rows
 from bpe_mav.mavlink.codec import MAV_COMP_ID_AUTOPILOT1, Codec, signing_timestamp
 from bpe_mav.mavlink.frames import GeodeticOrigin, enu_to_geodetic
-from bpe_mav.mavlink.transport import UdpLink
+from bpe_mav.mavlink.transport import UdpLink, resolve_hosts
+from bpe_mav.resources import require_open_files
 from bpe_mav.record import foxglove
 from bpe_mav.record.mavlink import MAVLINK_RECORD_SCHEMA, frame_records, mavlink_record
 from bpe_mav.record.writer import Recorder
@@ -51,6 +52,10 @@ BULK_MIN_SENDERS = 32
 PUBLISHED_KEPT = 64  # positions whose publication time is kept for the answer latency (over a second at 50 Hz)
 
 
+# Real time: warn once when, after this many frames, mission time runs below this share of
+# the speed asked (the machine cannot keep up; --speedup 1e9 runs flat out).
+BEHIND_AFTER_FRAMES = 100
+BEHIND_SHARE = 0.9
 PER_VEHICLE_TOPICS = 16  # up to this many vehicles, each has its own LocationFix topic
 
 
@@ -135,6 +140,31 @@ class SimConfig:
     progress_every_s: float | None = None
 
 
+def vehicle_list(sysids: list[int]) -> str:
+    """[1, 2, 3, 5, 7, 8] -> '1-3, 5, 7-8': runs of consecutive system ids."""
+    out: list[str] = []
+    ids = sorted(set(sysids))
+    start = prev = ids[0]
+    for i in [*ids[1:], None]:
+        if i is not None and i == prev + 1:
+            prev = i
+            continue
+        out.append(str(start) if start == prev else f"{start}-{prev}")
+        if i is not None:
+            start = prev = i
+    return ", ".join(out)
+
+
+def group_events(events: list[tuple[int, str]]) -> list[str]:
+    """One log line per distinct event text of a frame, naming every vehicle it happened to
+    ('vehicles 1-200: mode AUTO.LOITER'), in the order the texts first occurred."""
+    who: dict[str, list[int]] = {}
+    for sysid, text in events:
+        who.setdefault(text, []).append(sysid)
+    return [f"vehicle {ids[0]}: {text}" if len(ids) == 1 else f"vehicles {vehicle_list(ids)} ({len(ids)}): {text}"
+            for text, ids in who.items()]
+
+
 class Simulator:
     def __init__(self, scenario: Scenario, config: SimConfig, *, record: Path | None = None) -> None:
         self.scenario = scenario
@@ -187,13 +217,16 @@ class Simulator:
         hosts = config.controller_host.split(",")
         if len(hosts) not in (1, len(self.vehicles)):
             raise ConfigError(f"--controller-host: {len(hosts)} hosts for {len(self.vehicles)} vehicles (give one, or one per vehicle)")
+        hosts = resolve_hosts("--controller-host", hosts)
+        require_open_files(len(self.vehicles) + 1, f"the simulator's {len(self.vehicles)} vehicles (a UDP socket each)",
+                           "raise the limit (ulimit -n) or fly fewer vehicles")
         self.links = [UdpLink(f"sim vehicle {v.sysid}", bind=None, peer=(hosts[v.index % len(hosts)], config.base_port + v.index))
                       for v in self.vehicles]
         self.gcs = None
         if config.gcs_port and len(self.vehicles) > 255:
             log.warning("%d vehicles but MAVLink has 255 system ids: the ground-station stream is off", len(self.vehicles))
         elif config.gcs_port:
-            self.gcs = UdpLink("sim gcs", bind=None, peer=(config.gcs_host, config.gcs_port))
+            self.gcs = UdpLink("sim gcs", bind=None, peer=(resolve_hosts("--gcs-host", [config.gcs_host])[0], config.gcs_port))
         self.gcs_decoder = Codec(0, 0, signing_key=config.signing_key)
         self.selector = selectors.DefaultSelector()  # epoll: thousands of sockets
         for link, v in zip(self.links, self.vehicles):
@@ -254,9 +287,9 @@ class Simulator:
         events = []
         for v in self.vehicles:
             while v.events:
-                text = v.events.pop(0)
-                log.info("vehicle %d: %s (t=%.2f s)", v.sysid, text, t)
-                events.append((v.sysid, text))
+                events.append((v.sysid, v.events.pop(0)))
+        for line in group_events(events):
+            log.info("%s (t=%.2f s)", line, t)
         if self.recorder is None:
             return None
         return FrameState(
@@ -677,6 +710,7 @@ class Simulator:
         started = None  # wall and CPU time once frame 0 is done (start-up excluded from the figures)
         next_progress = cfg.progress_every_s
         recorded = None  # the previous frame, written once this one is published
+        behind_said = False
         try:
             while not self.stop_requested:
                 t = self.frame * dt
@@ -699,8 +733,15 @@ class Simulator:
                     self._serve_until(wall0 + (self.frame + 1) * dt / cfg.speedup, t)
                 recorded = self._snapshot(t)
                 if next_progress is not None and t + 1e-9 >= next_progress:
-                    print(f"sim t={t:.1f}s wall={time.monotonic() - wall0:.2f}s", flush=True)
+                    wall = time.monotonic() - wall0
+                    print(f"sim t={t:.1f}s wall={wall:.2f}s ({t / wall:.1f}x real time)", flush=True)
                     next_progress += cfg.progress_every_s
+                if not cfg.lockstep and not behind_said and self.frame >= BEHIND_AFTER_FRAMES:
+                    speed = t / max(time.monotonic() - wall0, 1e-9)
+                    if speed < BEHIND_SHARE * cfg.speedup:
+                        behind_said = True
+                        log.warning("running at %.3gx real time, slower than the x%g asked (--speedup): this machine cannot keep up, "
+                                    "so mission time runs slower than asked", speed, cfg.speedup)
                 if cfg.duration_s is not None and t + 1e-9 >= cfg.duration_s:
                     break
                 self._step(dt, t)

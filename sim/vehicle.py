@@ -353,6 +353,9 @@ class Vehicle:
         if msg.coordinate_frame not in (MAV_FRAME_LOCAL_NED, MAV_FRAME_BODY_NED) or not (use_pos or use_vel) \
                 or not math.isfinite(sum(values)) or max(map(abs, values)) > MAX_ABS_SETPOINT:
             self.counters.setpoints_rejected += 1
+            if self.counters.setpoints_rejected == 1:
+                self.events.append(f"setpoint rejected (a NaN, a component over {MAX_ABS_SETPOINT:g}, or an unsupported frame); "
+                                   "later ones are counted in the stats")
             return []
         self.sp_stale = False
         self.last_setpoint_s = t_s

@@ -1,6 +1,7 @@
 """The check and simulate commands: verdicts, JSON keys, series and plots."""
 
 import json
+import math
 import os
 import subprocess
 import sys
@@ -73,9 +74,17 @@ def test_simulate_static_square_does_not_reach_threshold(configs, tmp_path):
     assert data["time_to_delta_1e-2_s"] is None and data["delta_norm"][-1] > 2.0
 
 
-def test_bad_flag_values_are_rejected_by_argparse(configs):
-    proc = subprocess.run([sys.executable, "-m", "bpe_mav.cli", "simulate", str(configs / "paper_2d_square.toml"), "--rate", "-3"], capture_output=True, text=True, timeout=60)
-    assert proc.returncode == 2 and "must be a positive number" in proc.stderr and "Traceback" not in proc.stderr
+@pytest.mark.parametrize("args,message", [
+    (["simulate", "{cfg}", "--rate", "-3"], "bpe-mav simulate: error: argument --rate: must be a positive number"),
+    (["sim", "{cfg}", "--base-port", "0", "--duration", "1"], "bpe-mav sim: error: argument --base-port: must be 1-65535"),  # waited 31 s
+    (["run", "{cfg}", "--swarm-base-port", "0"], "bpe-mav run: error: argument --swarm-base-port: must be 1-65535"),
+])
+def test_bad_flag_values_are_rejected_by_argparse(configs, args, message):
+    """The subcommand's usage, then one line naming the flag."""
+    cfg = str(configs / "paper_2d_square.toml")
+    proc = subprocess.run([sys.executable, "-m", "bpe_mav.cli", *[a.replace("{cfg}", cfg) for a in args]], capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr
+    assert proc.stderr.startswith(f"usage: bpe-mav {args[0]} ") and proc.stderr.strip().splitlines()[-1].startswith(message)
 
 
 @pytest.mark.parametrize("argv", [["--help"], ["check", "--help"], ["simulate", "--help"]])
@@ -91,6 +100,9 @@ def test_every_entry_point_answers_help(argv):
      "--swarm-hosts: cannot resolve"),
     (["sim", "{cfg}", "--controller-host", "127.0.0.1,127.0.0.2", "--duration", "1"],
      "--controller-host: 2 hosts for 4 vehicles"),
+    (["sim", "{cfg}", "--controller-host", "not.a.host.invalid", "--duration", "1"],  # ran at 1/16 speed, rc 0
+     "--controller-host: cannot resolve 'not.a.host.invalid'"),
+    (["sim", "{cfg}", "--gcs-host", "not.a.host.invalid", "--duration", "1"], "--gcs-host: cannot resolve 'not.a.host.invalid'"),
 ])
 def test_wrong_host_lists_get_one_line(configs, args, message):
     cfg = str(configs / "paper_2d_square.toml")
@@ -283,8 +295,110 @@ def test_an_output_place_that_cannot_be_written_is_one_line(configs, tmp_path):
         assert len(proc.stderr.strip().splitlines()) == 1
 
 
-def test_a_mission_too_long_for_memory_is_one_line(configs):
-    """--duration 1e12 at 50 Hz asks numpy for hundreds of TiB: one line, no traceback."""
-    proc = subprocess.run([sys.executable, "-m", "bpe_mav.cli", "simulate", str(configs / "paper_2d_square.toml"), "--duration", "1e12"],
-                          capture_output=True, text=True, timeout=60)
-    assert proc.returncode == 2 and proc.stderr.strip() == "bpe-mav simulate: error: out of memory (a duration, rate or swarm too large for this machine?)"
+@pytest.mark.parametrize("cmd,flags", [("simulate", ["--duration", "1e12"]), ("simulate", ["--rate", "1e9"]),
+                                       ("simulate", ["--continuous", "--duration", "1e9"]), ("run", ["--duration", "1e10"])])
+def test_a_mission_too_long_for_memory_is_refused_before_it_starts(configs, tmp_path, cmd, flags):
+    """--duration 1e12 at 50 Hz asked numpy for 146 TiB: now estimated first, in one line naming the keys."""
+    out = tmp_path / "out"
+    proc = subprocess.run([sys.executable, "-m", "bpe_mav.cli", cmd, str(configs / "paper_2d_square.toml"), *flags,
+                           *(["--out", str(out)] if cmd == "run" else [])], capture_output=True, text=True, timeout=60)
+    line = proc.stderr.strip()
+    assert proc.returncode == 2 and "\n" not in line and line.startswith(f"bpe-mav {cmd}: error: the offline law of {cmd} ("), line
+    assert "of memory needed, this machine has" in line and "shorten duration_s (--duration)" in line
+    assert ("TiB" in line or "PiB" in line) and not out.exists()  # nothing started, nothing written
+
+
+def test_check_of_a_thousand_agents_on_a_path_is_bounded_and_readable(tmp_path):
+    """Was 53.6 GiB for the (windows x 2m x 2m) eigenproblems; on a tree the margin is per edge."""
+    n = 1000
+    pts = [[5.0 * (k % 32), 5.0 * (k // 32)] for k in range(n)]
+    edges = [[k + 1, k + 2] for k in range(n - 1)]
+    path = tmp_path / "path1000.toml"
+    path.write_text(f'name = "path1000"\ndimension = 2\n[graph]\nedges = {edges}\n[desired]\npositions_m = {pts}\n'
+                    f'rotation_rate_rad_s = 0.1\n[initial]\npositions_m = {pts}\n[control]\nkp = 1.0\n')
+    js = tmp_path / "check.json"
+    proc = subprocess.run([sys.executable, "-m", "bpe_mav.cli", "check", str(path), "--json", str(js)], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    lines = proc.stdout.splitlines()
+    assert len(lines) < 30 and "999 edges, 999 PE; the 20 smallest margins" in proc.stdout
+    data = json.loads(js.read_text())
+    assert "BPE: yes" in proc.stdout and len(data["edges"]) == 999
+    assert data["mu"] == pytest.approx(5.0 - math.sin(1.0) / 0.2, abs=2e-4)  # T/2 - sin(wT)/(2w) at w = 0.1, T = 10
+
+
+def test_a_run_on_busy_ports_moves_or_refuses_and_rejected_setpoints_are_reported(configs, tmp_path):
+    """A port held by another swarm: with the flag given, one line naming it; without, free
+    ports, said in one line. k_p = 1e6: every setpoint is rejected, and the run says so."""
+    import socket
+
+    from conftest import free_port_block
+
+    base = free_port_block()
+    held = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    held.bind(("0.0.0.0", base + 1))
+    default = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        default.bind(("0.0.0.0", 14541))  # the default block; already held by someone else is as good
+    except OSError:
+        pass
+    cli = [sys.executable, "-m", "bpe_mav.cli", "run"]
+    try:
+        proc = subprocess.run([*cli, str(configs / "paper_2d_square.toml"), "--base-port", str(base), "--out", str(tmp_path / "a")],
+                              capture_output=True, text=True, timeout=60)
+        assert proc.returncode == 2 and proc.stderr.strip() == (
+            f"bpe-mav run: error: --base-port {base}: UDP port {base + 1} is in use (another swarm or autopilot?): "
+            "give another --base-port, or leave it out to use free ports")
+        bad = tmp_path / "kp.toml"
+        bad.write_text((configs / "paper_2d_square.toml").read_text().replace("kp = 1.0", "kp = 1e6"))
+        proc = subprocess.run([*cli, str(bad), "--duration", "2", "--gcs-port", "0", "--out", str(tmp_path / "b")],
+                              capture_output=True, text=True, timeout=120)
+    finally:
+        held.close()
+        default.close()
+    assert proc.returncode == 0, proc.stderr
+    assert "is in use (another swarm?): --base-port " in proc.stdout
+    summary = json.loads((tmp_path / "b" / "summary.json").read_text())
+    rejected = sum(v["sim_setpoints_rejected"] for v in summary["vehicles"])
+    assert rejected > 100 and all(v["sim_setpoints_applied"] == 0 for v in summary["vehicles"])
+    assert f"bpe-mav: warning: the vehicles rejected {rejected} setpoints and applied 0 (vehicles 1-4)" in proc.stderr
+    assert "vehicles 1-4 (4): setpoint rejected" in (tmp_path / "b" / "sim.log").read_text()  # one line, not four
+
+
+def test_a_simulator_that_cannot_keep_up_says_so(configs):
+    """--speedup 1e9 ran flat out without a word; now a warning and a progress line with the speed."""
+    from conftest import free_port_block
+
+    proc = subprocess.run([sys.executable, "-m", "bpe_mav.cli", "sim", str(configs / "paper_2d_square.toml"), "--speedup", "1e9",
+                           "--duration", "10", "--gcs-port", "0", "--base-port", str(free_port_block())],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    assert "slower than the x1e+09 asked (--speedup): this machine cannot keep up" in proc.stderr
+    assert proc.stdout.strip().splitlines()[-1].startswith("sim t=10.0s wall=") and "x real time)" in proc.stdout
+
+
+def test_more_sockets_than_the_open_file_limit_is_one_line(tmp_path):
+    """sim --count 20000 on a machine allowing 20,000 open files: EMFILE mid-start-up, now one line first."""
+    import resource
+
+    def limit() -> None:
+        resource.setrlimit(resource.RLIMIT_NOFILE, (100, 100))
+
+    proc = subprocess.run([sys.executable, "-m", "bpe_mav.cli", "sim", "--count", "200", "--duration", "1", "--base-port", "30000"],
+                          capture_output=True, text=True, timeout=60, preexec_fn=limit)
+    assert proc.returncode == 2 and proc.stderr.strip() == (
+        "bpe-mav sim: error: the simulator's 200 vehicles (a UDP socket each): 265 open files needed, this process may open 100 "
+        "at most (ulimit -n): raise the limit (ulimit -n) or fly fewer vehicles")
+
+
+def test_validation_scales_to_twenty_thousand_vehicles():
+    """Edge de-duplication was O(E^2) and the coincidence check O(n^2) in Python (90 s and 17 GB
+    for 20,000): both are now linear. A coincident pair is still found among 20,000."""
+    from bpe_mav.errors import ConfigError
+    from bpe_mav.formation.scenario import grid_scenario_toml, parse_scenario
+
+    text = grid_scenario_toml(20000)
+    assert parse_scenario(text).n == 20000  # 0.7 s here (tools/bench_sim.py has the figures)
+    clash = text.replace("[initial]\npositions_m = [[0.0, 0.0], [5.0, 0.0]", "[initial]\npositions_m = [[0.0, 0.0], [0.0, 0.0]", 1)
+    assert clash != text
+    with pytest.raises(ConfigError, match="initial.positions_m: agents 1 and 2 coincide"):
+        parse_scenario(clash)

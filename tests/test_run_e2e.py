@@ -23,6 +23,8 @@ def test_lockstep_run_matches_the_offline_sampled_law(configs, tmp_path, name):
     out = tmp_path / "run"
     proc = bpe_mav("run", str(cfg), "--out", str(out), *run_args(free_port_block()))
     assert "MAVLink run" in proc.stdout and "offline sampled law at 50 Hz" in proc.stdout
+    progress = [line for line in proc.stdout.splitlines() if line.startswith("  t=")]
+    assert [line.split()[0] for line in progress] == [f"t={t:.1f}s" for t in range(10, 101, 10)]  # the last one too
 
     truth = load_truth(out / "sim.mcap", sc)
     assert truth.frames == 5001 and truth.t_s[-1] == pytest.approx(100.0)

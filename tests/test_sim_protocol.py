@@ -449,3 +449,13 @@ def test_a_large_fleet_streams_the_same_messages_framed_as_arrays(configs):
         assert np.allclose(enu, truth[i], atol=0.02)
     for p in peers.values():
         p.close()
+
+
+def test_repeated_events_of_a_frame_are_one_line_each():
+    """200 vehicles losing their setpoints at once were 400 log lines; now one per event text."""
+    from sim.server import group_events, vehicle_list
+
+    assert vehicle_list([5, 1, 2, 3, 7, 8, 8]) == "1-3, 5, 7-8"
+    events = [(i, "mode AUTO.LOITER") for i in range(1, 201)] + [(i, "offboard setpoints lost: Hold") for i in range(1, 201)] + [(9, "landed")]
+    assert group_events(events) == ["vehicles 1-200 (200): mode AUTO.LOITER", "vehicles 1-200 (200): offboard setpoints lost: Hold",
+                                    "vehicle 9: landed"]

@@ -33,7 +33,6 @@ import gc
 import json
 import logging
 import select
-import socket
 import statistics
 import time
 from collections import deque
@@ -54,7 +53,7 @@ from bpe_mav.mavlink.clock import MissionClock
 from bpe_mav.mavlink.codec import MAV_COMP_ID_AUTOPILOT1, MAV_COMP_ID_ONBOARD_COMPUTER, Codec, mavlink, signing_timestamp
 from bpe_mav.mavlink.frames import EnuFrame, GeodeticOrigin
 from bpe_mav.mavlink.position import SharedPosition
-from bpe_mav.mavlink.transport import UdpLink, open_link
+from bpe_mav.mavlink.transport import UdpLink, open_link, resolve_hosts
 from bpe_mav.mavlink.translate import PositionFix, command_long, full_target, position_fix, velocity_target
 from bpe_mav.record.mavlink import MAVLINK_RECORD_SCHEMA, mavlink_record
 from bpe_mav.record.writer import Recorder
@@ -163,11 +162,8 @@ class Controller:
         self.safety = scenario.safety
         # with the separation monitor on, every controller hears every vehicle (n^2 relays)
         heard = range(scenario.n) if self.safety.min_separation_m > 0 else self.neighbours
-        try:
-            ips = {h: socket.gethostbyname(h) for h in set(hosts)}
-        except OSError as exc:
-            raise BpeMavError(f"--swarm-hosts: cannot resolve {hosts}: {exc}") from None
-        self.swarm_addresses = [(ips[hosts[j]], config.swarm_base_port + j) for j in range(scenario.n)]  # where each controller sends from
+        ips = resolve_hosts("--swarm-hosts", hosts)
+        self.swarm_addresses = [(ips[j], config.swarm_base_port + j) for j in range(scenario.n)]  # where each controller sends from
         self.peers = [self.swarm_addresses[j] for j in heard if j != self.index]
         self.spoofed = 0  # swarm messages from the wrong address or for a system that is not a neighbour
         self.spoof_reported = False

@@ -45,6 +45,19 @@ class Run:
     bearing_series: np.ndarray
 
 
+def series_bytes(n: int, m: int, d: int, samples: int) -> int:
+    """Memory a simulation of ``samples`` time samples holds at its peak, in bytes: the
+    Run's (N, n, d) positions, desired, commands and feedforward, (N, m, d) bearings and
+    desired edge vectors, and the summary's errors (a few bytes per agent more)."""
+    return 8 * samples * (4 * n * d + 2 * m * d + 2 * n)
+
+
+def samples_of(duration_s: float, rate_hz: float | None = None, step_s: float = 0.005) -> int:
+    """The time samples ``simulate_sampled`` (at ``rate_hz``) or ``simulate_continuous``
+    (RK4 at ``step_s``, desired motion at half steps) holds for a mission of ``duration_s``."""
+    return int(duration_s * rate_hz) + 1 if rate_hz is not None else 2 * int(duration_s / step_s) + 1
+
+
 def simulate_sampled(
     graph: Graph,
     motion: SimilarityMotion,

@@ -270,6 +270,19 @@ class SerialLink:
 Link = UdpLink | TcpLink | SerialLink
 
 
+def resolve_hosts(flag: str, hosts: list[str] | tuple[str, ...]) -> list[str]:
+    """The IPv4 address of each host name, looked up once (a name given to sendto is looked
+    up on every datagram). LinkError naming ``flag`` and the host that does not resolve."""
+    ips: dict[str, str] = {}
+    for h in hosts:
+        if h not in ips:
+            try:
+                ips[h] = socket.gethostbyname(h)
+            except (OSError, UnicodeError) as exc:
+                raise LinkError(f"{flag}: cannot resolve {h!r}: {exc}") from None
+    return [ips[h] for h in hosts]
+
+
 def open_link(url: str) -> Link:
     """Open a link from a pymavlink-style connection string (see the module docstring)."""
     scheme, sep, rest = url.partition(":")
