@@ -1,6 +1,7 @@
 """Recording and analysis: Foxglove channels, crash-safe files, `bpe-mav analyze` against
 the offline law, persistence of excitation from the recording, the observer of Theorem 1."""
 
+import gzip
 import json
 import shutil
 import signal
@@ -170,6 +171,34 @@ def test_tlog_reader_resynchronises_after_damage(tmp_path):
     got = list(read_tlog(path, rx))
     assert [msg.time_boot_ms for _, msg in got] == list(range(10)) and got[5][0] == 1_700_000_000_000_005
     assert rx.stats.malformed > 0
+
+
+def test_random_bytes_are_not_a_telemetry_log(tmp_path):
+    """4 MB of random bytes held 90 'frames' that passed their CRC by chance, and their
+    random timestamps overflowed the MCAP writer (struct.error). Junk among real records is
+    counted and dropped; junk alone is one line."""
+    from bpe_mav.mavlink.codec import Codec
+    from bpe_mav.record.tlog import read_tlog
+
+    rng = np.random.default_rng(11)
+    junk = tmp_path / "junk.tlog"
+    junk.write_bytes(rng.bytes(4_000_000))
+    proc = bpe_mav("convert", str(junk), "-o", str(tmp_path / "junk.mcap"), check=False)
+    assert proc.returncode == 2 and proc.stderr.strip() == f"bpe-mav convert: error: {junk}: no MAVLink message found (not a telemetry log?)"
+    real = gzip.decompress((Path(__file__).parent / "data" / "ardupilot-response.tlog.gz").read_bytes())
+    clean = [(ts, msg.get_type()) for ts, msg in read_tlog_bytes(tmp_path / "clean.tlog", real)]
+    half = len(real) // 2
+    cut = half + real[half:].index(real[:4])  # at a record start: its timestamp's leading bytes
+    rx = Codec(0, 0)
+    mixed = [(ts, msg.get_type()) for ts, msg in read_tlog_bytes(tmp_path / "mixed.tlog", real[:cut] + rng.bytes(500_000) + real[cut:], rx)]
+    assert mixed == clean and len(clean) > 1000 and rx.stats.malformed > 100_000
+
+
+def read_tlog_bytes(path, data, codec=None):
+    from bpe_mav.record.tlog import read_tlog
+
+    path.write_bytes(data)
+    return list(read_tlog(path, codec))
 
 
 def test_analyze_refuses_files_of_two_runs(run_dir, configs, tmp_path):

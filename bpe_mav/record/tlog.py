@@ -12,10 +12,16 @@ from bpe_mav.errors import ConfigError
 from bpe_mav.mavlink.codec import Codec
 
 _TS = struct.Struct(">Q")
+# A record's time must be a Unix time in microseconds between 2001 and 2100: any other
+# value is junk that happened to look like a frame (a random frame passes its CRC once in
+# 65,536 tries), and nanoseconds of it would not fit the recordings' uint64.
+PLAUSIBLE_US = (1_000_000_000_000_000, 4_102_444_800_000_000)
 
 
 def read_tlog(path: Path, codec: Codec | None = None) -> Iterator[tuple[int, object]]:
-    """(unix_us, message) for every valid frame; damaged records are counted in ``codec.stats``."""
+    """(unix_us, message) for every valid frame at a plausible time; damaged records, junk
+    and messages outside the ardupilotmega dialect (whose CRC cannot be checked) are counted
+    in ``codec.stats.malformed`` and dropped."""
     codec = codec or Codec(0, 0)
     try:
         data = Path(path).read_bytes()
@@ -34,10 +40,16 @@ def read_tlog(path: Path, codec: Codec | None = None) -> Iterator[tuple[int, obj
             codec.stats.malformed += 1
             i += 1  # lost sync: slide on until a timestamp and a frame line up again
             continue
-        frame = data[i + 8:i + 8 + size]
         (ts,) = _TS.unpack_from(data, i)
-        msgs = codec.decode(frame)
-        if not msgs:
+        if not PLAUSIBLE_US[0] <= ts < PLAUSIBLE_US[1]:
+            codec.stats.malformed += 1
+            i += 1
+            continue
+        msgs = codec.decode(data[i + 8:i + 8 + size])
+        if not msgs or msgs[0].get_type().startswith("UNKNOWN_"):
+            if msgs:  # an id outside the dialect has no CRC seed to check it by: junk as often as not
+                codec.stats.malformed += 1
+                codec.stats.count("unknown message id")
             i += 1
             continue
         for msg in msgs:
