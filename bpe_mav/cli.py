@@ -609,7 +609,7 @@ def _process_stats(out: Path, n: int, truth_path: Path) -> dict:
 
 def cmd_analyze(args: argparse.Namespace) -> int:
     from bpe_mav.analysis import analyze, write_csv
-    from bpe_mav.plots import plot_errors, plot_formation, plot_response, plot_series
+    from bpe_mav.plots import plot_errors, plot_formation, plot_link, plot_response, plot_series
 
     report, arrays = analyze(args.paths, window_s=args.window, min_separation_m=args.min_separation)
     sc = arrays["scenario"]
@@ -666,11 +666,10 @@ def cmd_analyze(args: argparse.Namespace) -> int:
         if series:
             plot_series(args.plots / "excitation.png", series, title=f"BPE margin mu(T), T = {args.window:g} s", ylabel="mu (s)")
         if arrays.get("bearing_age"):
-            plot_series(args.plots / "link.png", [(t, age, f"vehicle {v}") for v, (t, age) in sorted(arrays["bearing_age"].items())],
-                        title="Link quality: age of the oldest bearing used at each step", ylabel="s")
+            plot_link(args.plots / "link.png", arrays["bearing_age"], title="Link quality: age of the oldest bearing used at each step")
         if "observer" in arrays:
             t, err = arrays["observer"]
-            plot_series(args.plots / "observer.png", [(t, err, "|zeta|")], title="Observer error (Theorem 1)", ylabel="m", log=True)
+            plot_series(args.plots / "observer.png", [(t, err, "|zeta|")], title="Observer error (Theorem 1)", ylabel="|zeta| (m)", log=True)
         if arrays.get("response"):
             plot_response(args.plots / "response.png", arrays["response"],
                           title="Commanded against achieved velocity, and the fitted response")

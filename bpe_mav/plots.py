@@ -1,8 +1,9 @@
 """PNG figures like the paper's (section V, Figs. 2-5), drawn with matplotlib's Agg backend.
 
-- ``formation.png``: snapshots of the formation (void circles at t = 0), the edges,
-  agent 1's actual path (grey) and desired path (dashed red); a 3-D view for d = 3.
-- ``errors.png``: |p_tilde| and |delta| against time on a log axis.
+- ``formation.png``: snapshots of the actual and the desired formation, every agent's
+  path and desired path in its colour, agents numbered; a 3-D view for d = 3.
+- ``errors.png``: |p_tilde| and |delta| against time on a log axis, with the threshold.
+- ``link.png`` (analyze): the age of the bearings each vehicle used, per second.
 """
 
 from __future__ import annotations
@@ -22,6 +23,12 @@ def _pyplot():
     return plt
 
 
+# Per-agent paths and numbers are drawn up to this many agents (beyond: snapshots only).
+AGENTS_DRAWN = 40
+# Series that differ by less than this (relative) everywhere are drawn as one line.
+SAME_SERIES_RTOL = 1e-9
+
+
 def plot_formation(
     path: Path,
     t_s: np.ndarray,
@@ -32,28 +39,41 @@ def plot_formation(
     title: str,
     snapshot_times_s: Sequence[float] | None = None,
 ) -> Path:
-    """Snapshots of the formation and agent 1's path (Figs. 2 and 4)."""
+    """Snapshots of the formation with every agent's path (Figs. 2 and 4).
+
+    Each agent has its colour: its path solid, its desired path dashed. At each snapshot
+    the actual formation is drawn with solid edges (markers from open at the first
+    snapshot to filled at the last; the legend gives the times) and the desired one with
+    dotted edges and crosses; agents are numbered at the last snapshot.
+    """
     plt = _pyplot()
-    d = positions_m.shape[2]
+    n, d = positions_m.shape[1], positions_m.shape[2]
     if snapshot_times_s is None:
         snapshot_times_s = (t_s[0], 0.5 * (t_s[0] + t_s[-1]), t_s[-1])
     idx = [int(np.argmin(np.abs(t_s - ts))) for ts in snapshot_times_s]
-    fig = plt.figure(figsize=(7, 6))
+    fig = plt.figure(figsize=(7.5, 6.5))
     ax = fig.add_subplot(projection="3d") if d == 3 else fig.add_subplot()
     colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
-    if d == 3:
-        for a in range(positions_m.shape[1]):
-            ax.plot(*positions_m[:, a].T, color=colours[a % len(colours)], lw=1.0, label=f"agent {a + 1}")
-    else:
-        ax.plot(*positions_m[:, 0].T, color="0.55", lw=1.2, label="agent 1")
-    ax.plot(*desired_m[:, 0].T, "r--", lw=1.0, label="agent 1 desired")
+    if n <= AGENTS_DRAWN:
+        for a in range(n):
+            c = colours[a % len(colours)]
+            ax.plot(*positions_m[:, a].T, color=c, lw=1.0, alpha=0.8)
+            ax.plot(*desired_m[:, a].T, color=c, lw=0.8, ls="--", alpha=0.5)
+    fills = np.linspace(1.0, 0.0, len(idx)) if len(idx) > 1 else np.zeros(1)  # white -> black faces
     for s, k in enumerate(idx):
-        p = positions_m[k]
+        p, q = positions_m[k], desired_m[k]
         for i, j in edges:
+            ax.plot(*np.stack([q[i], q[j]]).T, color="0.5", lw=0.7, ls=":")
             ax.plot(*np.stack([p[i], p[j]]).T, color="k", lw=0.8)
-        face = "none" if s == 0 else "C0"
-        ax.scatter(*p.T, s=40, facecolors=face, edgecolors="C0", zorder=3)
-        ax.text(*p[0], f" t={t_s[k]:.0f} s", fontsize=8)
+        ax.scatter(*q.T, s=28, marker="x", color="0.45", zorder=3, label="desired formation" if s == 0 else None)
+        ax.scatter(*p.T, s=42, facecolors=str(fills[s]), edgecolors="k", zorder=4, label=f"t = {t_s[k]:.3g} s")
+    if n <= AGENTS_DRAWN:
+        last = positions_m[idx[-1]]
+        span = float(np.ptp(positions_m[idx], axis=(0, 1)).max()) or 1.0
+        for a in range(n):
+            ax.text(*(last[a] + 0.02 * span), str(a + 1), fontsize=8, color=colours[a % len(colours)], fontweight="bold")
+    ax.plot([], [], color="0.3", lw=1.0, label="path (colour: agent)")
+    ax.plot([], [], color="0.3", lw=0.8, ls="--", label="desired path")
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
     if d == 3:
@@ -78,30 +98,70 @@ def plot_errors(
     title: str,
     reference: tuple[np.ndarray, np.ndarray, str] | None = None,
 ) -> Path:
-    """|p_tilde| and |delta| against time on a log axis (Figs. 3 and 5); optional reference series."""
-    series = [(t_s, p_tilde_norm, "|p~| = |p - p*|"), (t_s, delta_norm, "|delta|")]
+    """|p_tilde| and |delta| against time on a log axis (Figs. 3 and 5); optional reference
+    series (the offline prediction), and the 1e-2 m threshold of the time-to figure."""
+    if np.allclose(p_tilde_norm, delta_norm, rtol=SAME_SERIES_RTOL, atol=0.0):
+        series = [(t_s, delta_norm, "|p~| = |delta| (the centroid starts where it should: p~ = delta)")]
+    else:
+        series = [(t_s, p_tilde_norm, "|p~| = |p - p*|"), (t_s, delta_norm, "|delta| (p~ less its centroid)")]
     if reference is not None:
         series.append(reference)
-    return plot_series(path, series, title=title, ylabel="norm (m)", log=True, threshold=1e-2)
+    return plot_series(path, series, title=title, ylabel="norm (m)", log=True, threshold=(1e-2, "1e-2 m (time-to threshold)"))
 
 
 def plot_series(
     path: Path, series: list[tuple[np.ndarray, np.ndarray, str]], *, title: str, ylabel: str, log: bool = False,
-    threshold: float | None = None,
+    threshold: tuple[float, str] | None = None,
 ) -> Path:
-    """Several named series against time (errors, mu(T) over time, observer error, bearing ages)."""
+    """Several named series against time (errors, mu(T) over time, observer error). Later
+    series are drawn thinner and dashed over earlier ones, so coinciding lines stay visible."""
     plt = _pyplot()
     fig, ax = plt.subplots(figsize=(7, 4))
     styles = ("-", "--", ":", "-.")
     for k, (t, y, label) in enumerate(series):
-        (ax.semilogy if log else ax.plot)(t, np.maximum(y, 1e-16) if log else y, styles[k % 4] if log else "-", label=label)
+        (ax.semilogy if log else ax.plot)(t, np.maximum(y, 1e-16) if log else y, styles[k % 4], lw=max(2.2 - 0.6 * k, 0.8), label=label)
     if threshold is not None:
-        ax.axhline(threshold, color="0.7", lw=0.8)
+        ax.axhline(threshold[0], color="0.6", lw=0.8, ls="-.", label=threshold[1])
     ax.set_xlabel("t (s)")
     ax.set_ylabel(ylabel)
     ax.set_title(title)
     ax.grid(True, which="both", lw=0.3)
     ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def plot_link(path: Path, ages: dict[int, tuple[np.ndarray, np.ndarray]], *, title: str, bin_s: float = 1.0) -> Path:
+    """Per vehicle (a row each, up to 6; all together beyond), the age of the oldest bearing
+    used at each step, summarised per ``bin_s``: the mean as a line, the worst as a shaded
+    band from it, in milliseconds. ages: sysid -> (step times (s), ages (s))."""
+    plt = _pyplot()
+    groups = {f"vehicle {v}": ages[v] for v in sorted(ages)} if len(ages) <= 6 else {
+        f"all {len(ages)} vehicles": (np.concatenate([t for t, _ in ages.values()]), np.concatenate([a for _, a in ages.values()]))}
+    fig, axes = plt.subplots(len(groups), 1, figsize=(7, 1.5 * len(groups) + 0.9), sharex=True, squeeze=False)
+    for ax, (label, (t, age)) in zip(axes[:, 0], groups.items()):
+        ok = np.isfinite(age)
+        t, age = t[ok], 1e3 * age[ok]
+        if t.size:
+            edges = np.arange(np.floor(t.min() / bin_s) * bin_s, t.max() + bin_s, bin_s)
+            which = np.clip(np.searchsorted(edges, t, side="right") - 1, 0, len(edges) - 1)
+            count = np.bincount(which, minlength=len(edges))
+            mean = np.bincount(which, age, minlength=len(edges)) / np.maximum(count, 1)
+            worst = np.full(len(edges), -np.inf)
+            np.maximum.at(worst, which, age)
+            has = count > 0
+            centre = edges[has] + 0.5 * bin_s
+            ax.fill_between(centre, mean[has], worst[has], color="C0", alpha=0.25, lw=0, label=f"worst in {bin_s:g} s")
+            ax.plot(centre, mean[has], color="C0", lw=1.2, label=f"mean over {bin_s:g} s")
+        ax.text(0.01, 0.9, label, transform=ax.transAxes, va="top", fontsize=8, bbox={"facecolor": "white", "edgecolor": "none", "alpha": 0.8})
+        ax.set_ylabel("age (ms)")
+        ax.set_ylim(bottom=0)
+        ax.grid(True, lw=0.3)
+    axes[0, 0].legend(fontsize=7, loc="upper right", ncol=2)
+    axes[-1, 0].set_xlabel("t (s)")
+    fig.suptitle(title, fontsize=10)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
