@@ -29,8 +29,12 @@ AGENTS_DRAWN = 40
 SAME_SERIES_RTOL = 1e-9
 
 
-def plot_formation(
-    path: Path,
+def plot_formation(path: Path, *args, **kwargs) -> Path:
+    """``formation_figure`` saved as a PNG."""
+    return _save(formation_figure(*args, **kwargs), path)
+
+
+def formation_figure(
     t_s: np.ndarray,
     positions_m: np.ndarray,
     desired_m: np.ndarray,
@@ -38,8 +42,8 @@ def plot_formation(
     *,
     title: str,
     snapshot_times_s: Sequence[float] | None = None,
-) -> Path:
-    """Snapshots of the formation with every agent's path (Figs. 2 and 4).
+):
+    """Snapshots of the formation with every agent's path (Figs. 2 and 4), a Figure.
 
     Each agent has its colour: its path solid, its desired path dashed. At each snapshot
     the actual formation is drawn with solid edges (markers from open at the first
@@ -83,9 +87,13 @@ def plot_formation(
         ax.grid(True, lw=0.3)
     ax.set_title(title)
     ax.legend(loc="best", fontsize=8)
+    return fig
+
+
+def _save(fig, path: Path) -> Path:
     fig.tight_layout()
     fig.savefig(path, dpi=110)
-    plt.close(fig)
+    _pyplot().close(fig)
     return path
 
 
@@ -98,21 +106,32 @@ def plot_errors(
     title: str,
     reference: tuple[np.ndarray, np.ndarray, str] | None = None,
 ) -> Path:
-    """|p_tilde| and |delta| against time on a log axis (Figs. 3 and 5); optional reference
-    series (the offline prediction), and the 1e-2 m threshold of the time-to figure."""
+    """|p_tilde| and |delta| against time on a log axis (Figs. 3 and 5): ``error_series``,
+    with the 1e-2 m threshold of the time-to figure."""
+    return plot_series(path, error_series(t_s, p_tilde_norm, delta_norm, reference), title=title, ylabel="norm (m)", log=True,
+                       threshold=(1e-2, "1e-2 m (time-to threshold)"))
+
+
+def error_series(t_s: np.ndarray, p_tilde_norm: np.ndarray, delta_norm: np.ndarray,
+                 reference: tuple[np.ndarray, np.ndarray, str] | None = None) -> list[tuple[np.ndarray, np.ndarray, str]]:
+    """The named series of errors.png: |p~| and |delta|, or one line when they coincide
+    (a centroid that starts where it should), then the optional reference (offline law)."""
     if np.allclose(p_tilde_norm, delta_norm, rtol=SAME_SERIES_RTOL, atol=0.0):
         series = [(t_s, delta_norm, "|p~| = |delta| (the centroid starts where it should: p~ = delta)")]
     else:
         series = [(t_s, p_tilde_norm, "|p~| = |p - p*|"), (t_s, delta_norm, "|delta| (p~ less its centroid)")]
-    if reference is not None:
-        series.append(reference)
-    return plot_series(path, series, title=title, ylabel="norm (m)", log=True, threshold=(1e-2, "1e-2 m (time-to threshold)"))
+    return series + ([reference] if reference is not None else [])
 
 
-def plot_series(
-    path: Path, series: list[tuple[np.ndarray, np.ndarray, str]], *, title: str, ylabel: str, log: bool = False,
+def plot_series(path: Path, *args, **kwargs) -> Path:
+    """``series_figure`` saved as a PNG."""
+    return _save(series_figure(*args, **kwargs), path)
+
+
+def series_figure(
+    series: list[tuple[np.ndarray, np.ndarray, str]], *, title: str, ylabel: str, log: bool = False,
     threshold: tuple[float, str] | None = None,
-) -> Path:
+):
     """Several named series against time (errors, mu(T) over time, observer error). Later
     series are drawn thinner and dashed over earlier ones, so coinciding lines stay visible."""
     plt = _pyplot()
@@ -127,13 +146,15 @@ def plot_series(
     ax.set_title(title)
     ax.grid(True, which="both", lw=0.3)
     ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return fig
 
 
-def plot_link(path: Path, ages: dict[int, tuple[np.ndarray, np.ndarray]], *, title: str, bin_s: float = 1.0) -> Path:
+def plot_link(path: Path, *args, **kwargs) -> Path:
+    """``link_figure`` saved as a PNG."""
+    return _save(link_figure(*args, **kwargs), path)
+
+
+def link_figure(ages: dict[int, tuple[np.ndarray, np.ndarray]], *, title: str, bin_s: float = 1.0):
     """Per vehicle (a row each, up to 6; all together beyond), the age of the oldest bearing
     used at each step, summarised per ``bin_s``: the mean as a line, the worst as a shaded
     band from it, in milliseconds. ages: sysid -> (step times (s), ages (s))."""
@@ -162,10 +183,7 @@ def plot_link(path: Path, ages: dict[int, tuple[np.ndarray, np.ndarray]], *, tit
     axes[0, 0].legend(fontsize=7, loc="upper right", ncol=2)
     axes[-1, 0].set_xlabel("t (s)")
     fig.suptitle(title, fontsize=10)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return fig
 
 
 def plot_response(path: Path, vehicles: dict, *, title: str, t0_s: float = 0.0) -> Path:
@@ -192,7 +210,4 @@ def plot_response(path: Path, vehicles: dict, *, title: str, t0_s: float = 0.0) 
     axes[0, 0].legend(fontsize=7, loc="upper right", ncol=3)
     axes[-1, 0].set_xlabel("vehicle time (s)")
     fig.suptitle(title, fontsize=10)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _save(fig, path)
