@@ -168,7 +168,10 @@ def test_a_killed_controller_is_reported_restarted_and_rejoins(configs, tmp_path
     for v in (1, 3):
         steps = [r.data for r in read_messages(out / f"controller_{v}.mcap", ["/controller/step"])]
         left_out = [s["t_s"] for s in steps if 2 in s["stale"]]
-        assert left_out and t_kill < min(left_out) < t_kill + 1.0 and max(left_out) < t_back + 1.0
+        # stale 0.5 s after its last relay, which went out with its last answer; timed from that
+        # answer (the simulator's record) rather than from the last step its recording kept,
+        # which may lose up to a second to SIGKILL (a run under load measured 1.12 s from it)
+        assert left_out and last_answer + 0.4 < min(left_out) < last_answer + 1.0 and max(left_out) < t_back + 1.0
     # and the formation converges again. Bearings cannot see a translation, so the law keeps
     # the centroid of p~ where the outage left it: the shape error is measured about it.
     keep = truth.t_s >= -1e-9

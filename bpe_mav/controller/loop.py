@@ -63,7 +63,10 @@ log = logging.getLogger("bpe_mav.controller")
 MAV_CMD_NAV_TAKEOFF, MAV_CMD_DO_SET_MODE, MAV_CMD_COMPONENT_ARM_DISARM = 22, 176, 400
 MAV_CMD_SET_MESSAGE_INTERVAL = 511
 GLOBAL_POSITION_INT_ID, LOCAL_POSITION_NED_ID, SYSTEM_TIME_ID = 33, 32, 2
-PACE_STEPS, PACE_MIN = 100, 0.99  # lockstep: a neighbour in pace less often than this is not waited for
+PACE_STEPS, PACE_MIN = 100, 0.99  # a neighbour in pace less often than this is not waited for
+# Real time: the longest wait for a neighbour's position of our instant (its controller
+# relays it as soon as it has it): 5 ms, at most a quarter of a control step.
+REALTIME_WAIT_S, REALTIME_WAIT_SHARE = 0.005, 0.25
 TRACK_STEPS = 64  # own positions kept to pair with late neighbour fixes (over a second at 50 Hz)
 LEAD_SAMPLES = 5  # command lags kept; the median is used
 MAX_LEAD_S = 2.0  # a longer lag is a stale reply, not a link
@@ -493,26 +496,28 @@ class Controller:
         t_prev, self.step_t_s = self.step_t_s, self.own_time_s
         ms_prev, self.step_boot_ms = self.step_boot_ms, time_boot_ms
         wait, expected = 0.0, set()
-        if self.cfg.lockstep:
-            if self.steps and t_prev is not None and ms_prev is not None:
-                # wait for the neighbours that keep pace: whose position of our previous instant
-                # is already here, as it was in nearly all recent steps. Over a lossy or jittery
-                # link it is not, and waiting for them would only stall the swarm: then the
-                # latest position there is, stamped with its time, is used.
-                for j in self.neighbours:
-                    ok = self._heard_since(j, ms_prev)
-                    q = self.pace[j]
-                    if len(q) == q.maxlen:
-                        self.pace_count[j] -= q[0]
-                    q.append(ok)
-                    self.pace_count[j] += ok
-                    if ok and (len(q) < 20 or self.pace_count[j] >= PACE_MIN * len(q)):
-                        expected.add(j)
-                wait = self.cfg.lockstep_wait_s
-            else:
-                # the first step waits for every neighbour, so that no vehicle starts on partial data
-                expected = set(self.neighbours)
-                wait = max(self.cfg.lockstep_wait_s, self.cfg.connect_timeout_s)
+        if self.steps and t_prev is not None and ms_prev is not None:
+            # wait (bounded) for the neighbours that keep pace: whose position of our previous
+            # instant is already here, as it was in nearly all recent steps. Over a lossy or
+            # jittery link it is not, and waiting for them would only stall the swarm: then the
+            # latest position there is, stamped with its time, is used. In real time this makes
+            # i's and j's bearings of one instant (used a frame apart, they no longer cancel in
+            # the centroid, which drifts); vehicles without a shared frame clock (SITL instances)
+            # are never in pace, so nothing waits for them.
+            for j in self.neighbours:
+                ok = self._heard_since(j, ms_prev)
+                q = self.pace[j]
+                if len(q) == q.maxlen:
+                    self.pace_count[j] -= q[0]
+                q.append(ok)
+                self.pace_count[j] += ok
+                if ok and (len(q) < 20 or self.pace_count[j] >= PACE_MIN * len(q)):
+                    expected.add(j)
+            wait = self.cfg.lockstep_wait_s if self.cfg.lockstep else min(REALTIME_WAIT_S, REALTIME_WAIT_SHARE * self.dt)
+        elif self.cfg.lockstep:
+            # the first step waits for every neighbour, so that no vehicle starts on partial data
+            expected = set(self.neighbours)
+            wait = max(self.cfg.lockstep_wait_s, self.cfg.connect_timeout_s)
         self.pending = (time_boot_ms, now + wait, now, expected)
         self._maybe_finish()
 
@@ -533,7 +538,7 @@ class Controller:
     def _maybe_finish(self) -> None:
         if self.pending is None:
             return
-        if self.cfg.lockstep and self.phase == "fly" and self.own_time_s is not None:
+        if self.phase == "fly" and self.own_time_s is not None:
             now = time.monotonic()
             expected = self.pending[3]
             if now < self.pending[1]:
