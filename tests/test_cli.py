@@ -402,3 +402,26 @@ def test_validation_scales_to_twenty_thousand_vehicles():
     assert clash != text
     with pytest.raises(ConfigError, match="initial.positions_m: agents 1 and 2 coincide"):
         parse_scenario(clash)
+
+
+def test_a_controller_on_a_busy_port_names_the_flag_that_moves_it(configs):
+    import socket
+
+    from conftest import free_port_block
+
+    base = free_port_block()
+    held = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    held.bind(("0.0.0.0", base))
+    cli = [sys.executable, "-m", "bpe_mav.cli", "controller", str(configs / "paper_2d_square.toml"), "--vehicle", "1",
+           "--mission-start", "0", "--connect-timeout", "1"]
+    try:
+        link = subprocess.run([*cli, "--link", f"udpin:0.0.0.0:{base}", "--swarm-base-port", str(base + 20)],
+                              capture_output=True, text=True, timeout=60)
+        swarm = subprocess.run([*cli, "--link", f"udpin:0.0.0.0:{base + 1}", "--swarm-base-port", str(base)],
+                               capture_output=True, text=True, timeout=60)
+    finally:
+        held.close()
+    assert link.returncode == 2 and link.stderr.strip().startswith(f"bpe-mav controller: error: --link udpin:0.0.0.0:{base}: cannot bind")
+    assert swarm.returncode == 2 and swarm.stderr.strip().startswith(
+        f"bpe-mav controller: error: --swarm-base-port {base} (vehicle 1: UDP {base}): cannot bind")
+    assert "Address already in use" in link.stderr and "Address already in use" in swarm.stderr

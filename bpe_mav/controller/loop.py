@@ -53,7 +53,7 @@ from bpe_mav.mavlink.clock import MissionClock
 from bpe_mav.mavlink.codec import MAV_COMP_ID_AUTOPILOT1, MAV_COMP_ID_ONBOARD_COMPUTER, Codec, mavlink, signing_timestamp
 from bpe_mav.mavlink.frames import EnuFrame, GeodeticOrigin
 from bpe_mav.mavlink.position import SharedPosition
-from bpe_mav.mavlink.transport import UdpLink, open_link, resolve_hosts
+from bpe_mav.mavlink.transport import LinkError, UdpLink, open_link, resolve_hosts
 from bpe_mav.mavlink.translate import PositionFix, command_long, full_target, position_fix, velocity_target
 from bpe_mav.record.mavlink import MAVLINK_RECORD_SCHEMA, mavlink_record
 from bpe_mav.record.writer import Recorder
@@ -157,11 +157,21 @@ class Controller:
         self.swarm_codec = Codec(self.sysid, MAV_COMP_ID_ONBOARD_COMPUTER, signing_key=key)
         if key is not None:
             self.codec.set_signing_timestamp(signing_timestamp(time.time()))
-        self.link = open_link(config.link)
+        try:
+            self.link = open_link(config.link)
+        except LinkError as exc:
+            raise LinkError(f"--link {exc}") from None
         hosts = config.swarm_hosts or ("127.0.0.1",) * scenario.n
         if len(hosts) != scenario.n:
+            self.link.close()
             raise BpeMavError(f"--swarm-hosts: {len(hosts)} hosts for {scenario.n} vehicles (give one per vehicle, in order)")
-        self.swarm = UdpLink("swarm", bind=("0.0.0.0", config.swarm_base_port + self.index), peer=None)
+        swarm_port = config.swarm_base_port + self.index
+        try:
+            self.swarm = UdpLink(f"--swarm-base-port {config.swarm_base_port} (vehicle {self.sysid}: UDP {swarm_port})",
+                                 bind=("0.0.0.0", swarm_port), peer=None)
+        except LinkError:
+            self.link.close()
+            raise
         self.safety = scenario.safety
         # with the separation monitor on, every controller hears every vehicle (n^2 relays)
         heard = range(scenario.n) if self.safety.min_separation_m > 0 else self.neighbours
