@@ -8,7 +8,7 @@ start instance i of each so that it looks like vehicle i of a scenario:
   --defaults copter.parm --start-time T0 --speedup K``. MAVLink on TCP 5760+10i (the
   controller) and 5762+10i (the telemetry recorder); every instance gets the same
   ``--start-time``, so their GPS clocks (SYSTEM_TIME) agree within tens of ms.
-- PX4 with SIH: ``PX4_SIM_MODEL=sihsim_quadx PX4_HOME_LAT/LON/ALT=... px4 -i i ETC``
+- PX4 with SIH: ``PX4_SIM_MODEL=sihsim_quadx PX4_HOME_LAT/LON/ALT=... px4 -d -i i ETC``
   (PX4_SIM_SPEED_FACTOR for K). Instance i sends its onboard stream to UDP 14540+i (the
   controller) and its ground-station stream to UDP 14550 (the recorder, one socket for
   all instances); sysid i+1. At most 10 instances: PX4 gives the 11th and later one port.
@@ -88,7 +88,7 @@ class Firmware:
         env = {"PX4_SIM_MODEL": "sihsim_quadx", "PX4_HOME_LAT": f"{lat:.7f}", "PX4_HOME_LON": f"{lon:.7f}", "PX4_HOME_ALT": f"{alt:.2f}"}
         if speedup != 1.0:
             env["PX4_SIM_SPEED_FACTOR"] = f"{speedup:g}"
-        return [str(self.binary), "-i", str(i), str(self.data)], env
+        return [str(self.binary), "-d", "-i", str(i), str(self.data)], env  # -d: no pxh shell (it prompts 290 MB a run onto /dev/null input)
 
     def controller_link(self, i: int) -> str:
         if self.autopilot == "ardupilot":

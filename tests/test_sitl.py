@@ -49,7 +49,7 @@ def test_firmware_command_lines_follow_each_projects_sitl_conventions(tmp_path):
     (px4.parent.parent / "etc").mkdir()
     fw = Firmware.locate("px4", px4)
     argv, env = fw.command(2, home=(47.1, 8.2, 488.0), start_unix_s=1_800_000_000, speedup=1.0)
-    assert argv == [str(px4), "-i", "2", str(px4.parent.parent / "etc")]
+    assert argv == [str(px4), "-d", "-i", "2", str(px4.parent.parent / "etc")]
     assert env == {"PX4_SIM_MODEL": "sihsim_quadx", "PX4_HOME_LAT": "47.1000000", "PX4_HOME_LON": "8.2000000", "PX4_HOME_ALT": "488.00"}
     assert fw.controller_link(2) == "udpin:127.0.0.1:14542" and fw.telemetry_links(4) == ["udpin:127.0.0.1:14550"]
     with pytest.raises(Exception, match="11 vehicles"):
