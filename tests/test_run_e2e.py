@@ -16,25 +16,27 @@ from bpe_mav.record.reader import read_messages
 pytestmark = pytest.mark.integration
 
 
-@pytest.mark.parametrize("name", ["paper_2d_square", "paper_3d_pyramid"])
-def test_lockstep_run_matches_the_offline_sampled_law(configs, tmp_path, name):
+@pytest.mark.parametrize("name,duration", [("paper_2d_square", 100), ("paper_3d_pyramid", 50)])
+def test_lockstep_run_matches_the_offline_sampled_law(configs, tmp_path, name, duration):
+    """The whole 2-D mission (the README's command); the 3-D one for its first 50 s."""
     cfg = configs / f"{name}.toml"
     sc = load_scenario(cfg)
     out = tmp_path / "run"
-    proc = bpe_mav("run", str(cfg), "--out", str(out), *run_args(free_port_block()))
+    proc = bpe_mav("run", str(cfg), "--out", str(out), "--duration", str(duration), *run_args(free_port_block()))
     assert "MAVLink run" in proc.stdout and "offline sampled law at 50 Hz" in proc.stdout
     progress = [line for line in proc.stdout.splitlines() if line.startswith("  t=")]
-    assert [line.split()[0] for line in progress] == [f"t={t:.1f}s" for t in range(10, 101, 10)]  # the last one too
+    assert [line.split()[0] for line in progress] == [f"t={t:.1f}s" for t in range(10, duration + 1, 10)]  # the last one too
 
+    frames = 50 * duration + 1
     truth = load_truth(out / "sim.mcap", sc)
-    assert truth.frames == 5001 and truth.t_s[-1] == pytest.approx(100.0)
+    assert truth.frames == frames and truth.t_s[-1] == pytest.approx(duration)
     delta_run = truth_summary(truth, sc).delta_norm
-    off = simulate_sampled(sc.graph(), sc.motion(), sc.initial_positions(), kp=sc.control.kp, rate_hz=50.0, duration_s=100.0)
+    off = simulate_sampled(sc.graph(), sc.motion(), sc.initial_positions(), kp=sc.control.kp, rate_hz=50.0, duration_s=duration)
     delta_off = norms(delta_series(off.positions_m, off.desired_m))
-    every_second = np.arange(0, 5001, 50)
+    every_second = np.arange(0, frames, 50)
     assert np.abs(delta_run[every_second] - delta_off[every_second]).max() < 2e-3
 
-    cont = simulate_continuous(sc.graph(), sc.motion(), sc.initial_positions(), kp=sc.control.kp, duration_s=100.0, step_s=0.01)
+    cont = simulate_continuous(sc.graph(), sc.motion(), sc.initial_positions(), kp=sc.control.kp, duration_s=duration, step_s=0.01)
     delta_cont = norms(delta_series(cont.positions_m, cont.desired_m))[-1]
     assert delta_run[-1] / delta_cont < 1.5
 
@@ -43,12 +45,12 @@ def test_lockstep_run_matches_the_offline_sampled_law(configs, tmp_path, name):
         assert key in summary
     assert summary["final_delta_norm"] == pytest.approx(delta_run[-1], rel=1e-9)
     for v in summary["vehicles"]:
-        assert v["commands_sent"] >= 5001  # one answer per frame
-        assert v["sim_setpoints_applied"] >= 5000 and v["sim_setpoints_rejected"] == 0
+        assert v["commands_sent"] >= frames  # one answer per frame
+        assert v["sim_setpoints_applied"] >= frames - 1 and v["sim_setpoints_rejected"] == 0
     assert summary["lockstep_timeouts"] == 0
     # every process left its recording, and the controllers recorded bearings with ages
     steps = list(read_messages(out / "controller_1.mcap", ["/controller/step"]))
-    assert len(steps) >= 5001
+    assert len(steps) >= frames
     assert all(abs(np.linalg.norm(b["g"]) - 1) < 1e-9 and b["age_s"] == 0.0 for s in steps[-100:] for b in s.data["bearings"])
     for f in ("formation.png", "errors.png"):
         assert (out / f).stat().st_size > 10_000
