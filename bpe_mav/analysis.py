@@ -412,7 +412,7 @@ def convert_tlog(tlog: Path, out: Path, scenario: Scenario | None, mission_start
     from bpe_mav.record.mavlink import MAVLINK_RECORD_SCHEMA, mavlink_record
     from bpe_mav.record.tlog import read_tlog
     from bpe_mav.record.writer import Recorder
-    from sim.server import SWARM_STATE_SCHEMA
+    from bpe_mav.record.schemas import SWARM_STATE_SCHEMA
 
     codec = Codec(0, 0)
     frames = list(read_tlog(tlog, codec))

@@ -35,6 +35,7 @@ from bpe_mav.mavlink.transport import UdpLink, resolve_hosts
 from bpe_mav.resources import require_open_files
 from bpe_mav.record import foxglove
 from bpe_mav.record.mavlink import MAVLINK_RECORD_SCHEMA, frame_records, mavlink_record
+from bpe_mav.record.schemas import EVENT_SCHEMA, METRICS_SCHEMA, SWARM_STATE_SCHEMA
 from bpe_mav.record.writer import Recorder
 from sim import telemetry
 from sim.impairment import active, pipes
@@ -779,28 +780,3 @@ def _pipe_stats(pipe) -> dict:
 def install_signal_handlers(sim: Simulator) -> None:
     signal.signal(signal.SIGINT, sim.request_stop)
     signal.signal(signal.SIGTERM, sim.request_stop)
-
-
-SWARM_STATE_SCHEMA = {
-    "type": "object",
-    "description": "Ground truth of every vehicle at one frame, shared ENU frame (x east, y north, z up) about the scenario origin",
-    "properties": {
-        "t_s": {"type": "number", "description": "simulation time (s); equals mission time in a paper start"},
-        "time_boot_ms": {"type": "integer"},
-        "positions_m": {"type": "array", "items": {"type": "array", "items": {"type": "number"}}},
-        "velocities_m_s": {"type": "array", "items": {"type": "array", "items": {"type": "number"}}},
-        "commands_m_s": {"type": "array", "items": {"type": ["array", "null"], "items": {"type": "number"}}},
-        "armed": {"type": "array", "items": {"type": "boolean"}},
-        "modes": {"type": "array", "items": {"type": "string"}},
-    },
-}
-METRICS_SCHEMA = {
-    "type": "object",
-    "description": "Convergence scalars at one frame (paper: p_tilde = p - p*, delta = p_tilde - centroid of p_tilde(0))",
-    "properties": {"t_s": {"type": "number", "description": "mission time (s)"}, "p_tilde_norm": {"type": "number"},
-                   "delta_norm": {"type": "number"}, "min_distance_m": {"type": ["number", "null"]}},
-}
-EVENT_SCHEMA = {
-    "type": "object",
-    "properties": {"t_s": {"type": "number"}, "vehicle": {"type": "integer"}, "text": {"type": "string"}},
-}

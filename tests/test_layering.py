@@ -24,3 +24,18 @@ def test_formation_core_imports_no_io():
                 assert name.split(".")[0] not in FORBIDDEN, f"{f.name} imports {name}"
             if isinstance(node, ast.Call) and isinstance(node.func, ast.Name):
                 assert node.func.id not in ("open", "print"), f"{f.name} calls {node.func.id}()"
+
+
+def test_only_the_command_line_reaches_into_the_simulator():
+    """The controller, protocol, recording and analysis layers know nothing of sim/ (the
+    record schemas they share live in bpe_mav/record/schemas.py)."""
+    root = Path(bpe_mav.formation.__file__).parent.parent
+    offenders = []
+    for f in sorted(root.rglob("*.py")):
+        if f.name == "cli.py":
+            continue
+        for node in ast.walk(ast.parse(f.read_text(), filename=str(f))):
+            names = [a.name for a in node.names] if isinstance(node, ast.Import) else (
+                [node.module] if isinstance(node, ast.ImportFrom) and node.module and node.level == 0 else [])
+            offenders += [f"{f.relative_to(root)} imports {n}" for n in names if n.split(".")[0] == "sim"]
+    assert offenders == []

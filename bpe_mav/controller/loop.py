@@ -56,6 +56,7 @@ from bpe_mav.mavlink.position import SharedPosition
 from bpe_mav.mavlink.transport import LinkError, UdpLink, open_link, resolve_hosts
 from bpe_mav.mavlink.translate import PositionFix, command_long, full_target, position_fix, velocity_target
 from bpe_mav.record.mavlink import MAVLINK_RECORD_SCHEMA, mavlink_record
+from bpe_mav.record.schemas import STEP_SCHEMA
 from bpe_mav.record.writer import Recorder
 
 log = logging.getLogger("bpe_mav.controller")
@@ -1032,23 +1033,3 @@ class Controller:
             "unsigned_rejected": self.codec.stats.unsigned_rejected + self.swarm_codec.stats.unsigned_rejected,
             "latency_p50_ms": float(np.percentile(lat, 50) * 1e3), "latency_p99_ms": float(np.percentile(lat, 99) * 1e3),
         }
-
-
-STEP_SCHEMA = {
-    "type": "object",
-    "description": "One control step: own position, bearings used (unit vectors, with ages), desired state and the command sent",
-    "properties": {
-        "t_s": {"type": "number", "description": "mission time of the own position (s)"},
-        "time_boot_ms": {"type": "integer"},
-        "position_m": {"type": "array", "items": {"type": "number"}},
-        "desired_position_m": {"type": "array", "items": {"type": "number"}},
-        "feedforward_m_s": {"type": "array", "items": {"type": "number"}},
-        "command_enu_m_s": {"type": "array", "items": {"type": "number"}},
-        "saturated": {"type": "boolean"},
-        "command_lead_s": {"type": "number", "description": "measured lag from the position's time to the command taking effect (TIMESYNC); the feedforward is taken that much later"},
-        "target_enu_m": {"type": ["array", "null"], "items": {"type": "number"}, "description": "position target in the shared ENU frame (position command path), or null"},
-        "response_lead_s": {"type": "number", "description": "how far ahead the position target is taken for the vehicle's response (position command path)"},
-        "bearings": {"type": "array", "items": {"type": "object"}},
-        "stale": {"type": "array", "items": {"type": "integer"}},
-    },
-}
