@@ -68,6 +68,7 @@ PACE_STEPS, PACE_MIN = 100, 0.99  # a neighbour in pace less often than this is 
 # Real time: the longest wait for a neighbour's position of our instant (its controller
 # relays it as soon as it has it): 5 ms, at most a quarter of a control step.
 REALTIME_WAIT_S, REALTIME_WAIT_SHARE = 0.005, 0.25
+SHARED_CLOCK_US = 1000  # two vehicles whose Unix-less-boot offsets agree this well share a frame clock
 TRACK_STEPS = 64  # own positions kept to pair with late neighbour fixes (over a second at 50 Hz)
 LEAD_SAMPLES = 5  # command lags kept; the median is used
 MAX_LEAD_S = 2.0  # a longer lag is a stale reply, not a link
@@ -513,10 +514,12 @@ class Controller:
             # jittery link it is not, and waiting for them would only stall the swarm: then the
             # latest position there is, stamped with its time, is used. In real time this makes
             # i's and j's bearings of one instant (used a frame apart, they no longer cancel in
-            # the centroid, which drifts); vehicles without a shared frame clock (SITL instances)
-            # are never in pace, so nothing waits for them.
+            # the centroid, which drifts), but only between vehicles on one frame clock (the
+            # simulator's): the boot times of SITL instances say nothing about each other, and
+            # waiting there for a neighbour's "newer" fix made ArduCopter's flight worse
+            # (0.068 m against 0.055 m at 100 s).
             for j in self.neighbours:
-                ok = self._heard_since(j, ms_prev)
+                ok = self._heard_since(j, ms_prev) and (self.cfg.lockstep or self._shares_frame_clock(j))
                 q = self.pace[j]
                 if len(q) == q.maxlen:
                     self.pace_count[j] -= q[0]
@@ -534,6 +537,12 @@ class Controller:
 
     # Lockstep pacing compares boot times: the simulator's vehicles share a frame clock,
     # while their GPS clocks (and so mission times) may disagree by any amount.
+
+    def _shares_frame_clock(self, j: int) -> bool:
+        """Neighbour j's boot time runs with ours: the same Unix time less boot time, within
+        SHARED_CLOCK_US (the simulator's vehicles; never two SITL instances started apart)."""
+        a, b = self.clock.offset_us(self.sysid), self.clock.offset_us(j + 1)
+        return a is not None and b is not None and abs(a - b) <= SHARED_CLOCK_US
 
     def _heard_since(self, j: int, boot_ms: int) -> bool:
         fix = self.table.latest.get(j)
