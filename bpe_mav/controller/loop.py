@@ -68,7 +68,6 @@ PACE_STEPS, PACE_MIN = 100, 0.99  # a neighbour in pace less often than this is 
 # Real time: the longest wait for a neighbour's position of our instant (its controller
 # relays it as soon as it has it): 5 ms, at most a quarter of a control step.
 REALTIME_WAIT_S, REALTIME_WAIT_SHARE = 0.005, 0.25
-SHARED_CLOCK_US = 1000  # two vehicles whose Unix-less-boot offsets agree this well share a frame clock
 TRACK_STEPS = 64  # own positions kept to pair with late neighbour fixes (over a second at 50 Hz)
 LEAD_SAMPLES = 5  # command lags kept; the median is used
 MAX_LEAD_S = 2.0  # a longer lag is a stale reply, not a link
@@ -244,6 +243,8 @@ class Controller:
         self.wait_timeouts = 0  # lockstep steps that went on without a neighbour
         self.pace = {j: deque(maxlen=PACE_STEPS) for j in self.neighbours}  # was j's position of our last instant here by our next?
         self.pace_count = {j: 0 for j in self.neighbours}
+        self.instant: tuple[int, float, float] | None = None  # real time: (boot ms, wall, wait) of our latest step
+        self.instant_heard: dict[int, float | None] = {}  # neighbour -> how late its position of that instant came
         self.lead_s = 0.0  # measured lag from a position's time to its command taking effect
         self.lead_samples: deque[float] = deque(maxlen=LEAD_SAMPLES)
         self.timesync_sent: set[int] = set()
@@ -447,6 +448,8 @@ class Controller:
                 return
             if self.table.update(src, fix):
                 self.fix_wall[src] = time.monotonic()
+                if not self.cfg.lockstep:
+                    self._heard_for_instant(src, fix)
                 self._clock_sample(src, fix)
                 self.positions[src] = self.scenario.from_enu(fix.enu_m)
                 if self.recorder:
@@ -512,22 +515,37 @@ class Controller:
             # wait (bounded) for the neighbours that keep pace: whose position of our previous
             # instant is already here, as it was in nearly all recent steps. Over a lossy or
             # jittery link it is not, and waiting for them would only stall the swarm: then the
-            # latest position there is, stamped with its time, is used. In real time this makes
-            # i's and j's bearings of one instant (used a frame apart, they no longer cancel in
-            # the centroid, which drifts), but only between vehicles on one frame clock (the
-            # simulator's): the boot times of SITL instances say nothing about each other, and
-            # waiting there for a neighbour's "newer" fix made ArduCopter's flight worse
-            # (0.068 m against 0.055 m at 100 s).
-            for j in self.neighbours:
-                ok = self._heard_since(j, ms_prev) and (self.cfg.lockstep or self._shares_frame_clock(j))
-                q = self.pace[j]
-                if len(q) == q.maxlen:
-                    self.pace_count[j] -= q[0]
-                q.append(ok)
-                self.pace_count[j] += ok
-                if ok and (len(q) < 20 or self.pace_count[j] >= PACE_MIN * len(q)):
-                    expected.add(j)
-            wait = self.cfg.lockstep_wait_s if self.cfg.lockstep else min(REALTIME_WAIT_S, REALTIME_WAIT_SHARE * self.dt)
+            # latest position there is, stamped with its time, is used.
+            if self.cfg.lockstep:
+                for j in self.neighbours:
+                    ok = self._heard_since(j, ms_prev)
+                    self._pace(j, ok)
+                    if ok and (len(self.pace[j]) < 20 or self.pace_count[j] >= PACE_MIN * len(self.pace[j])):
+                        expected.add(j)
+                wait = self.cfg.lockstep_wait_s
+            else:
+                # Real time: i's and j's bearings of one instant (a frame apart, they no longer
+                # cancel in the centroid, which drifts). Waited for: the neighbours whose position
+                # of our instant came within the wait in 99% of the last 100 steps (the
+                # simulator's vehicles, on one frame clock). Never a SITL instance's (late within
+                # its first steps, it is not waited for again): their boot
+                # times say nothing about each other, and waiting there (5 ms at every step)
+                # left four ArduCopter vehicles at 0.053 and 0.068 m; without it, 0.045-0.055 m.
+                wait = min(REALTIME_WAIT_S, REALTIME_WAIT_SHARE * self.dt)
+                for j, late in self.instant_heard.items():  # the previous instant: whoever never came was late
+                    if late is None:
+                        self._pace(j, False)
+                self.instant = (time_boot_ms, now, wait)
+                self.instant_heard = {}
+                for j in self.neighbours:
+                    q = self.pace[j]  # in pace from the start until late once: the first second counts most
+                    if (len(q) < 20 and self.pace_count[j] == len(q)) or self.pace_count[j] >= PACE_MIN * len(q):
+                        expected.add(j)
+                    if self._heard_since(j, time_boot_ms):  # came before our own
+                        self.instant_heard[j] = 0.0
+                        self._pace(j, True)
+                    else:
+                        self.instant_heard[j] = None
         elif self.cfg.lockstep:
             # the first step waits for every neighbour, so that no vehicle starts on partial data
             expected = set(self.neighbours)
@@ -538,11 +556,32 @@ class Controller:
     # Lockstep pacing compares boot times: the simulator's vehicles share a frame clock,
     # while their GPS clocks (and so mission times) may disagree by any amount.
 
-    def _shares_frame_clock(self, j: int) -> bool:
-        """Neighbour j's boot time runs with ours: the same Unix time less boot time, within
-        SHARED_CLOCK_US (the simulator's vehicles; never two SITL instances started apart)."""
-        a, b = self.clock.offset_us(self.sysid), self.clock.offset_us(j + 1)
-        return a is not None and b is not None and abs(a - b) <= SHARED_CLOCK_US
+    def _pace(self, j: int, ok: bool) -> None:
+        """One more step of neighbour j's pace record (the last PACE_STEPS)."""
+        q = self.pace[j]
+        if len(q) == q.maxlen:
+            self.pace_count[j] -= q[0]
+        q.append(ok)
+        self.pace_count[j] += ok
+
+    def _instant_window(self, now: float) -> float | None:
+        """Real time: how long the wait for neighbours' positions of our latest instant stays
+        open (awake, so that their arrival is timed when it happens), or None once closed."""
+        if self.instant is None or all(late is not None for late in self.instant_heard.values()):
+            return None
+        left = self.instant[1] + self.instant[2] - now
+        return left if left > 0 else None
+
+    def _heard_for_instant(self, j: int, fix) -> None:
+        """Real time: j's first position of our current instant or later; in pace if it came
+        within the wait after our own."""
+        if self.instant is None or self.instant_heard.get(j, True) is not None:
+            return
+        boot_ms, wall, wait = self.instant
+        if fix.time_boot_ms >= boot_ms:
+            late = time.monotonic() - wall
+            self.instant_heard[j] = late
+            self._pace(j, late <= wait)
 
     def _heard_since(self, j: int, boot_ms: int) -> bool:
         fix = self.table.latest.get(j)
@@ -935,11 +974,14 @@ class Controller:
                 if self.heartbeat_wall is not None and not self.link_lost and now - self.heartbeat_wall > self.cfg.link_lost_s:
                     self.link_lost = True
                     self.event(f"link lost: no HEARTBEAT for {self.cfg.link_lost_s:.0f} s", logging.WARNING)
-                if now < self.quiet_until:
+                window = self._instant_window(now)  # real time: neighbours' positions of our instant still due
+                if now < self.quiet_until and window is None:
                     time.sleep(self.quiet_until - now)
                 timeout = 0.2
                 if self.pending is not None:
                     timeout = max(0.0, min(timeout, self.pending[1] - now))
+                if window is not None:
+                    timeout = min(timeout, window)
                 # real time: neighbours first, so a position of theirs that waited with ours (see
                 # _plan_quiet) is used in this step. Lockstep: own first, as the pace of each
                 # neighbour is judged by whether its position was here before our next one
