@@ -289,8 +289,9 @@ class Simulator:
         for v in self.vehicles:
             while v.events:
                 events.append((v.sysid, v.events.pop(0)))
-        for line in group_events(events):
-            log.info("%s (t=%.2f s)", line, t)
+        if events:
+            for line in group_events(events):
+                log.info("%s (t=%.2f s)", line, t)
         if self.recorder is None:
             return None
         return FrameState(

@@ -240,7 +240,7 @@ class Controller:
         self.quiet_until = 0.0  # real time: sleep until then (the next position due is not here before)
         self.step_wall: tuple[float, int] | None = None  # (wall arrival, time_boot_ms) of the clock rate's baseline
         self.clock_rate: float | None = None  # vehicle seconds per wall second (1 in real time, K at --speedup K)
-        self.wait_timeouts = 0  # lockstep steps that went on without a neighbour
+        self.wait_timeouts = 0  # steps that went on without a neighbour waited for (lockstep, and real time)
         self.pace = {j: deque(maxlen=PACE_STEPS) for j in self.neighbours}  # was j's position of our last instant here by our next?
         self.pace_count = {j: 0 for j in self.neighbours}
         self.instant: tuple[int, float, float] | None = None  # real time: (boot ms, wall, wait) of our latest step
@@ -536,8 +536,7 @@ class Controller:
                     if late is None:
                         self._pace(j, False)
                 self.instant = (time_boot_ms, now, wait)
-                self.instant_heard = {}
-                for j in self.neighbours:
+                for j in self.neighbours:  # (the same dict every step: no allocation per step)
                     q = self.pace[j]  # in pace from the start until late once: the first second counts most
                     if (len(q) < 20 and self.pace_count[j] == len(q)) or self.pace_count[j] >= PACE_MIN * len(q):
                         expected.add(j)
