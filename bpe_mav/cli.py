@@ -703,19 +703,22 @@ def cmd_identify(args: argparse.Namespace) -> int:
     fits = identify(tracks, window=window)
     if not fits:
         raise ConfigError("no segment of one kind of target lasted 5 s with positions reported: nothing to fit")
-    print(f"{'sysid':>5}  {'targets':<36} {'from-to (s)':>15}  {'delay':>6} {'lag':>6} {'resid':>7}   cascade: delay tau K gamma resid")
+    print(f"{'sysid':>5}  {'targets':<36} {'from-to (s)':>15}  {'drift':>6}  {'delay':>6} {'lag':>6} {'resid':>7}   cascade: delay tau K gamma resid")
     for f in fits:
         v = f.velocity
-        line = (f"{f.sysid:>5}  {KINDS[f.kind]:<36} {f.start_s:>7.1f}-{f.end_s:<7.1f}  {v.response.delay_s:6.3f} {v.response.tau_s:6.3f} "
-                f"{v.residual:7.4f}")
+        drift = "   n/a" if f.drift_rms_m_s is None else f"{f.drift_rms_m_s:6.3f}"
+        line = (f"{f.sysid:>5}  {KINDS[f.kind]:<36} {f.start_s:>7.1f}-{f.end_s:<7.1f}  {drift}  {v.response.delay_s:6.3f} "
+                f"{v.response.tau_s:6.3f} {v.residual:7.4f}")
         if f.cascade is not None:
             c = f.cascade.response
             line += f"   {c.delay_s:.3f} {c.tau_s:.3f} {c.position_gain_per_s:.3f} {c.accel_gain:.3f} {f.cascade.residual:.4f} m"
         print(line)
     model = response_model(tracks, fits, name=args.model.stem if args.model else "identified")
     vel, pos = model.velocity, model.position
+    print("drift: RMS of the velocity estimate less its position's rate (m/s), taken out of the targets before fitting")
     print(f"model: velocity targets delay {vel.delay_s:.3f} s, lag {vel.tau_s:.3f} s; targets with a position "
-          f"delay {pos.delay_s:.3f} s, tau {pos.tau_s:.3f} s, K {pos.position_gain_per_s:.3f} /s, gamma {pos.accel_gain:.3f}")
+          f"delay {pos.delay_s:.3f} s, tau {pos.tau_s:.3f} s, K {pos.position_gain_per_s:.3f} /s, gamma {pos.accel_gain:.3f}"
+          + (f"; drift {model.drift.rms_m_s:.3f} m/s RMS, T {model.drift.time_constant_s:.2f} s" if model.drift.rms_m_s > 0 else ""))
     data = {"logs": [str(p) for p in args.logs], "segments": [f.to_dict() for f in fits], "model": model.to_dict()}
     if args.json:
         _write_json(args.json, data)

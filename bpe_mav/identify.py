@@ -22,6 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from bpe_mav.errors import ConfigError
+from bpe_mav.formation.drift import DriftModel, VelocityDrift, correlation_time_constant
 from bpe_mav.formation.identification import Fit, fit_position, fit_velocity
 from bpe_mav.formation.response import Response, ResponseModel
 
@@ -31,6 +32,9 @@ KINDS = {"velocity": "velocity only", "posvel": "position + velocity", "posvelac
 MIN_SEGMENT_S = 5.0
 GAP_S = 0.5  # commands further apart than this end a segment
 STILL_M_S = 0.02  # a stretch whose commanded velocity varies less than this (std) is not fitted
+DRIFT_GRID_S = 0.02  # the drift series is resampled at this step for its correlation
+DRIFT_FIT_WINDOW_S = 0.2  # the drift's averaging window in a fit (centred: no lag after the flight)
+DRIFT_MODELLED_M_S = 0.1  # a drift under this (RMS) is left out of the model
 
 
 def target_kind(type_mask: int) -> str:
@@ -122,10 +126,13 @@ class SegmentFit:
     velocity: Fit  # first-order velocity response (effective for targets with a position)
     cascade: Fit | None  # the whole cascade, for targets with a position and a local position stream
     source: str
+    drift_rms_m_s: float | None = None  # the velocity estimate's drift from the position's rate (drift.py)
+    drift_time_constant_s: float | None = None  # ... and T of its two-lag model
 
     def to_dict(self) -> dict:
         out = {"sysid": self.sysid, "kind": self.kind, "start_s": round(self.start_s, 3), "end_s": round(self.end_s, 3),
-               "source": self.source,
+               "source": self.source, "velocity_drift_rms_m_s": None if self.drift_rms_m_s is None else round(self.drift_rms_m_s, 4),
+               "velocity_drift_time_constant_s": None if self.drift_time_constant_s is None else round(self.drift_time_constant_s, 3),
                "velocity": {**_rounded(self.velocity.response.to_dict(), ("position_gain_per_s", "accel_gain")),
                             "residual_m_s": round(self.velocity.residual, 4), "samples": self.velocity.samples}}
         if self.cascade is not None:
@@ -150,10 +157,12 @@ def identify(tracks: dict[int, Track], *, window: tuple[float, float] | None = N
         t_cmd = np.array(tr.cmd_t)[order]
         masks = np.array(tr.cmd_mask)[order]
         cmd = np.array(tr.cmd)[order]
+        drift = None
         if tr.local_t:
-            lo = np.argsort(tr.local_t, kind="stable")
-            t_meas, meas = np.array(tr.local_t)[lo], np.array(tr.local)[lo]
-            p_meas, v_meas, source = meas[:, 0:2], meas[:, 2:4], LOCAL
+            t_meas, p_meas, v_meas, removed, drift = _local(tr)
+            source = LOCAL
+            followed = cmd.copy()
+            followed[:, 2:4] -= _at(t_meas, removed, t_cmd)  # the velocity the position follows (drift.py)
         elif tr.global_t:
             go = np.argsort(tr.global_t, kind="stable")
             t_meas, v_meas, p_meas, source = np.array(tr.global_t)[go], np.array(tr.global_v)[go], None, GLOBAL
@@ -168,12 +177,44 @@ def identify(tracks: dict[int, Track], *, window: tuple[float, float] | None = N
             commanded = cmd[(t_cmd >= t0) & (t_cmd <= t1), 2:4]
             if inside.sum() < 20 or float(commanded.std(axis=0).max()) < STILL_M_S:
                 continue  # too short, or a hold: a constant command says nothing of the response
-            vel = fit_velocity(t_cmd, cmd[:, 2:4], t_meas, v_meas, t0, t1)
+            vel = fit_velocity(t_cmd, cmd[:, 2:4], t_meas, v_meas if drift is None else v_meas + removed, t0, t1)
             cascade = None
             if kind != "velocity" and p_meas is not None:
-                cascade = fit_position(t_cmd, _targets(cmd, masks), t_meas, p_meas, v_meas, [(t0, t1)])
-            fits.append(SegmentFit(sysid, kind, t0, t1, vel, cascade, source))
+                cascade = fit_position(t_cmd, _targets(followed, masks), t_meas, p_meas, v_meas, [(t0, t1)])
+            drift_rms = drift_t = None
+            if drift is not None:
+                drift_rms = float(np.sqrt(np.mean(np.sum(drift[inside] ** 2, axis=1))))
+                grid = np.arange(t0, t1, DRIFT_GRID_S)
+                drift_t = correlation_time_constant(_at(t_meas, drift, grid), DRIFT_GRID_S)
+            fits.append(SegmentFit(sysid, kind, t0, t1, vel, cascade, source, drift_rms, drift_t))
     return fits
+
+
+def _local(tr: Track) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """A vehicle's LOCAL_POSITION_NED in time order: times, positions, the rate of its
+    position estimate (the velocity estimate less its drift), the drift taken out and the
+    drift b measured (formation/drift.py; zero until measured). A drift under
+    DRIFT_MODELLED_M_S RMS is left in, as the model leaves it. An autopilot's velocity loop drives the
+    *estimated* velocity to the target, so the position follows the target less b: the
+    cascade's fit takes u - b as the velocity target and v - b as the velocity (the
+    velocity loop's own fit, the estimate against the target, needs neither)."""
+    lo = np.argsort(tr.local_t, kind="stable")
+    t, meas = np.array(tr.local_t)[lo], np.array(tr.local)[lo]
+    est = VelocityDrift(DRIFT_FIT_WINDOW_S)
+    trailing = np.zeros((len(t), 2))
+    for k in range(len(t)):
+        est.update(float(t[k]), meas[k, 0:2], meas[k, 2:4])
+        b = est.drift()
+        if b is not None:
+            trailing[k] = b
+    drift = _at(t - 0.5 * est.window_s, trailing, t)  # centred on its window: after the flight, no lag is needed
+    removed = drift if float(np.sqrt(np.mean(np.sum(drift ** 2, axis=1)))) >= DRIFT_MODELLED_M_S else np.zeros_like(drift)
+    return t, meas[:, 0:2], meas[:, 2:4] - removed, removed, drift
+
+
+def _at(t: np.ndarray, x: np.ndarray, at: np.ndarray) -> np.ndarray:
+    """Columns of x (at times t) linearly interpolated at ``at``."""
+    return np.stack([np.interp(at, t, x[:, k]) for k in range(x.shape[1])], axis=1)
 
 
 def _targets(cmd: np.ndarray, masks: np.ndarray) -> np.ndarray:
@@ -189,7 +230,9 @@ def response_model(tracks: dict[int, Track], fits: list[SegmentFit], name: str =
     """One model for the fleet: for velocity-only targets, the median of the segments'
     delays and lags; for targets with a position, one cascade fitted jointly over every
     such segment of the vehicle with the most of them (an acceleration-free segment
-    cannot tell gamma, a joint fit can)."""
+    cannot tell gamma, a joint fit can); the velocity estimate's drift, the median of the
+    segments' RMS and T when the RMS is DRIFT_MODELLED_M_S or more (ArduCopter's 0.02 m/s
+    is left to the tracking integral)."""
     vel = [f.velocity.response for f in fits if f.kind == "velocity"]
     pos = [f for f in fits if f.cascade is not None]
     if not vel and not pos:
@@ -201,9 +244,13 @@ def response_model(tracks: dict[int, Track], fits: list[SegmentFit], name: str =
         sysid = max({f.sysid for f in pos}, key=lambda s: sum(f.end_s - f.start_s for f in pos if f.sysid == s))
         tr = tracks[sysid]
         order = np.argsort(tr.cmd_t, kind="stable")
-        lo = np.argsort(tr.local_t, kind="stable")
-        meas = np.array(tr.local)[lo]
-        position = fit_position(np.array(tr.cmd_t)[order], _targets(np.array(tr.cmd)[order], np.array(tr.cmd_mask)[order]),
-                                np.array(tr.local_t)[lo], meas[:, 0:2], meas[:, 2:4],
+        t_cmd, cmd = np.array(tr.cmd_t)[order], np.array(tr.cmd)[order]
+        t_meas, p_meas, v_meas, removed, _ = _local(tr)
+        cmd[:, 2:4] -= _at(t_meas, removed, t_cmd)
+        position = fit_position(t_cmd, _targets(cmd, np.array(tr.cmd_mask)[order]), t_meas, p_meas, v_meas,
                                 [(f.start_s, f.end_s) for f in pos if f.sysid == sysid]).response
-    return ResponseModel(name, velocity, position)
+    drifts = [f for f in fits if f.drift_rms_m_s is not None and f.drift_time_constant_s is not None]
+    drift = DriftModel()
+    if drifts and statistics.median(f.drift_rms_m_s for f in drifts) >= DRIFT_MODELLED_M_S:
+        drift = DriftModel(statistics.median(f.drift_rms_m_s for f in drifts), statistics.median(f.drift_time_constant_s for f in drifts))
+    return ResponseModel(name, velocity, position, drift)

@@ -25,6 +25,7 @@ import numpy as np
 
 from bpe_mav.errors import ConfigError
 from bpe_mav.formation import response as plant
+from bpe_mav.formation.drift import DriftProcess
 from bpe_mav.formation.response import ResponseModel
 from bpe_mav.formation.scenario import LinkImpairment, Scenario
 from bpe_mav.mavlink.autopilot import PROFILES
@@ -198,8 +199,12 @@ class Simulator:
         self.pos_all, self.vel_all = np.zeros((n, 3)), np.zeros((n, 3))
         self.setpoint_all = np.zeros((n, SETPOINT_WIDTH))  # Vehicle.setpoint rows
         self.frames_all = np.zeros((n, 2), dtype=np.int64)  # Vehicle.frames rows
+        # the velocity estimate's drift (formation/drift.py), from mission time 0 on, as the
+        # offline law flies it; reported in the velocities, flown on setpoints
+        self.drift_all = np.zeros((n, 3))
+        self.drift = DriftProcess(self.response.drift, n) if self.response.drift.rms_m_s > 0 else None
         for i, v in enumerate(self.vehicles):
-            v.bind(self.pos_all[i], self.vel_all[i], self.setpoint_all[i], self.frames_all[i])
+            v.bind(self.pos_all[i], self.vel_all[i], self.setpoint_all[i], self.frames_all[i], self.drift_all[i])
         homes = np.array([v.home for v in self.vehicles])
         self.homes = homes
         self.home_geo = np.column_stack(enu_to_geodetic(homes, self.origin))
@@ -386,7 +391,8 @@ class Simulator:
     # ------------------------------------------------------------ I/O
 
     def _fleet(self, t: float) -> Fleet:
-        return Fleet(t, self.config.epoch_unix_us, self.pos_all, self.vel_all, self.homes, self.geo, self.home_geo,
+        vel = self.vel_all if self.drift is None else self.vel_all + self.drift_all  # the estimate the autopilot reports
+        return Fleet(t, self.config.epoch_unix_us, self.pos_all, vel, self.homes, self.geo, self.home_geo,
                      self.ready_s, self.vehicles, self.clock_offset_us)
 
     def describe(self, index: int, msg_id: int, t: float):
@@ -684,6 +690,8 @@ class Simulator:
         f = fresh[rows]
         r, u, a = sp[rows, 3:6], sp[rows, 0:3].copy(), sp[rows, 7:10].copy()
         u[~f], a[~f] = 0.0, 0.0
+        if self.drift is not None:
+            u[f] -= self.drift_all[rows[f]]  # the velocity loop flies the estimate (Vehicle.step)
         has_pos = f & ~np.isnan(r[:, 0])
         moved, new = plant.step(pos[rows], vel[rows], r, u, a, has_pos, self.response, dt)
         keep = moved[:, 2] > self.homes[rows, 2] + 0.1  # clear of the ground: nothing else changes
@@ -747,6 +755,8 @@ class Simulator:
                 if cfg.duration_s is not None and t + 1e-9 >= cfg.duration_s:
                     break
                 self._step(dt, t)
+                if self.drift is not None and t + (cfg.epoch_unix_us - cfg.mission_start_unix_us) / 1e6 >= -1e-9:
+                    self.drift_all[:, :2] = self.drift.step(dt)
                 self.frame += 1
                 if started is None:
                     started = (time.monotonic(), time.process_time())

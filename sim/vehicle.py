@@ -122,6 +122,7 @@ class Vehicle:
         self.home = np.array(spec.home_enu_m, dtype=float)
         self.pos = np.array(spec.spawn_enu_m, dtype=float)
         self.vel = np.zeros(3)
+        self.drift = np.zeros(3)  # the velocity estimate less the velocity (formation/drift.py), set by the server
         self.home_geo = (0.0, 0.0, 0.0)  # lat_deg, lon_deg, alt_m, set by the server
         self.armed = spec.airborne
         self.custom_mode = profile.modes[profile.offboard if spec.airborne else profile.boot]
@@ -149,9 +150,9 @@ class Vehicle:
 
     # ------------------------------------------------------------ state
 
-    def bind(self, pos: np.ndarray, vel: np.ndarray, setpoint: np.ndarray, frames: np.ndarray) -> None:
+    def bind(self, pos: np.ndarray, vel: np.ndarray, setpoint: np.ndarray, frames: np.ndarray, drift: np.ndarray) -> None:
         """Keep the state in rows of the fleet's arrays (the server steps them all at once)."""
-        for name, row in (("pos", pos), ("vel", vel), ("setpoint", setpoint), ("frames", frames)):
+        for name, row in (("pos", pos), ("vel", vel), ("setpoint", setpoint), ("frames", frames), ("drift", drift)):
             row[:] = getattr(self, name)
             setattr(self, name, row)
 
@@ -503,7 +504,9 @@ class Vehicle:
         elif self.offboard and fresh and (self.airborne or not self.profile.needs_takeoff):
             setpoint = self.setpoint
         if setpoint is not None:
-            r, u, a = setpoint[3:6], setpoint[0:3], setpoint[7:10]
+            # the velocity loop drives the estimate, v + drift, to the demand: the vehicle flies
+            # the demand less the drift (the autopilot's own modes hold exactly: no drift)
+            r, u, a = setpoint[3:6], setpoint[0:3] - self.drift, setpoint[7:10]
             has_pos = r[0] == r[0]
         else:
             r, u, a, has_pos = target, target, _NO_ACCEL, False

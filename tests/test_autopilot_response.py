@@ -11,7 +11,7 @@ from conftest import bpe_mav, free_port_block, run_args
 from bpe_mav.analysis import load_truth, truth_summary
 from bpe_mav.config import load_scenario
 from bpe_mav.formation.metrics import delta_series, norms
-from bpe_mav.formation.response import ARDUCOPTER
+from bpe_mav.formation.response import ARDUCOPTER, PX4_SIH, Response, phase_lag_s
 from bpe_mav.formation.simulate import simulate_sampled
 from bpe_mav.mavlink.codec import Codec, mavlink as m
 from bpe_mav.record.reader import read_messages
@@ -69,8 +69,9 @@ def test_the_simulator_with_arducopter_response_reproduces_the_real_failure(conf
 @pytest.mark.parametrize("flavour,response,limit", [("ardupilot", "arducopter", 0.05), ("px4", "px4-sih", 0.1)])
 def test_the_controller_flies_the_identified_responses(configs, tmp_path, flavour, response, limit):
     """Position + velocity + acceleration targets led by the response's lag: the formation
-    converges through either autopilot's response, no closer than the paper's law came,
-    and the offline prediction for the same plant says so beforehand."""
+    converges through either autopilot's response (PX4's with its velocity estimate
+    drifting 0.3 m/s, measured and taken out by each controller), no closer than the
+    paper's law came, and the offline prediction for the same plant says so beforehand."""
     summary, out = _run(configs, tmp_path, response, "--flavour", flavour, "--response", response)
     assert summary["command"] == "position" and summary["lead_s"] > 0.05
     delta = np.array(summary["delta_norm"])
@@ -95,7 +96,11 @@ def test_the_controller_flies_the_identified_responses(configs, tmp_path, flavou
         fits = json.loads((out / "report.json").read_text())["response"]
         assert sorted(f["sysid"] for f in fits) == [1, 2, 3, 4]
         for f in fits:
-            assert f["kind"] == "posvelacc" and f["cascade"]["delay_s"] == pytest.approx(0.43, abs=0.03)
+            assert f["kind"] == "posvelacc" and f["cascade"]["delay_s"] == pytest.approx(PX4_SIH.position.delay_s, abs=0.03)
+            # the simulated velocity estimate drifts as PX4 SIH's does, and the fit sees through it
+            assert f["velocity_drift_rms_m_s"] == pytest.approx(PX4_SIH.drift.rms_m_s, rel=0.25)
+            fitted = Response(**{k: f["cascade"][k] for k in ("delay_s", "tau_s", "position_gain_per_s", "accel_gain")})
+            assert phase_lag_s(fitted, 0.5236, 0.02) == pytest.approx(phase_lag_s(PX4_SIH.position, 0.5236, 0.02), abs=0.05)
         assert (out / "plots" / "response.png").stat().st_size > 20_000
 
 

@@ -1,6 +1,8 @@
 """The vehicle response model (formation/response.py) and the command path (command.py):
 closed forms, exactness of the blocked recurrence, and the offline loop flying them."""
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -8,6 +10,7 @@ from bpe_mav.config import load_scenario
 from bpe_mav.formation import response as plant
 from bpe_mav.formation.command import POSITION, VELOCITY, choose
 from bpe_mav.formation.metrics import delta_series, norms
+from bpe_mav.formation.drift import DriftModel
 from bpe_mav.formation.response import ARDUCOPTER, IDEAL, PX4_SIH, Response, ResponseModel, discretize, phase_lag_s, simulate
 from bpe_mav.formation.simulate import simulate_sampled
 
@@ -113,7 +116,8 @@ def test_fleet_step_equals_each_row_alone():
 def test_phase_lag_of_a_pure_delay_and_of_the_identified_models():
     assert phase_lag_s(Response(delay_s=0.3, tau_s=0.0), 0.5) == pytest.approx(0.3)
     assert phase_lag_s(ARDUCOPTER.position, 0.5236, 0.02) == pytest.approx(0.062, abs=0.005)  # flown: 0.07 s
-    assert phase_lag_s(PX4_SIH.position, 0.5236, 0.02) == pytest.approx(0.44, abs=0.04)  # flown: 0.44 s (a noisy fit: SIH's EKF)
+    # flown: 0.46-0.56 s, the lag at which each vehicle's position best matches its targets
+    assert phase_lag_s(PX4_SIH.position, 0.5236, 0.02) == pytest.approx(0.49, abs=0.04)
 
 
 def test_resolve_names_files_and_bad_files(tmp_path):
@@ -156,11 +160,42 @@ def test_an_autopilot_response_breaks_the_velocity_law_and_the_position_path_res
     g, mo, p0 = square
     lag = simulate_sampled(g, mo, p0, kp=1.0, rate_hz=50.0, duration_s=100.0, response=ARDUCOPTER, command=VELOCITY)
     assert _delta(lag)[-1] == pytest.approx(14.55, rel=0.25)
-    for model, limit in ((ARDUCOPTER, 0.05), (PX4_SIH, 0.1)):
+    for model, limit in ((ARDUCOPTER, 0.05), (PX4_SIH, 0.1), (replace(PX4_SIH, drift=DriftModel()), 0.03)):
         lead = plant.command_lead_s(model, mo.rotation_rate_rad_s, 0.02)
         run = simulate_sampled(g, mo, p0, kp=1.0, rate_hz=50.0, duration_s=100.0, response=model, command=POSITION, lead_s=lead)
         d = _delta(run)
         assert d[-1] < limit and d[-1] < 0.2 * d[500], model.name
+
+
+def test_px4_drift_is_what_holds_the_formation_off_and_its_compensation_takes_most_of_it_out(square, monkeypatch):
+    """PX4 SIH's velocity estimate drifts 0.32 m/s from its position's rate; the velocity loop
+    flies the estimate, so each vehicle sits b / K off its target. Offline, over the last
+    40 s: uncompensated, |delta| averages 0.6-0.8 m (four real PX4 SIH vehicles: 0.72 m); with
+    the drift measured from the estimates and added to the targets (drift.py), under 0.12 m."""
+    import bpe_mav.formation.simulate as simulate_module
+    from bpe_mav.formation import drift
+
+    g, mo, p0 = square
+    lead = plant.command_lead_s(PX4_SIH, mo.rotation_rate_rad_s, 0.02)
+
+    def late_mean(seed):
+        run = simulate_sampled(g, mo, p0, kp=1.0, rate_hz=50.0, duration_s=100.0, response=PX4_SIH, command=POSITION,
+                               lead_s=lead, drift_seed=seed)
+        return float(_delta(run)[run.t_s > 60].mean())
+
+    compensated = [late_mean(seed) for seed in (0, 1)]
+
+    class Blind(drift.VelocityDrift):
+        def drift(self):
+            return None
+
+        def rate(self):
+            return None
+
+    monkeypatch.setattr(simulate_module, "VelocityDrift", Blind)
+    blind = [late_mean(seed) for seed in (0, 1)]
+    assert all(0.5 < b < 0.9 for b in blind), blind
+    assert all(c < 0.12 for c in compensated) and max(compensated) < 0.2 * min(blind), (compensated, blind)
 
 
 def test_auto_command_path():

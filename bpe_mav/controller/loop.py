@@ -45,8 +45,11 @@ from bpe_mav.controller.cadence import Cadence
 from bpe_mav.controller.neighbours import REBOOT_STEP_MS, NeighbourTable
 from bpe_mav.errors import BpeMavError
 from bpe_mav.formation import response as plant
-from bpe_mav.formation.command import FADE_IN_S, POSITION, FeedbackRate, TrackingIntegral, choose, feedback_weight, position_target
-from bpe_mav.formation.control import agent_velocity, saturate
+from bpe_mav.formation.bearing import bearings as desired_bearings
+from bpe_mav.formation.command import (FADE_IN_S, POSITION, FeedbackRate, TrackingIntegral, choose, feedback_weight,
+                                      position_gain, position_target)
+from bpe_mav.formation.control import agent_velocity, fastest_rate, saturate
+from bpe_mav.formation.drift import VelocityDrift
 from bpe_mav.formation.scenario import Scenario
 from bpe_mav.mavlink.autopilot import PROFILES, AutopilotProfile, profile_for
 from bpe_mav.mavlink.clock import MissionClock
@@ -64,7 +67,10 @@ log = logging.getLogger("bpe_mav.controller")
 MAV_CMD_NAV_TAKEOFF, MAV_CMD_DO_SET_MODE, MAV_CMD_COMPONENT_ARM_DISARM = 22, 176, 400
 MAV_CMD_SET_MESSAGE_INTERVAL = 511
 GLOBAL_POSITION_INT_ID, LOCAL_POSITION_NED_ID, SYSTEM_TIME_ID = 33, 32, 2
-PACE_STEPS, PACE_MIN = 100, 0.99  # a neighbour in pace less often than this is not waited for
+PACE_STEPS, PACE_MIN = 100, 0.99  # a neighbour in pace less often than this is not waited for (lockstep)
+# real time: a busy machine makes a neighbour late now and then (two late steps dropped it
+# from the wait for up to 2 s at 0.99); a SITL instance is late nearly always
+REALTIME_PACE_MIN = 0.9
 # Real time: the longest wait for a neighbour's position of our instant (its controller
 # relays it as soon as it has it): 5 ms, at most a quarter of a control step.
 REALTIME_WAIT_S, REALTIME_WAIT_SHARE = 0.005, 0.25
@@ -194,6 +200,7 @@ class Controller:
         self.fb_rate = FeedbackRate()
         self.last_fb: tuple[float, np.ndarray] | None = None  # (mission time, feedback) of the previous step
         self.hold_enu: np.ndarray | None = None  # the point held before the mission and after a breach
+        self.drift = VelocityDrift()  # the autopilot's velocity estimate against its position's (formation/drift.py)
         # shared -> local frame offset frozen when the reference (or the hold) starts: the fused
         # offset keeps converging, and following it would move the vehicle by its corrections
         self.ref_offset: np.ndarray | None = None
@@ -264,8 +271,13 @@ class Controller:
             lead = plant.command_lead_s(self.response, self.scenario.desired.rotation_rate_rad_s, self.dt)
         self.response_lead_s = lead if self.command_path == POSITION else 0.0
         self.fade_in_s = 0.0 if self.response.ideal else FADE_IN_S
+        kp = self.scenario.control.kp
+        if self.command_path == POSITION and not self.response.ideal:
+            g = desired_bearings(self.motion.positions(0.0), self.graph.tails, self.graph.heads)
+            self.kp = position_gain(kp, fastest_rate(self.graph, g), lead)
         self.event(f"flying {self.command_path} targets for the {self.response.name} response"
-                   + (f", led {lead:.3f} s" if self.command_path == POSITION else ""))
+                   + (f", led {lead:.3f} s" if self.command_path == POSITION else "")
+                   + (f", gain k_p {self.kp:.3g} (the scenario's {kp:g}, capped against the lag)" if self.kp < kp else ""))
 
     # ------------------------------------------------------------ recording
 
@@ -348,7 +360,10 @@ class Controller:
             if step:
                 self._start_step(msg.time_boot_ms)
         elif kind == "LOCAL_POSITION_NED":
-            self.fused[self.index].on_local(msg.time_boot_ms, (msg.x, msg.y, msg.z), (msg.vx, msg.vy, msg.vz))
+            own = self.fused[self.index]
+            own.on_local(msg.time_boot_ms, (msg.x, msg.y, msg.z), (msg.vx, msg.vy, msg.vz))
+            if self.command_path == POSITION:  # only the position path adds the drift to its targets
+                self.drift.update(msg.time_boot_ms / 1000.0, own.local[1], own.local[2])
         elif kind == "SYSTEM_TIME":
             self.clock.observe(self.sysid, msg.time_unix_usec, msg.time_boot_ms)
         elif kind == "HEARTBEAT":
@@ -526,7 +541,7 @@ class Controller:
             else:
                 # Real time: i's and j's bearings of one instant (a frame apart, they no longer
                 # cancel in the centroid, which drifts). Waited for: the neighbours whose position
-                # of our instant came within the wait in 99% of the last 100 steps (the
+                # of our instant came within the wait in 90% of the last 100 steps (the
                 # simulator's vehicles, on one frame clock). Never a SITL instance's (late within
                 # its first steps, it is not waited for again): their boot
                 # times say nothing about each other, and waiting there (5 ms at every step)
@@ -538,7 +553,7 @@ class Controller:
                 self.instant = (time_boot_ms, now, wait)
                 for j in self.neighbours:  # (the same dict every step: no allocation per step)
                     q = self.pace[j]  # in pace from the start until late once: the first second counts most
-                    if (len(q) < 20 and self.pace_count[j] == len(q)) or self.pace_count[j] >= PACE_MIN * len(q):
+                    if (len(q) < 20 and self.pace_count[j] == len(q)) or self.pace_count[j] >= REALTIME_PACE_MIN * len(q):
                         expected.add(j)
                     if self._heard_since(j, time_boot_ms):  # came before our own
                         self.instant_heard[j] = 0.0
@@ -717,6 +732,7 @@ class Controller:
                 "command_enu_m_s": target.velocity.tolist(), "saturated": bool(sat[0]), "command_lead_s": self.lead_s,
                 "target_enu_m": None if target.position is None else target.position.tolist(),
                 "response_lead_s": self.response_lead_s,
+                "velocity_drift_enu_m_s": None if (d := self.drift.drift()) is None or self.command_path != POSITION else d.tolist(),
                 "bearings": [{"vehicle": b.index + 1, "g": b.g.tolist(), "age_s": b.age_s} for b in bearings],
                 "stale": [j + 1 for j in stale],
             })
@@ -778,7 +794,11 @@ class Controller:
             self.ref_offset = fused.offset.copy()
         local = target.position - self.ref_offset
         acc = target.acceleration if target.acceleration is not None else np.zeros(3)
-        return full_target(local, target.velocity, acc, boot_ms, self.sysid)
+        drift, rate = self.drift.drift(), self.drift.rate()  # the velocity loop tracks the estimate: the position moves at v - b
+        velocity = target.velocity if drift is None else target.velocity + drift
+        if rate is not None:
+            acc = acc + rate
+        return full_target(local, velocity, acc, boot_ms, self.sysid)
 
     def _remember(self, t: float, p: np.ndarray) -> None:
         """Keep our own recent track (mission time, scenario position) for _own_at."""

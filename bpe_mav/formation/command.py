@@ -46,6 +46,7 @@ FADE_IN_S = 10.0  # the bearing feedback's fade-in from mission start (see feedb
 TRACKING_TAU_S = 20.0  # time constant of the tracking integral (see TrackingIntegral)
 TRACKING_CLIP_M = 0.3  # the most either part of the tracking integral may move a target
 FEEDBACK_HORIZON = 0.8  # the share of the lead over which the feedback is extrapolated (see above)
+PHASE_BUDGET_RAD = 0.5  # the most phase the fastest mode may lose to the autopilot's lag (see position_gain)
 PATHS = (VELOCITY, POSITION)
 
 
@@ -77,6 +78,25 @@ def feedback_weight(t_s: float, fade_in_s: float) -> float:
         return 1.0
     x = min(max(t_s / fade_in_s, 0.0), 1.0)
     return x * x * (3.0 - 2.0 * x)
+
+
+def position_gain(kp: float, fastest_rate: float, lag_s: float) -> float:
+    """The law's gain on the position path: k_p, capped so that k_p lambda_max(L_B) L <=
+    PHASE_BUDGET_RAD, L the autopilot's lag (the command lead).
+
+    The bearing feedback runs through the autopilot: its fastest mode, at the rate
+    k_p lambda_max(L_B) of the desired formation (2 /s on the paper's square), loses
+    k_p lambda_max L rad of phase to the lag. The lead's extrapolation wins part of it
+    back, but the less the more L is off. On the paper's square, offline, with the PX4
+    SIH model (L = 0.50 s; no drift) and four plants about it (delay 0.1 s shorter and
+    longer, tau 0.25 s, the model of a second flight), |delta(100 s)| at the worst of the
+    five: k_p = 1.5: 1.46 m; 1.0: 0.31 m (0.039 on the model itself); 0.8: 0.049; 0.6:
+    0.028; 0.5: 0.024; 0.4: 0.021 m. The budget of 0.5 rad gives k_p = 0.50 there;
+    ArduCopter (L = 0.07 s) keeps the scenario's k_p = 1 (3.4 allowed), and so does the
+    ideal vehicle, which has no lag."""
+    if lag_s <= 0 or fastest_rate <= 0:
+        return kp
+    return min(kp, PHASE_BUDGET_RAD / (fastest_rate * lag_s))
 
 
 class TrackingIntegral:

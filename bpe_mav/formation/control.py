@@ -86,16 +86,20 @@ def saturate(velocities: np.ndarray, max_speed_m_s: float | None) -> tuple[np.nd
 EXACT_UP_TO = 200  # agents: above this the Gershgorin bound stands in for the eigenvalue
 
 
-def sampled_gain(graph, g: np.ndarray, kp: float, dt_s: float) -> float:
-    """k_p dt lambda_max(L_B) for the bearings g (m, d): the sampled law's step on its fastest
-    mode. Below 2 the zero-order-hold law contracts (Euler on p' = -k_p L_B p); at 2 and
-    above it diverges. Exact for up to EXACT_UP_TO agents; beyond, the bound
-    lambda_max(L_B) <= lambda_max(L) <= 2 max degree (P(g) <= I), so it may overstate."""
+def fastest_rate(graph, g: np.ndarray) -> float:
+    """lambda_max(L_B) for the bearings g (m, d): the rate of the law's fastest mode per unit
+    k_p. Exact for up to EXACT_UP_TO agents; beyond, the bound lambda_max(L_B) <=
+    lambda_max(L) <= 2 max degree (P(g) <= I), so it may overstate."""
     from bpe_mav.formation.bearing import bearing_laplacian
 
     if graph.n <= EXACT_UP_TO:
-        lam = float(np.linalg.eigvalsh(bearing_laplacian(graph, g))[-1])
-    else:
-        degree = np.bincount(np.concatenate([graph.tails, graph.heads]), minlength=graph.n)
-        lam = 2.0 * float(degree.max())
-    return kp * dt_s * lam
+        return float(np.linalg.eigvalsh(bearing_laplacian(graph, g))[-1])
+    degree = np.bincount(np.concatenate([graph.tails, graph.heads]), minlength=graph.n)
+    return 2.0 * float(degree.max())
+
+
+def sampled_gain(graph, g: np.ndarray, kp: float, dt_s: float) -> float:
+    """k_p dt lambda_max(L_B) for the bearings g (m, d): the sampled law's step on its fastest
+    mode. Below 2 the zero-order-hold law contracts (Euler on p' = -k_p L_B p); at 2 and
+    above it diverges."""
+    return kp * dt_s * fastest_rate(graph, g)

@@ -27,6 +27,8 @@ from functools import lru_cache
 
 import numpy as np
 
+from bpe_mav.formation.drift import DriftModel
+
 
 @dataclass(frozen=True, slots=True)
 class Response:
@@ -50,11 +52,14 @@ class Response:
 
 @dataclass(frozen=True, slots=True)
 class ResponseModel:
-    """A vehicle's response to velocity-only targets and to targets with a position."""
+    """A vehicle's response to velocity-only targets and to targets with a position, and
+    the drift of its velocity estimate from its position's rate (formation/drift.py),
+    which its velocity loop flies: the position moves at the demand less the drift."""
 
     name: str = "ideal"
     velocity: Response = field(default_factory=Response)
     position: Response = field(default_factory=Response)
+    drift: DriftModel = field(default_factory=DriftModel)
 
     @property
     def ideal(self) -> bool:
@@ -64,20 +69,24 @@ class ResponseModel:
         return self.position if has_position else self.velocity
 
     def to_dict(self) -> dict:
-        return {"name": self.name, "velocity": self.velocity.to_dict(), "position": self.position.to_dict()}
+        return {"name": self.name, "velocity": self.velocity.to_dict(), "position": self.position.to_dict(),
+                "drift": self.drift.to_dict()}
 
     @staticmethod
     def from_dict(data: dict, name: str | None = None) -> "ResponseModel":
         return ResponseModel(name or str(data.get("name", "custom")),
                              Response(**{k: float(v) for k, v in data["velocity"].items()}),
-                             Response(**{k: float(v) for k, v in data["position"].items()}))
+                             Response(**{k: float(v) for k, v in data["position"].items()}),
+                             DriftModel(**{k: float(v) for k, v in data.get("drift", {}).items()}))
 
 
 IDEAL = ResponseModel()
 # Identified by `bpe-mav identify` on the project's recordings of real SITL firmware
 # (docs/autopilots.md): ArduCopter 4.7.0-dev (commit 90700977) and PX4 main 02e73e3b with SIH.
 # Velocity-only figures: the median over the four vehicles of a formation flight;
-# targets with a position: one cascade fitted over an identification flight's segments.
+# targets with a position: one cascade fitted over an identification flight's segments
+# (ArduCopter) or over a formation flight's (PX4: its identification flight is too short
+# to tell the cascade apart); the drift: the median over a formation flight's vehicles.
 ARDUCOPTER = ResponseModel(
     "arducopter",
     velocity=Response(delay_s=0.161, tau_s=0.407, position_gain_per_s=0.0),
@@ -86,7 +95,8 @@ ARDUCOPTER = ResponseModel(
 PX4_SIH = ResponseModel(
     "px4-sih",
     velocity=Response(delay_s=0.0, tau_s=1.144, position_gain_per_s=0.0),
-    position=Response(delay_s=0.421, tau_s=0.105, position_gain_per_s=0.074, accel_gain=1.111),
+    position=Response(delay_s=0.458, tau_s=0.457, position_gain_per_s=0.671, accel_gain=0.870),
+    drift=DriftModel(rms_m_s=0.317, time_constant_s=1.626),
 )
 MODELS = {m.name: m for m in (IDEAL, ARDUCOPTER, PX4_SIH)}
 
@@ -133,6 +143,11 @@ def resolve(name_or_path: str) -> ResponseModel:
         for k, v in kind.to_dict().items():
             if not (np.isfinite(v) and v >= 0) or (k == "delay_s" and v > 5) or (k == "tau_s" and v > 20):
                 raise ValueError(f"{path}: {k} = {v!r} is out of range")
+    drift = model.drift
+    if not (np.isfinite(drift.rms_m_s) and 0 <= drift.rms_m_s <= 5):
+        raise ValueError(f"{path}: drift rms_m_s = {drift.rms_m_s!r} is out of range (0 to 5 m/s)")
+    if not (np.isfinite(drift.time_constant_s) and 0.05 <= drift.time_constant_s <= 1000):
+        raise ValueError(f"{path}: drift time_constant_s = {drift.time_constant_s!r} is out of range (0.05 to 1000 s)")
     return model
 
 

@@ -21,8 +21,10 @@ import numpy as np
 
 from bpe_mav.formation import response as plant
 from bpe_mav.formation.bearing import bearings, edge_vectors
-from bpe_mav.formation.command import POSITION, VELOCITY, FADE_IN_S, FeedbackRate, TrackingIntegral, feedback_weight, position_target
-from bpe_mav.formation.control import formation_velocity, saturate
+from bpe_mav.formation.command import (POSITION, VELOCITY, FADE_IN_S, FeedbackRate, TrackingIntegral, feedback_weight,
+                                      position_gain, position_target)
+from bpe_mav.formation.control import fastest_rate, formation_velocity, saturate
+from bpe_mav.formation.drift import DriftProcess, VelocityDrift
 from bpe_mav.formation.graph import Graph
 from bpe_mav.formation.response import IDEAL, ResponseModel
 from bpe_mav.formation.trajectory import SimilarityMotion
@@ -73,6 +75,7 @@ def simulate_sampled(
     command: str = VELOCITY,
     lead_s: float = 0.0,
     fade_in_s: float | None = None,
+    drift_seed: int = 0,
 ) -> Run:
     """The law at ``rate_hz`` with a zero-order hold; one sample per control step.
 
@@ -80,6 +83,8 @@ def simulate_sampled(
     ``command``: what is sent for the law's velocity (command.py), ``lead_s`` ahead.
     ``fade_in_s``: the position path's feedback fade-in (default: command.FADE_IN_S for
     an autopilot's response, none for the ideal vehicle, as the controllers fly it).
+    A response with a velocity-estimate drift (``response.drift``) flies it, from
+    ``drift_seed``, and the position path measures and adds it as the controllers do.
     """
     dt = 1.0 / rate_hz
     steps = int(round(duration_s * rate_hz))
@@ -105,6 +110,8 @@ def simulate_sampled(
         has_pos = np.full(n, command == POSITION)
         delay_k = plant.delay_steps(response.for_kind(command == POSITION), dt)
         if command == POSITION:
+            if not response.ideal:  # the gain against the autopilot's lag, as the controllers take it
+                kp = position_gain(kp, fastest_rate(graph, bearings(motion.positions(0.0), tails, heads)), lead_s)
             t_lead = t + lead_s
             p_lead = motion.positions(t_lead)
             p_next = motion.positions(t_lead + dt)
@@ -113,6 +120,9 @@ def simulate_sampled(
             fb_rate = FeedbackRate()
             fade_s = fade_in_s if fade_in_s is not None else (0.0 if response.ideal else FADE_IN_S)
             tracking = None if response.ideal else TrackingIntegral(motion, start_s=fade_s)
+            compensate = None if response.ideal else VelocityDrift()  # as the controllers measure b
+        drift = DriftProcess(response.drift, n, seed=drift_seed) if response.drift.rms_m_s > 0 else None
+        b = np.zeros((n, d))
         nan = np.full((n, d), np.nan)
     for k in range(steps):
         if lag == 0.0:
@@ -140,6 +150,12 @@ def simulate_sampled(
             r, uu, aa = position_target(sigma, fb, rate, p_lead[k], v_lead[k], a_lead[k], lead_s)
             if tracking is not None:  # how far the (measured) vehicle sits from rho = p* + sigma
                 r = r + tracking.update(t[k], p_meas - (desired[k] + sigma), dt)
+            if compensate is not None:  # the velocity estimate's drift, measured and added (drift.py)
+                compensate.update(t[k], positions[k], vel + b)
+                if (bk := compensate.drift()) is not None:
+                    uu = uu + bk
+                if (bk := compensate.rate()) is not None:
+                    aa = aa + bk
             sent.append((r, uu, aa))
             sigma = sigma + dt * fb
         else:
@@ -147,9 +163,11 @@ def simulate_sampled(
         j = k - delay_k
         if j >= 0:
             r, uu, aa = sent[j]
-            positions[k + 1], vel = plant.step(positions[k], vel, r, uu, aa, has_pos, response, dt)
+            positions[k + 1], vel = plant.step(positions[k], vel, r, uu - b, aa, has_pos, response, dt)
         else:  # nothing has taken effect yet: the vehicle hovers
-            positions[k + 1], vel = plant.step(positions[k], vel, nan, np.zeros((n, d)), nan, np.zeros(n, dtype=bool), response, dt)
+            positions[k + 1], vel = plant.step(positions[k], vel, nan, -b, nan, np.zeros(n, dtype=bool), response, dt)
+        if drift is not None:  # the velocity loop flies the estimate, v + b: the position moves at the demand less b
+            b[:, :2] = drift.step(dt)
     used[steps] = bearings(positions[steps], tails, heads)
     return Run(t, positions, desired, commands, saturated, used)
 

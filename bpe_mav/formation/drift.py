@@ -1,0 +1,151 @@
+"""The drift between an autopilot's velocity estimate and its own position estimate.
+
+An autopilot's velocity loop drives its *estimated* velocity v to the demand; the
+position estimate p then moves at v - b, where b = v - dp/dt is how far the two
+estimates disagree. With a position loop that is proportional only (PX4's
+MPC_XY_P = 0.95 /s, ArduCopter's PSC_POSXY_P), the vehicle settles b / K behind
+any target: e' = -K e + b.
+
+Real PX4 SIH (main 02e73e3b, four vehicles flying the paper's square) had b of
+0.28-0.31 m/s RMS in the horizontal, correlated over about 4 s; it explained
+0.28 m of the 0.35-0.42 m RMS by which the vehicles sat off their (lag-corrected)
+targets, and the law, which reads the positions, took that for formation error.
+ArduCopter 4.7 SITL: 0.023 m/s.
+
+Both estimates come in every LOCAL_POSITION_NED, so b is measured, not modelled:
+over the last ``window_s``,
+
+    b = (integral of v dt - (p(t) - p(t - W))) / W
+
+(the velocity integrated by the trapezoid rule on the vehicle's own clock), and a
+controller adds b to the velocity it sends, so that the position moves at the
+velocity the law wants. On a vehicle whose estimates agree (the built-in simulator),
+b is zero to within the trapezoid's error (about 1e-5 m/s on the paper's square).
+Pure: samples in, the drift out.
+
+``DriftProcess`` is the model of b that the simulator's PX4 flavour and the offline
+law fly (``DriftModel`` in a response model): each horizontal axis white noise
+through two first-order lags of time constant T, so that its autocorrelation is
+(1 + h/T) exp(-h/T). Fitted to real PX4 SIH, T = 1.8 s: how far b moves in h =
+0.25 / 0.5 / 1.0 s, 0.040 / 0.076 / 0.15 m/s for an RMS of 0.3 (measured 0.05 / 0.09
+/ 0.15), correlated over 2.15 T = 3.9 s (measured about 4 s).
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass
+
+import numpy as np
+
+DRIFT_WINDOW_S = 0.1  # the averaging window W (b changes over seconds; 0.2-1 s measure it alike)
+MAX_GAP_S = 0.5  # samples further apart than this restart the estimate (a lost stream)
+RESET_JUMP_M = 0.5  # a position step this far off the velocity's in one sample (an EKF reset) restarts it
+MAX_DRIFT_M_S = 1.0  # the most that is ever compensated
+
+
+class VelocityDrift:
+    """b = v - dp/dt averaged over ``window_s`` from (time, position, velocity) samples."""
+
+    def __init__(self, window_s: float = DRIFT_WINDOW_S) -> None:
+        self.window_s = window_s
+        self.samples: deque[tuple[float, np.ndarray]] = deque()  # (t, integral of v dt - p)
+        self.last: tuple[float, np.ndarray, np.ndarray] | None = None
+        self.restarts = 0
+        self._drift: np.ndarray | None = None
+        self.history: deque[tuple[float, np.ndarray]] = deque()  # (mid-time, b) over the last window, for the rate
+
+    def update(self, t_s: float, position: np.ndarray, velocity: np.ndarray) -> None:
+        """One sample of the position and velocity estimates (same frame, any dimension) at
+        the vehicle's time t_s."""
+        p = np.asarray(position, dtype=float)
+        v = np.asarray(velocity, dtype=float)
+        last = self.last
+        if last is not None:
+            dt = t_s - last[0]
+            if dt <= 0:
+                return  # a repeat or a reordered sample
+            step = p - last[1] - 0.5 * dt * (v + last[2])
+            if dt > MAX_GAP_S or float(np.max(np.abs(step))) > RESET_JUMP_M:
+                self.samples.clear()
+                self.history.clear()
+                self._drift = None
+                self.restarts += int(bool(dt <= MAX_GAP_S))
+                q = -p
+            else:
+                q = self.samples[-1][1] - step
+        else:
+            q = -p
+        self.last = (t_s, p, v)
+        self.samples.append((t_s, q))
+        while len(self.samples) > 2 and t_s - self.samples[1][0] >= self.window_s:
+            self.samples.popleft()
+        t0, q0 = self.samples[0]
+        span = t_s - t0
+        self._drift = np.clip((q - q0) / span, -MAX_DRIFT_M_S, MAX_DRIFT_M_S) if span >= 0.5 * self.window_s else None
+        if self._drift is not None:  # an average over [t0, t_s]: it stands for the middle of that span
+            mid = 0.5 * (t0 + t_s)
+            self.history.append((mid, self._drift))
+            while len(self.history) > 2 and mid - self.history[1][0] >= self.window_s:
+                self.history.popleft()
+
+    def drift(self) -> np.ndarray | None:
+        """b (m/s) over the last window, or None until half a window has been seen."""
+        return self._drift
+
+    def rate(self) -> np.ndarray | None:
+        """b' (m/s^2): the change of b over the last window, each average timed at the middle of
+        its span (a jittered stream changes the spans, not the slope), or None until it
+        spans half a window."""
+        if len(self.history) < 2:
+            return None
+        (t0, b0), (t1, b1) = self.history[0], self.history[-1]
+        return (b1 - b0) / (t1 - t0) if t1 - t0 >= 0.5 * self.window_s else None
+
+
+@dataclass(frozen=True, slots=True)
+class DriftModel:
+    """b as a random process: rms_m_s, the RMS of the horizontal drift vector (0: none);
+    time_constant_s, T of each of its two lags (see the module docstring)."""
+
+    rms_m_s: float = 0.0
+    time_constant_s: float = 1.8
+
+    def to_dict(self) -> dict:
+        return {"rms_m_s": self.rms_m_s, "time_constant_s": self.time_constant_s}
+
+
+def correlation_time_constant(b: np.ndarray, dt_s: float) -> float | None:
+    """T of the two-lag model from a series of b (N, c) sampled every dt_s: the lag at which
+    its autocorrelation falls to 1/e is 2.146 T. None if it never falls that far."""
+    x = np.asarray(b, dtype=float) - np.mean(b, axis=0)
+    n = len(x)
+    if n < 4:
+        return None
+    spec = np.fft.rfft(x, 2 * n, axis=0)
+    acf = np.fft.irfft(np.abs(spec) ** 2, axis=0)[:n].sum(axis=1)
+    if acf[0] <= 0:
+        return None
+    below = np.flatnonzero(acf / acf[0] < np.exp(-1.0))
+    return None if len(below) == 0 else float(below[0] * dt_s / 2.146)
+
+
+class DriftProcess:
+    """b for n vehicles (``DriftModel``), stepped with the simulation: (n, 2) horizontal
+    drift from a seeded generator, the same sequence however many axes the caller has."""
+
+    def __init__(self, model: DriftModel, n: int, seed: int = 0) -> None:
+        self.model = model
+        self.rng = np.random.default_rng(seed)
+        s = model.rms_m_s  # two lags of unit gain halve the variance: x2 ~ N(0, s^2 / 2) per axis
+        self.x1 = self.rng.normal(0.0, s, (n, 2)) if s > 0 else np.zeros((n, 2))
+        self.x2 = self.rng.normal(0.0, s / np.sqrt(2.0), (n, 2)) if s > 0 else np.zeros((n, 2))
+
+    def step(self, dt_s: float) -> np.ndarray:
+        """Advance by dt_s; the drift (n, 2) after it."""
+        if self.model.rms_m_s <= 0:
+            return self.x2
+        a = np.exp(-dt_s / self.model.time_constant_s)
+        self.x1 = a * self.x1 + np.sqrt(1.0 - a * a) * self.model.rms_m_s * self.rng.standard_normal(self.x1.shape)
+        self.x2 = a * self.x2 + (1.0 - a) * self.x1
+        return self.x2

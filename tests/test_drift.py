@@ -1,0 +1,91 @@
+"""The autopilot's velocity-estimate drift (formation/drift.py), measured from its own samples."""
+
+import numpy as np
+import pytest
+
+from bpe_mav.formation.drift import DRIFT_WINDOW_S, MAX_DRIFT_M_S, DriftModel, DriftProcess, VelocityDrift, correlation_time_constant
+
+W = np.pi / 6  # the paper's rotation rate
+
+
+def circle(t):
+    """A 1.5 m circle at the paper's rate: position and its exact velocity."""
+    p = np.stack([1.5 * np.cos(W * t), 1.5 * np.sin(W * t), np.full_like(t, 10.0)], axis=-1)
+    v = np.stack([-1.5 * W * np.sin(W * t), 1.5 * W * np.cos(W * t), np.zeros_like(t)], axis=-1)
+    return p, v
+
+
+def feed(est, t, p, v):
+    out = []
+    for k in range(len(t)):
+        est.update(float(t[k]), p[k], v[k])
+        out.append(est.drift())
+    return out
+
+
+def test_consistent_estimates_have_no_drift_even_on_a_jittered_stream():
+    rng = np.random.default_rng(1)
+    t = np.cumsum(rng.uniform(0.012, 0.028, 3000))  # PX4 streams 16 and 24 ms apart
+    p, v = circle(t)
+    out = feed(VelocityDrift(), t, p, v)
+    assert out[0] is None  # nothing before half a window
+    worst = max(float(np.max(np.abs(b))) for b in out[100:])
+    assert worst < 2e-5
+
+
+def test_a_velocity_bias_is_measured_and_follows_a_slow_change():
+    t = np.arange(0, 60, 0.02)
+    bias = np.stack([0.3 * np.sin(0.25 * t), 0.2 * np.cos(0.2 * t), np.zeros_like(t)], axis=-1)  # PX4: 0.29 m/s RMS, ~4 s
+    p, v = circle(t)
+    out = feed(VelocityDrift(), t, p, v + bias)
+    got = np.array(out[100:])
+    # a moving average of W lags the bias by W / 2
+    expected = np.stack([0.3 * np.sin(0.25 * (t[100:] - DRIFT_WINDOW_S / 2)), 0.2 * np.cos(0.2 * (t[100:] - DRIFT_WINDOW_S / 2)),
+                         np.zeros(len(t) - 100)], axis=-1)
+    assert float(np.max(np.abs(got - expected))) < 2e-3
+    # the compensation's residual, against the 0.29 m/s it takes out
+    assert float(np.sqrt(np.mean(np.sum((got - bias[100:]) ** 2, axis=1)))) < 0.03
+    # and its rate, for the acceleration target (the lag of PX4's velocity loop left out)
+    est = VelocityDrift()
+    rates = []
+    for k in range(len(t)):
+        est.update(float(t[k]), p[k], v[k] + bias[k])
+        rates.append(est.rate())
+    assert rates[5] is None
+    lag = DRIFT_WINDOW_S  # a window's slope of averages over a window: b' a window ago
+    want = np.stack([0.3 * 0.25 * np.cos(0.25 * (t - lag)), -0.2 * 0.2 * np.sin(0.2 * (t - lag))], axis=-1)
+    assert float(np.max(np.abs(np.array(rates[100:])[:, :2] - want[100:]))) < 1e-3  # of up to 0.075 m/s^2
+
+
+def test_a_reset_or_a_gap_restarts_the_estimate_and_a_wild_one_is_clipped():
+    t = np.arange(0, 10, 0.02)
+    p, v = circle(t)
+    p[250:, 0] += 3.0  # an EKF position reset
+    est = VelocityDrift()
+    out = feed(est, t, p, v)
+    assert est.restarts == 1
+    assert out[251] is None and out[300] is not None
+    assert float(np.max(np.abs(out[-1]))) < 2e-5  # the step is not taken for drift
+    est.update(10.0 + 2.0, p[-1], v[-1])  # two seconds of silence
+    assert est.drift() is None
+    wild = VelocityDrift()
+    feed(wild, t, p * 0, v * 0 + 5.0)  # velocity says 5 m/s, the position never moves
+    assert np.allclose(wild.drift(), [MAX_DRIFT_M_S, MAX_DRIFT_M_S, MAX_DRIFT_M_S])
+
+
+def test_the_drift_model_has_the_statistics_of_real_px4_sih():
+    """Two lags of T = 1.63 s, 0.32 m/s RMS: b moves 0.04 / 0.08 / 0.15 m/s in 0.25 / 0.5 / 1 s
+    (real PX4 SIH: 0.05 / 0.09 / 0.15), and the fit of T finds T again."""
+    model = DriftModel(0.317, 1.626)
+    proc = DriftProcess(model, 40, seed=3)
+    b = np.array([proc.step(0.02).copy() for _ in range(15000)])  # 300 s of 40 vehicles
+    assert float(np.sqrt(np.mean(np.sum(b ** 2, axis=2)))) == pytest.approx(0.317, rel=0.1)
+    for h, moved in ((0.25, 0.04), (0.5, 0.08), (1.0, 0.15)):
+        k = int(round(h / 0.02))
+        got = float(np.sqrt(np.mean(np.sum((b[k:] - b[:-k]) ** 2, axis=2))))
+        assert got == pytest.approx(moved, rel=0.2), h
+    t_fit = np.median([correlation_time_constant(b[:, i], 0.02) for i in range(40)])
+    assert t_fit == pytest.approx(1.626, rel=0.15)
+    again = DriftProcess(model, 40, seed=3)
+    assert np.array_equal(again.step(0.02), b[0])  # seeded: the simulator and the offline law fly the same drift
+    assert not DriftProcess(DriftModel(), 3).step(0.02).any()
