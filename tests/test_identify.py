@@ -76,36 +76,47 @@ def test_formation_flights_give_the_figures_of_the_failure(formations):
         assert 1.05 <= f.velocity.response.tau_s <= 1.45 and f.velocity.response.delay_s < 0.05, f.to_dict()
 
 
-def test_the_shipped_models_are_what_identify_gives_on_the_recordings(formations, flights):
+@pytest.fixture(scope="module")
+def px4_formation():
+    """(tracks, fits) of PX4's formation flight with position targets."""
+    tracks = read_tracks([DATA / "px4-formation.tlog.gz"])
+    return tracks, identify(tracks)
+
+
+@pytest.fixture(scope="module")
+def ardupilot_flight(flights):
+    """(tracks, fits) of ArduCopter's identification flight."""
+    return flights["ardupilot-response"], identify(flights["ardupilot-response"])
+
+
+def test_the_shipped_models_are_what_identify_gives_on_the_recordings(formations, ardupilot_flight, px4_formation):
     """ARDUCOPTER and PX4_SIH (formation/response.py): velocity targets from the velocity-only
     formation flights (median over the vehicles); targets with a position from ArduCopter's
     identification flight and from PX4's formation flight with position targets (its 30 s
     identification segment leaves the cascade ill-determined: delay 0.17 s, gamma 0.41)."""
-    px4_formation = read_tracks([DATA / "px4-formation.tlog.gz"])
-    for formation, tracks, model in (("ardupilot-airborne", flights["ardupilot-response"], ARDUCOPTER),
-                                     ("px4-sih", px4_formation, PX4_SIH)):
+    for formation, flight, model in (("ardupilot-airborne", ardupilot_flight, ARDUCOPTER), ("px4-sih", px4_formation, PX4_SIH)):
         vel = response_model(*formations[formation]).velocity
-        pos = response_model(tracks, identify(tracks)).position
-        for got, shipped in ((vel, model.velocity), (pos, model.position)):
+        fitted = response_model(*flight)
+        for got, shipped in ((vel, model.velocity), (fitted.position, model.position)):
             for k, v in shipped.to_dict().items():
                 assert got.to_dict()[k] == pytest.approx(v, abs=2e-3), (model.name, k)
-    drift = response_model(px4_formation, identify(px4_formation)).drift
+    drift = response_model(*px4_formation).drift
     assert drift.rms_m_s == pytest.approx(PX4_SIH.drift.rms_m_s, abs=2e-3)
     assert drift.time_constant_s == pytest.approx(PX4_SIH.drift.time_constant_s, abs=2e-3)
-    assert response_model(flights["ardupilot-response"], identify(flights["ardupilot-response"])).drift.rms_m_s == 0.0
+    assert response_model(*ardupilot_flight).drift.rms_m_s == 0.0
 
 
-def test_the_velocity_estimate_drift_of_each_autopilot(flights):
+def test_the_velocity_estimate_drift_of_each_autopilot(ardupilot_flight, px4_formation):
     """PX4 SIH's velocity estimate drifts 0.3 m/s RMS from its position's rate, on every one of
     four vehicles; ArduCopter's, under 0.03 m/s (formation/drift.py). With the drift taken out,
     PX4's cascade has the position gain of its parameters (MPC_XY_P = 0.95) and leaves 8-9 cm
     unexplained; before, the fit put K at 0.07 /s and left 24 cm."""
-    fits = identify(read_tracks([DATA / "px4-formation.tlog.gz"]))
+    fits = px4_formation[1]
     assert sorted(f.sysid for f in fits) == [1, 2, 3, 4]
     for f in fits:
         assert 0.28 <= f.drift_rms_m_s <= 0.35 and 1.3 <= f.drift_time_constant_s <= 2.0, f.to_dict()
         assert 0.6 <= f.cascade.response.position_gain_per_s <= 1.0 and f.cascade.residual < 0.1, f.to_dict()
-    for f in identify(flights["ardupilot-response"]):
+    for f in ardupilot_flight[1]:
         assert f.drift_rms_m_s < 0.03, f.to_dict()
 
 
