@@ -26,9 +26,9 @@ Pure: samples in, the drift out.
 ``DriftProcess`` is the model of b that the simulator's PX4 flavour and the offline
 law fly (``DriftModel`` in a response model): each horizontal axis white noise
 through two first-order lags of time constant T, so that its autocorrelation is
-(1 + h/T) exp(-h/T). Fitted to real PX4 SIH, T = 1.8 s: how far b moves in h =
-0.25 / 0.5 / 1.0 s, 0.040 / 0.076 / 0.15 m/s for an RMS of 0.3 (measured 0.05 / 0.09
-/ 0.15), correlated over 2.15 T = 3.9 s (measured about 4 s).
+(1 + h/T) exp(-h/T). Fitted to real PX4 SIH (``bpe-mav identify``), T = 1.6-2.1 s: with
+T = 1.63 s and 0.32 m/s RMS, b moves 0.04 / 0.08 / 0.15 m/s in h = 0.25 / 0.5 / 1.0 s
+(measured 0.05 / 0.09 / 0.15), and is correlated over 2.146 T = 3.5 s (measured 3-4 s).
 """
 
 from __future__ import annotations
@@ -38,7 +38,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-DRIFT_WINDOW_S = 0.1  # the averaging window W (b changes over seconds; 0.2-1 s measure it alike)
+# the averaging window W: the shorter, the sooner b is taken out through the autopilot's lag.
+# Offline with the px4-sih drift, mean |delta| over 60-100 s of the paper's square: W = 0.5 /
+# 0.2 / 0.1 s: 0.136 / 0.092 / 0.070 m; real PX4 SIH at 0.2 and 0.1 s: 0.165 and 0.148-0.156 m.
+DRIFT_WINDOW_S = 0.1
 MAX_GAP_S = 0.5  # samples further apart than this restart the estimate (a lost stream)
 RESET_JUMP_M = 0.5  # a position step this far off the velocity's in one sample (an EKF reset) restarts it
 MAX_DRIFT_M_S = 1.0  # the most that is ever compensated
@@ -70,7 +73,8 @@ class VelocityDrift:
                 self.samples.clear()
                 self.history.clear()
                 self._drift = None
-                self.restarts += int(bool(dt <= MAX_GAP_S))
+                if dt <= MAX_GAP_S:
+                    self.restarts += 1  # a reset; a gap is only a lost stream
                 q = -p
             else:
                 q = self.samples[-1][1] - step
