@@ -651,6 +651,8 @@ def cmd_analyze(args: argparse.Namespace) -> int:
         if "cascade" in f:
             c = f["cascade"]
             line += f"; position loop delay {c['delay_s']:.3f} s, tau {c['tau_s']:.3f} s, K {c['position_gain_per_s']:.3f}, gamma {c['accel_gain']:.3f}"
+        if f.get("velocity_drift_rms_m_s") is not None:
+            line += f"; velocity estimate drifts {f['velocity_drift_rms_m_s']:.3f} m/s RMS from the position's rate"
         print(line)
     if args.json:
         _write_json(args.json, report)

@@ -93,15 +93,19 @@ def test_the_controller_flies_the_identified_responses(configs, tmp_path, flavou
         # the response fitted from the controllers' own recordings is the one flown
         proc = bpe_mav("analyze", str(out), "--json", str(out / "report.json"), "--plots", str(out / "plots"))
         assert "response to position + velocity + acceleration targets" in proc.stdout
+        assert proc.stdout.count("velocity estimate drifts 0.") == 4
         fits = json.loads((out / "report.json").read_text())["response"]
         assert sorted(f["sysid"] for f in fits) == [1, 2, 3, 4]
         for f in fits:
             assert f["kind"] == "posvelacc" and f["cascade"]["delay_s"] == pytest.approx(PX4_SIH.position.delay_s, abs=0.03)
-            # the simulated velocity estimate drifts as PX4 SIH's does, and the fit sees through it
-            assert f["velocity_drift_rms_m_s"] == pytest.approx(PX4_SIH.drift.rms_m_s, rel=0.25)
             fitted = Response(**{k: f["cascade"][k] for k in ("delay_s", "tau_s", "position_gain_per_s", "accel_gain")})
             assert phase_lag_s(fitted, 0.5236, 0.02) == pytest.approx(phase_lag_s(PX4_SIH.position, 0.5236, 0.02), abs=0.05)
         assert (out / "plots" / "response.png").stat().st_size > 20_000
+        # the simulated velocity estimate drifts as PX4 SIH's does (0.317 m/s RMS over a fleet;
+        # one vehicle's 100 s are a short sample of it), and the fit above sees through it
+        drifts = sorted(f["velocity_drift_rms_m_s"] for f in fits)
+        assert 0.5 * (drifts[1] + drifts[2]) == pytest.approx(PX4_SIH.drift.rms_m_s, rel=0.2)
+        assert all(0.15 < d < 0.5 for d in drifts), drifts
 
 
 @pytest.mark.parametrize("flavour,response", [("ardupilot", "arducopter"), ("px4", "px4-sih")])
