@@ -30,7 +30,7 @@ from pathlib import Path
 from bpe_mav.errors import ConfigError
 from bpe_mav.mavlink.clock import MissionClock
 from bpe_mav.mavlink.codec import Codec, mavlink
-from bpe_mav.mavlink.transport import Link, UdpLink, open_link
+from bpe_mav.mavlink.transport import Address, Link, open_link
 from bpe_mav.mavlink.translate import command_long
 from bpe_mav.record.tlog import TlogWriter
 
@@ -122,7 +122,7 @@ class TelemetryRecorder(threading.Thread):
         self.clock = MissionClock(mission_start_unix_us)
         self.mission_t_s: dict[int, float] = {}  # sysid -> newest mission time of a position
         self.heard: set[int] = set()
-        self._addr: dict[int, tuple[str, int]] = {}  # sysid -> sender (the shared UDP link)
+        self._senders: list[dict[int, Address]] = [{} for _ in self.links]  # per link: sysid -> where it sends from
         self._halt = threading.Event()
         self.error: str | None = None
 
@@ -139,12 +139,12 @@ class TelemetryRecorder(threading.Thread):
 
     def _send(self, k: int, msg) -> None:
         link, codec = self.links[k], self.codecs[k]
-        if isinstance(link, UdpLink):  # one socket for all: answer each vehicle where it sends from
-            data = codec.encode(msg)
-            for addr in set(self._addr.values()):
-                link.send_to(data, addr)
-        else:
-            link.send(codec.encode(msg))
+        data = codec.encode(msg)
+        senders = self._senders[k]
+        if not senders:
+            link.send(data)  # a point-to-point link (or nobody heard yet)
+        for addr in set(senders.values()):  # one socket for all: answer each vehicle where it sends from
+            link.send_to(data, addr)
 
     def _ask(self) -> None:
         heartbeat = mavlink.MAVLink_heartbeat_message(6, 8, 0, 0, 4, 3)  # GCS, MAV_AUTOPILOT_INVALID, active
@@ -178,10 +178,7 @@ class TelemetryRecorder(threading.Thread):
 
     def _read(self, k: int) -> None:
         link, codec = self.links[k], self.codecs[k]
-        if isinstance(link, UdpLink):
-            chunks = link.recv_from()
-        else:
-            chunks = [(c, None) for c in link.recv()]
+        chunks = link.recv()
         stamp = int(time.time() * 1e6)
         for data, addr in chunks:
             for msg in codec.decode(data, stream=link.stream):
@@ -191,7 +188,7 @@ class TelemetryRecorder(threading.Thread):
                     continue
                 self.heard.add(sysid)
                 if addr is not None:
-                    self._addr[sysid] = addr
+                    self._senders[k][sysid] = addr
                 kind = msg.get_type()
                 if kind == "SYSTEM_TIME":
                     self.clock.observe(sysid, msg.time_unix_usec, msg.time_boot_ms)

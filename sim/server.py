@@ -25,14 +25,13 @@ import numpy as np
 
 from bpe_mav.errors import ConfigError
 from bpe_mav.formation import response as plant
-from bpe_mav.formation.drift import DriftProcess
 from bpe_mav.formation.response import ResponseModel
 from bpe_mav.formation.scenario import LinkImpairment, Scenario
 from bpe_mav.mavlink.autopilot import PROFILES
 from bpe_mav.mavlink.bulk import frame_rows
 from bpe_mav.mavlink.codec import MAV_COMP_ID_AUTOPILOT1, Codec, signing_timestamp
 from bpe_mav.mavlink.frames import GeodeticOrigin, enu_to_geodetic
-from bpe_mav.mavlink.transport import UdpLink, resolve_hosts
+from bpe_mav.mavlink.transport import Link, UdpLink, resolve_hosts
 from bpe_mav.resources import require_open_files
 from bpe_mav.record import foxglove
 from bpe_mav.record.mavlink import MAVLINK_RECORD_SCHEMA, frame_records, mavlink_record
@@ -41,14 +40,15 @@ from bpe_mav.record.writer import Recorder
 from sim import telemetry
 from sim.impairment import active, pipes
 from sim.telemetry import COLUMN, GLOBAL_POSITION_INT, HEARTBEAT, STREAMABLE, SYSTEM_TIME, Fleet, Streams
-from sim.vehicle import ARDUPILOT_DEFAULT_HZ, FRESH_S, GCS_DEFAULT_HZ, PX4_DEFAULT_HZ, SETPOINT_WIDTH, Vehicle, VehicleSpec
+from sim.physics import FleetPhysics
+from sim.vehicle import ARDUPILOT_DEFAULT_HZ, GCS_DEFAULT_HZ, PX4_DEFAULT_HZ, Vehicle, VehicleSpec
 
 log = logging.getLogger("bpe_mav.sim")
 
 OFFBOARD_LINK, GCS_LINK = 0, 1
 SET_POSITION_TARGET_LOCAL_NED = 84
 MAX_BATCH = 1400  # bytes of MAVLink frames per datagram (all streams of one frame take under 450)
-# from this many vehicles on, frames are built and vehicles stepped as arrays (below it, one by
+# from this many vehicles on, frames are built as arrays (below it, one by
 # one is faster: 4 vehicles take 90 us a frame that way against 330 us as arrays)
 BULK_MIN_SENDERS = 32
 PUBLISHED_KEPT = 64  # positions whose publication time is kept for the answer latency (over a second at 50 Hz)
@@ -194,23 +194,13 @@ class Simulator:
                 airborne=airborne, ready_s=ready, response=self.response, frame_s=self.dt,
             )
             self.vehicles.append(Vehicle(i, self.profile, spec, streams=self.streams, describe=self.describe))
-        # every vehicle's state lives in two arrays; each Vehicle holds row views of them
-        n = len(self.vehicles)
-        self.pos_all, self.vel_all = np.zeros((n, 3)), np.zeros((n, 3))
-        self.setpoint_all = np.zeros((n, SETPOINT_WIDTH))  # Vehicle.setpoint rows
-        self.frames_all = np.zeros((n, 2), dtype=np.int64)  # Vehicle.frames rows
-        # the velocity estimate's drift (formation/drift.py), from mission time 0 on, as the
-        # offline law flies it; reported in the velocities, flown on setpoints
-        self.drift_all = np.zeros((n, 3))
-        self.drift = DriftProcess(self.response.drift, n) if self.response.drift.rms_m_s > 0 else None
-        for i, v in enumerate(self.vehicles):
-            v.bind(self.pos_all[i], self.vel_all[i], self.setpoint_all[i], self.frames_all[i], self.drift_all[i])
-        homes = np.array([v.home for v in self.vehicles])
-        self.homes = homes
-        self.home_geo = np.column_stack(enu_to_geodetic(homes, self.origin))
+        # every vehicle's state in arrays, stepped at once (sim/physics.py)
+        self.physics = FleetPhysics(self.vehicles, self.response, setpoint_timeout_s=self.profile.setpoint_timeout_s,
+                                    drift_start_s=(config.mission_start_unix_us - config.epoch_unix_us) / 1e6)
+        self.home_geo = np.column_stack(enu_to_geodetic(self.physics.homes, self.origin))
         for v, geo in zip(self.vehicles, self.home_geo.tolist()):
             v.home_geo = tuple(geo)
-        self.geo = np.column_stack(enu_to_geodetic(self.pos_all, self.origin))
+        self.geo = np.column_stack(enu_to_geodetic(self.physics.pos, self.origin))
         self.ready_s = np.array([v.spec.ready_s for v in self.vehicles])
         self.sysids = np.array([v.sysid for v in self.vehicles])
         self.bulk_messages_out = np.zeros((2, len(self.vehicles)), dtype=np.int64)  # frames sent by _publish, per link
@@ -300,7 +290,7 @@ class Simulator:
         if self.recorder is None:
             return None
         return FrameState(
-            t=t, frame=self.frame, pos=self.pos_all.copy(), vel=self.vel_all.copy(), geo=self.geo.copy(),
+            t=t, frame=self.frame, pos=self.physics.pos.copy(), vel=self.physics.vel.copy(), geo=self.geo.copy(),
             commands=[None if v.sp_velocity is None else v.sp_velocity.tolist() for v in self.vehicles],
             armed=[v.armed for v in self.vehicles], modes=[v.mode_name for v in self.vehicles], events=events,
             stats=self.stats() if self.frame % max(1, int(round(1.0 / self.dt))) == 0 else None)
@@ -391,8 +381,8 @@ class Simulator:
     # ------------------------------------------------------------ I/O
 
     def _fleet(self, t: float) -> Fleet:
-        vel = self.vel_all if self.drift is None else self.vel_all + self.drift_all  # the estimate the autopilot reports
-        return Fleet(t, self.config.epoch_unix_us, self.pos_all, vel, self.homes, self.geo, self.home_geo,
+        ph = self.physics
+        return Fleet(t, self.config.epoch_unix_us, ph.pos, ph.velocity_estimate(), ph.homes, self.geo, self.home_geo,
                      self.ready_s, self.vehicles, self.clock_offset_us)
 
     def describe(self, index: int, msg_id: int, t: float):
@@ -407,7 +397,7 @@ class Simulator:
         the sending is per vehicle. Fewer vehicles are framed one message at a time
         (numpy's fixed costs outweigh the gain), signed links through pymavlink.
         """
-        self.geo = np.column_stack(enu_to_geodetic(self.pos_all, self.origin))
+        self.geo = np.column_stack(enu_to_geodetic(self.physics.pos, self.origin))
         fleet = self._fleet(t)
         beat = [i for i, v in enumerate(self.vehicles) if v.heartbeat_now]  # a mode or arming change: HEARTBEAT now
         for i in beat:
@@ -575,7 +565,7 @@ class Simulator:
                 continue
             link = self.links[v.index]
             codec = self.codecs[v.index][OFFBOARD_LINK]
-            for datagram in link.recv(limit=1):  # epoll reports the socket again while more wait
+            for datagram, _ in link.recv(limit=1):  # epoll reports the socket again while more wait
                 for msg in codec.decode(datagram):
                     if self.recorder is not None:
                         self._record_mavlink("/mavlink/in", msg, v.index + 1)
@@ -596,8 +586,8 @@ class Simulator:
                         self._send(v, OFFBOARD_LINK, v.handle(msg, t, OFFBOARD_LINK))
         self._apply_uplink(t)
 
-    def _handle_gcs(self, link: UdpLink, t: float) -> None:
-        for datagram in link.recv():
+    def _handle_gcs(self, link: Link, t: float) -> None:
+        for datagram, _ in link.recv():
             for msg in self.gcs_decoder.decode(datagram):
                 if self.recorder is not None:
                     self._record_mavlink("/mavlink/gcs_in", msg, None)
@@ -666,45 +656,6 @@ class Simulator:
                 return
             self._poll(remaining - 0.001, t)
 
-    # ------------------------------------------------------------ physics
-
-    def _step(self, dt: float, t: float) -> None:
-        """Advance every vehicle by ``dt`` from ``t``.
-
-        In a fleet of BULK_MIN_SENDERS or more, vehicles cruising on fresh setpoints (or
-        none yet) are stepped together, with the arithmetic of ``Vehicle.step``; the rest,
-        and any that would come near the ground, through ``Vehicle.step`` itself, one by one.
-        """
-        if len(self.vehicles) < BULK_MIN_SENDERS:
-            for v in self.vehicles:
-                v.step(dt, t)
-            return
-        for v in self.vehicles:
-            if v.pending:
-                v.take_due(t)
-        sp, pos, vel = self.setpoint_all, self.pos_all, self.vel_all
-        age = t - sp[:, 6]
-        cruising = np.fromiter((v.cruising for v in self.vehicles), dtype=bool, count=len(self.vehicles))
-        fresh = age <= self.profile.setpoint_timeout_s + 1e-9  # NaN (no setpoint yet) compares False
-        rows = np.flatnonzero(cruising & (fresh | np.isnan(age)))  # no failsafe to run
-        f = fresh[rows]
-        r, u, a = sp[rows, 3:6], sp[rows, 0:3].copy(), sp[rows, 7:10].copy()
-        u[~f], a[~f] = 0.0, 0.0
-        if self.drift is not None:
-            u[f] -= self.drift_all[rows[f]]  # the velocity loop flies the estimate (Vehicle.step)
-        has_pos = f & ~np.isnan(r[:, 0])
-        moved, new = plant.step(pos[rows], vel[rows], r, u, a, has_pos, self.response, dt)
-        keep = moved[:, 2] > self.homes[rows, 2] + 0.1  # clear of the ground: nothing else changes
-        done = rows[keep]
-        vel[done] = new[keep]
-        pos[done] = moved[keep]
-        self.frames_all[done, 0] += 1
-        self.frames_all[done, 1] += age[done] <= FRESH_S + 1e-9
-        rest = np.ones(len(self.vehicles), dtype=bool)
-        rest[done] = False
-        for i in np.flatnonzero(rest).tolist():
-            self.vehicles[i].step(dt, t)
-
     # ------------------------------------------------------------ run
 
     def request_stop(self, *_: object) -> None:
@@ -754,9 +705,7 @@ class Simulator:
                                     "so mission time runs slower than asked", speed, cfg.speedup)
                 if cfg.duration_s is not None and t + 1e-9 >= cfg.duration_s:
                     break
-                self._step(dt, t)
-                if self.drift is not None and t + (cfg.epoch_unix_us - cfg.mission_start_unix_us) / 1e6 >= -1e-9:
-                    self.drift_all[:, :2] = self.drift.step(dt)
+                self.physics.step(dt, t)
                 self.frame += 1
                 if started is None:
                     started = (time.monotonic(), time.process_time())

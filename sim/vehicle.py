@@ -132,7 +132,7 @@ class Vehicle:
         self.armed_on_ground_since: float | None = None
         # the setpoint in effect: ENU velocity (3), ENU position (3), the time it took effect,
         # ENU acceleration (3); NaN where absent. A row of the fleet's array once the server
-        # binds it (sim.server: Simulator._step). Setpoints take effect the response's delay
+        # binds it (sim/physics.py). Setpoints take effect the response's delay
         # after they arrive: until then they wait in ``pending`` (time due, row).
         self.setpoint = np.full(SETPOINT_WIDTH, np.nan)
         if spec.airborne:
@@ -151,7 +151,7 @@ class Vehicle:
     # ------------------------------------------------------------ state
 
     def bind(self, pos: np.ndarray, vel: np.ndarray, setpoint: np.ndarray, frames: np.ndarray, drift: np.ndarray) -> None:
-        """Keep the state in rows of the fleet's arrays (the server steps them all at once)."""
+        """Keep the state in rows of the fleet's arrays (sim/physics.py steps them all at once)."""
         for name, row in (("pos", pos), ("vel", vel), ("setpoint", setpoint), ("frames", frames), ("drift", drift)):
             row[:] = getattr(self, name)
             setattr(self, name, row)
@@ -466,13 +466,13 @@ class Vehicle:
 
     # ------------------------------------------------------------ physics
 
-    def step(self, dt_s: float, t_s: float) -> None:
-        """Advance by ``dt_s`` from time ``t_s``: the autopilot's state machine, then the
-        response (formation/response.py) to the setpoint in effect, or to the climb, descent
-        or stop the autopilot flies by itself."""
+    def demand(self, t_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool]:
+        """What the autopilot flies from time ``t_s``: the setpoint in effect, or the climb,
+        descent or stop it flies by itself; as (position, velocity, acceleration, whether
+        the position counts) for the response (formation/response.py: step). Runs the
+        setpoint-loss failsafe and ends a takeoff at its altitude. The fleet
+        (sim/physics.py) asks this of every vehicle not cruising on fresh setpoints."""
         spec = self.spec
-        ground = self.home[2]
-        self.take_due(t_s)
         target = np.zeros(3)
         setpoint = None  # the setpoint flown, if any
         timeout = self.profile.setpoint_timeout_s
@@ -503,17 +503,17 @@ class Vehicle:
                     self._set_mode(self.profile.modes["AUTO.LOITER"])
         elif self.offboard and fresh and (self.airborne or not self.profile.needs_takeoff):
             setpoint = self.setpoint
-        if setpoint is not None:
-            # the velocity loop drives the estimate, v + drift, to the demand: the vehicle flies
-            # the demand less the drift (the autopilot's own modes hold exactly: no drift)
-            r, u, a = setpoint[3:6], setpoint[0:3] - self.drift, setpoint[7:10]
-            has_pos = r[0] == r[0]
-        else:
-            r, u, a, has_pos = target, target, _NO_ACCEL, False
-        new_p, new_v = plant.step(self.pos[None], self.vel[None], r[None], u[None], a[None], np.array([has_pos]),
-                                  spec.response, dt_s)
-        self.vel[:] = new_v[0]  # in place: the server keeps every vehicle's state in one array
-        self.pos[:] = new_p[0]
+        if setpoint is None:
+            return target, target, _NO_ACCEL, False
+        # the velocity loop drives the estimate, v + drift, to the demand: the vehicle flies
+        # the demand less the drift (the autopilot's own modes hold exactly: no drift)
+        r = setpoint[3:6]
+        return r, setpoint[0:3] - self.drift, setpoint[7:10], bool(r[0] == r[0])
+
+    def settle(self, t_s: float) -> None:
+        """After the fleet moved: contact with the ground (landing, disarming after a
+        landing or after 10 s armed there without a takeoff)."""
+        ground = self.home[2]
         if self.pos[2] <= ground:
             self.pos[2] = ground
             self.vel[2] = max(self.vel[2], 0.0)
@@ -527,7 +527,7 @@ class Vehicle:
         if self.armed and not self.airborne and self.takeoff_alt is None:
             if self.armed_on_ground_since is None:
                 self.armed_on_ground_since = t_s
-            elif t_s - self.armed_on_ground_since >= spec.disarm_on_ground_s:
+            elif t_s - self.armed_on_ground_since >= self.spec.disarm_on_ground_s:
                 self._disarm("disarmed: no takeoff")
         else:
             self.armed_on_ground_since = None

@@ -184,7 +184,6 @@ def test_random_bytes_are_not_a_telemetry_log(tmp_path):
     random timestamps overflowed the MCAP writer (struct.error). Junk among real records is
     counted and dropped; junk alone is one line."""
     from bpe_mav.mavlink.codec import Codec
-    from bpe_mav.record.tlog import read_tlog
 
     rng = np.random.default_rng(11)
     junk = tmp_path / "junk.tlog"

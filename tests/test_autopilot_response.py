@@ -42,7 +42,7 @@ def test_a_target_cancels_ardupilot_takeoff_and_the_landed_vehicle_disarms(confi
             t = k * dt
             if k % 5 == 0:
                 _handle(sim, zero, t)  # a controller streaming zero velocity while the takeoff runs
-            v.step(dt, t)
+            sim.physics.step(dt, t)
         assert "takeoff cancelled by a position / velocity target" in v.events
         assert v.pos[2] - v.home[2] < 0.01 and not v.armed and "disarmed: no takeoff" in v.events
     finally:

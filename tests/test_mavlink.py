@@ -58,7 +58,7 @@ def test_split_concatenated_and_corrupted_datagrams():
     assert rx.stats.malformed == before + 2
 
 
-def test_udp_links_talk_both_ways_and_udpin_answers_the_last_sender():
+def test_udpin_answers_only_whom_it_is_told():
     from conftest import free_port_block
 
     port = free_port_block(2)
@@ -71,10 +71,14 @@ def test_udp_links_talk_both_ways_and_udpin_answers_the_last_sender():
         import select
 
         select.select([server], [], [], 2)
-        assert server.recv() == [b"hello"]
+        [(data, sender)] = server.recv()
+        assert data == b"hello" and sender == ("127.0.0.1", client.local_port)
+        server.send(b"still lost")  # heard, but not answered: a stranger gets nothing
+        assert server.stats.unanswered == 2
+        server.answer(sender)
         server.send(b"back")
         select.select([client], [], [], 2)
-        assert client.recv() == [b"back"]
+        assert client.recv() == [(b"back", ("127.0.0.1", port))]
     finally:
         server.close()
         client.close()

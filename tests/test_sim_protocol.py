@@ -47,7 +47,8 @@ class Peer:
             if left <= 0:
                 return
             select.select([self.link], [], [], left)
-            for d in self.link.recv():
+            for d, sender in self.link.recv():
+                self.link.answer(sender)
                 self.backlog.extend(self.codec.decode(d))
 
     def wait(self, kind: str, seconds: float = 3.0, pred=lambda msg: True):
@@ -344,11 +345,12 @@ def test_signing_rejects_unsigned_wrongly_signed_and_replayed_commands(configs):
 
 
 @pytest.mark.parametrize("flavour", ["px4", "ardupilot"])
-def test_fleet_step_equals_each_vehicle_stepping_itself(flavour):
-    """The server steps cruising vehicles together (Simulator._step); the result is what
-    Vehicle.step gives each of them, through setpoints by position and velocity, an
-    autopilot's response (delays, lag, position loop), lost setpoints (failsafe), landing,
-    taking off and the ground."""
+def test_fleet_step_equals_each_vehicle_deciding_for_itself(flavour):
+    """The fleet's physics (sim/physics.py) decides for cruising vehicles in one expression;
+    the result is what each vehicle's own autopilot (Vehicle.demand) decides, through
+    setpoints by position and velocity, an autopilot's response (delays, lag, position
+    loop, the velocity estimate's drift), lost setpoints (failsafe), landing, taking off
+    and the ground."""
     from bpe_mav.formation.response import ARDUCOPTER, PX4_SIH
     from bpe_mav.formation.scenario import grid_scenario
 
@@ -356,6 +358,11 @@ def test_fleet_step_equals_each_vehicle_stepping_itself(flavour):
     sims = [Simulator(grid_scenario(36), SimConfig(flavour=flavour, start="paper", gcs_port=None, base_port=free_port_block(),
                                                   response=model)) for _ in range(2)]
     rng = np.random.default_rng(8)
+    sims[1].physics.vectorise = False
+    drift = rng.normal(scale=0.3, size=(36, 3)) * [1, 1, 0]
+    for sim in sims:
+        sim.physics.drift_start_s = np.inf  # the same drift on both: fixed, not a process
+        sim.physics.drift[:] = drift
     codec = Codec(245, 190)
     dt = sims[0].dt
     for k in range(400):
@@ -378,15 +385,15 @@ def test_fleet_step_equals_each_vehicle_stepping_itself(flavour):
         if k == 300:
             for sim in sims:
                 sim.vehicles[7]._set_mode(sim.profile.modes[sim.profile.offboard])
-        sims[0]._step(dt, t)
-        for v in sims[1].vehicles:
-            v.step(dt, t)
-    a, b = sims
-    assert np.allclose(a.pos_all, b.pos_all, rtol=0, atol=1e-9) and np.allclose(a.vel_all, b.vel_all, rtol=0, atol=1e-9)
-    assert (a.frames_all == b.frames_all).all() and a.frames_all[:, 0].max() == 400
+        for sim in sims:
+            sim.physics.step(dt, t)
+    a, b = (sim.physics for sim in sims)
+    assert np.allclose(a.pos, b.pos, rtol=0, atol=1e-9) and np.allclose(a.vel, b.vel, rtol=0, atol=1e-9)
+    assert (a.frames == b.frames).all() and a.frames[:, 0].max() == 400
     assert [v.events for v in a.vehicles] == [v.events for v in b.vehicles]
     assert [(v.armed, v.custom_mode, v.airborne) for v in a.vehicles] == [(v.armed, v.custom_mode, v.airborne) for v in b.vehicles]
-    moved = np.linalg.norm(a.pos_all - a.homes, axis=1)
+    assert sum(v.counters.failsafes for v in a.vehicles) >= 6
+    moved = np.linalg.norm(a.pos - a.homes, axis=1)
     assert sum(1 for v in a.vehicles if not v.airborne) >= 2 and moved.max() > 5.0  # the cases happened
     for sim in sims:
         sim.close()

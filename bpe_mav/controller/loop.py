@@ -1012,9 +1012,9 @@ class Controller:
                     ready = []
                 for s in ready:
                     if s is self.swarm:
-                        self._read_swarm(s.recv_from())
+                        self._read_swarm(s.recv())
                     else:
-                        self._read_vehicle(self._vehicle_datagrams(s))
+                        self._read_vehicle(s.recv())
                 self._maybe_finish()
                 self._bring_up(self._autopilot_now())
         except BpeMavError as exc:
@@ -1041,7 +1041,7 @@ class Controller:
             msgs = self.codec.decode(data, stream=link.stream)
             if addr is not None and link.peer != addr and any(
                     m.get_srcSystem() == self.sysid and m.get_srcComponent() == MAV_COMP_ID_AUTOPILOT1 for m in msgs):
-                link.peer = addr  # answer where our vehicle speaks from, never a stranger
+                link.answer(addr)  # answer where our vehicle speaks from, never a stranger
             self._relay(msgs)  # first: neighbours may be waiting
             batch += msgs
         own = [(msg.time_boot_ms, k) for k, msg in enumerate(batch)
@@ -1068,12 +1068,6 @@ class Controller:
             batch = b"".join(msg.get_msgbuf() for msg in ours)
             for peer in self.peers:
                 self.swarm.send_to(batch, peer)
-
-    @staticmethod
-    def _vehicle_datagrams(link) -> list[tuple[bytes, tuple[str, int] | None]]:
-        if isinstance(link, UdpLink) and not link.fixed_peer:
-            return link.recv_from()
-        return [(data, None) for data in link.recv()]
 
     def close(self) -> None:
         if self.commanding and self.own_fix is not None:
