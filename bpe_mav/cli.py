@@ -390,7 +390,8 @@ def cmd_controller(args: argparse.Namespace) -> int:
     import signal
     import time
 
-    from bpe_mav.controller.loop import Controller, ControllerConfig
+    from bpe_mav.controller.core import ControllerConfig
+    from bpe_mav.controller.host import Host, open_controller
     from bpe_mav.mavlink.codec import load_key
 
     scenario = load_scenario(args.config)
@@ -411,11 +412,12 @@ def cmd_controller(args: argparse.Namespace) -> int:
         telemetry_rate_hz=args.telemetry_rate, stamp_bearings=not args.naive_bearings,
         response=args.response, command=args.command_path, lead_s=args.lead,
     )
-    ctl = Controller(scenario, cfg, record=args.record)
-    signal.signal(signal.SIGTERM, ctl.request_stop)
-    signal.signal(signal.SIGINT, ctl.request_stop)
+    ctl = open_controller(scenario, cfg, record=args.record)
+    host = Host([ctl])
+    signal.signal(signal.SIGTERM, host.request_stop)
+    signal.signal(signal.SIGINT, host.request_stop)
     t0 = time.monotonic()
-    code = ctl.run()
+    code = host.run()
     st = ctl.stats()
     log.info("controller %d: %d commands in %.1f s, latency p50 %.2f ms p99 %.2f ms", ctl.sysid,
              st["commands_sent"], time.monotonic() - t0, st["latency_p50_ms"], st["latency_p99_ms"])

@@ -27,7 +27,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from bpe_mav.controller.loop import READY_TEXT
+from bpe_mav.controller.host import READY_TEXT
 from bpe_mav.errors import BpeMavError
 
 log = logging.getLogger("bpe_mav.run")

@@ -1,8 +1,14 @@
-"""The per-vehicle controller process: bring-up, neighbour relay and the control step.
+"""One vehicle's controller, without I/O: bring-up, neighbour relay and the control step.
 
-One controller flies one vehicle over any link (udpin, udpout, tcp, serial), speaking
-as the onboard computer (compid 191) of the vehicle's system with its own 1 Hz
-HEARTBEAT. It
+The controller is given its two links (mavlink/transport.py: any backend) and a clock; it
+never reads a socket, selects or sleeps. A host (controller/host.py) reads the links and
+hands each controller what arrived (``on_vehicle``, ``on_swarm``), calls ``tick`` and
+sleeps as ``wake_plan`` says; the controller answers through the links' ``send``. So the
+same controller flies one vehicle per process, many in one process, or a whole swarm
+over in-memory links.
+
+It speaks as the onboard computer (compid 191) of the vehicle's system with its own 1 Hz
+HEARTBEAT, and
 
 1. waits for the autopilot's HEARTBEAT (bounded), detects PX4 or ArduPilot;
 2. asks for GLOBAL_POSITION_INT at the control rate and SYSTEM_TIME at 1 Hz
@@ -29,12 +35,11 @@ controller keeps listening and recording but sends no more setpoints.
 
 from __future__ import annotations
 
-import gc
 import json
 import logging
-import select
 import statistics
 import time
+from collections.abc import Callable
 from collections import deque
 from dataclasses import dataclass
 from pathlib import Path
@@ -56,7 +61,7 @@ from bpe_mav.mavlink.clock import MissionClock
 from bpe_mav.mavlink.codec import MAV_COMP_ID_AUTOPILOT1, MAV_COMP_ID_ONBOARD_COMPUTER, Codec, mavlink, signing_timestamp
 from bpe_mav.mavlink.frames import EnuFrame, GeodeticOrigin
 from bpe_mav.mavlink.position import SharedPosition
-from bpe_mav.mavlink.transport import LinkError, UdpLink, open_link, resolve_hosts
+from bpe_mav.mavlink.transport import Address, Link, resolve_hosts
 from bpe_mav.mavlink.translate import PositionFix, command_long, full_target, position_fix, velocity_target
 from bpe_mav.record.mavlink import MAVLINK_RECORD_SCHEMA, mavlink_record
 from bpe_mav.record.schemas import STEP_SCHEMA
@@ -79,7 +84,6 @@ LEAD_SAMPLES = 5  # command lags kept; the median is used
 MAX_LEAD_S = 2.0  # a longer lag is a stale reply, not a link
 QUIET_MARGIN_S = 0.002  # real time: wake this long before the next position is due (see _plan_quiet)
 MAX_QUIET_S = 0.2
-READY_TEXT = "waiting for the HEARTBEAT"  # logged once the links are open (the launcher waits for it)
 RELAYED = (SYSTEM_TIME_ID, LOCAL_POSITION_NED_ID, GLOBAL_POSITION_INT_ID)  # what neighbours need of our vehicle
 ALTITUDE_GAIN = 1.0  # 1/s, vertical hold of 2-D formations
 CLOCK_SAMPLES = 50  # arrivals per neighbour whose median is its clock offset
@@ -141,10 +145,29 @@ class Target:
     acceleration: np.ndarray | None = None
 
 
+def check_vehicle(scenario: Scenario, config: ControllerConfig) -> None:
+    """BpeMavError naming the flag when the configuration does not fit the scenario."""
+    if not 0 <= config.vehicle < scenario.n:
+        raise BpeMavError(f"--vehicle {config.vehicle + 1}: the scenario has vehicles 1..{scenario.n}")
+    if config.swarm_hosts and len(config.swarm_hosts) != scenario.n:
+        raise BpeMavError(f"--swarm-hosts: {len(config.swarm_hosts)} hosts for {scenario.n} vehicles (give one per vehicle, in order)")
+
+
+def swarm_addresses(scenario: Scenario, config: ControllerConfig) -> list[Address]:
+    """Where each vehicle's controller listens for, and sends, relayed positions."""
+    ips = resolve_hosts("--swarm-hosts", config.swarm_hosts or ("127.0.0.1",) * scenario.n)
+    return [(ips[j], config.swarm_base_port + j) for j in range(scenario.n)]
+
+
 class Controller:
-    def __init__(self, scenario: Scenario, config: ControllerConfig, *, record: Path | None = None) -> None:
-        if not 0 <= config.vehicle < scenario.n:
-            raise BpeMavError(f"--vehicle {config.vehicle + 1}: the scenario has vehicles 1..{scenario.n}")
+    """One vehicle's controller over its ``link`` to the vehicle and its ``swarm`` link to
+    the neighbours' controllers; ``clock`` gives monotonic seconds (time.monotonic, or a
+    test's); ``addresses``: where each controller sends from (the spoof filter)."""
+
+    def __init__(self, scenario: Scenario, config: ControllerConfig, *, link: Link, swarm: Link,
+                 addresses: list[Address] | None = None, recorder: Recorder | None = None,
+                 clock: Callable[[], float] = time.monotonic) -> None:
+        check_vehicle(scenario, config)
         self.scenario = scenario
         self.cfg = config
         self.index = config.vehicle
@@ -164,26 +187,11 @@ class Controller:
         self.swarm_codec = Codec(self.sysid, MAV_COMP_ID_ONBOARD_COMPUTER, signing_key=key)
         if key is not None:
             self.codec.set_signing_timestamp(signing_timestamp(time.time()))
-        try:
-            self.link = open_link(config.link)
-        except LinkError as exc:
-            raise LinkError(f"--link {exc}") from None
-        hosts = config.swarm_hosts or ("127.0.0.1",) * scenario.n
-        if len(hosts) != scenario.n:
-            self.link.close()
-            raise BpeMavError(f"--swarm-hosts: {len(hosts)} hosts for {scenario.n} vehicles (give one per vehicle, in order)")
-        swarm_port = config.swarm_base_port + self.index
-        try:
-            self.swarm = UdpLink(f"--swarm-base-port {config.swarm_base_port} (vehicle {self.sysid}: UDP {swarm_port})",
-                                 bind=("0.0.0.0", swarm_port), peer=None)
-        except LinkError:
-            self.link.close()
-            raise
+        self.link, self.swarm, self.clock_s = link, swarm, clock
         self.safety = scenario.safety
         # with the separation monitor on, every controller hears every vehicle (n^2 relays)
         heard = range(scenario.n) if self.safety.min_separation_m > 0 else self.neighbours
-        ips = resolve_hosts("--swarm-hosts", hosts)
-        self.swarm_addresses = [(ips[j], config.swarm_base_port + j) for j in range(scenario.n)]  # where each controller sends from
+        self.swarm_addresses = addresses if addresses is not None else swarm_addresses(scenario, config)
         self.peers = [self.swarm_addresses[j] for j in heard if j != self.index]
         self.spoofed = 0  # swarm messages from the wrong address or for a system that is not a neighbour
         self.spoof_reported = False
@@ -227,7 +235,6 @@ class Controller:
         self.step_t_s: float | None = None  # own mission time of the latest step started
         self.step_boot_ms: int | None = None  # ... and its time_boot_ms
         self.reordered = 0  # own positions older than one already had
-        self.stop_requested = False
         self.link_lost = False
         self.last_heartbeat_sent = 0.0
         self.last_request = -1e9  # autopilot seconds of the last bring-up command
@@ -257,7 +264,8 @@ class Controller:
         self.timesync_sent: set[int] = set()
         self.last_timesync_ms: int | None = None
         self._log_fix, self._log_fix_ns = None, 0  # the own fix _log_ns last timed, and its time
-        self.recorder = self._open_recorder(record) if record else None
+        self.recorder = recorder
+        self.started = clock()
         if self.profile is not None:
             self._resolve_response()
 
@@ -281,11 +289,13 @@ class Controller:
 
     # ------------------------------------------------------------ recording
 
-    def _open_recorder(self, path: Path) -> Recorder:
+    @staticmethod
+    def open_recording(path: Path, scenario: Scenario, config: ControllerConfig) -> Recorder:
+        """The controller's MCAP recording and its channels."""
         rec = Recorder(path, metadata={
-            "scenario": {"json": json.dumps(self.scenario.to_dict()), "toml": self.scenario.text, "source": self.scenario.source},
-            "run": {"process": "controller", "vehicle": self.sysid, "link": self.cfg.link,
-                    "mission_start_unix_us": self.cfg.mission_start_unix_us, "lockstep": self.cfg.lockstep},
+            "scenario": {"json": json.dumps(scenario.to_dict()), "toml": scenario.text, "source": scenario.source},
+            "run": {"process": "controller", "vehicle": config.vehicle + 1, "link": config.link,
+                    "mission_start_unix_us": config.mission_start_unix_us, "lockstep": config.lockstep},
         })
         rec.channel("/controller/step", "bpe_mav.ControlStep", STEP_SCHEMA)
         rec.channel("/controller/events", "bpe_mav.Event", {"type": "object"})
@@ -354,7 +364,7 @@ class Controller:
                 self.reordered += 1  # overtaken by a newer one on the link: too late to act on
                 return
             self.own_fix = self._fused_fix(self.index, msg)
-            self.own_fix_wall = time.monotonic()
+            self.own_fix_wall = self.clock_s()
             self.relative_alt_m = self.own_fix.relative_alt_m
             self.own_time_s = self.clock.mission_time_s(self.sysid, msg.time_boot_ms)
             if step:
@@ -390,7 +400,7 @@ class Controller:
         if self.link_lost:
             self.link_lost = False
             self.event("link back")
-        self.heartbeat_wall = time.monotonic()
+        self.heartbeat_wall = self.clock_s()
         armed = bool(msg.base_mode & 128)
         mode = msg.custom_mode
         if self.custom_mode is not None and mode != self.custom_mode:
@@ -433,7 +443,7 @@ class Controller:
         fused = self.fused[index].on_global(fix.time_boot_ms, fix.enu_m, (msg.lat, msg.lon, msg.alt))
         return PositionFix(fix.sysid, fix.time_boot_ms, fused, fix.velocity_enu_m_s, fix.relative_alt_m)
 
-    def _on_swarm(self, msg, addr: tuple[str, int]) -> None:
+    def _on_swarm(self, msg, addr: Address | None) -> None:
         """A vehicle's message relayed by its controller, which sends only from its own
         swarm port: anything claiming that sysid from another address is a spoof, dropped."""
         src = msg.get_srcSystem() - 1
@@ -462,7 +472,7 @@ class Controller:
                     self.others[src] = (t_src, self.scenario.from_enu(fix.enu_m))
                 return
             if self.table.update(src, fix):
-                self.fix_wall[src] = time.monotonic()
+                self.fix_wall[src] = self.clock_s()
                 if not self.cfg.lockstep:
                     self._heard_for_instant(src, fix)
                 self._clock_sample(src, fix)
@@ -489,7 +499,7 @@ class Controller:
             return
         now = self.own_time_s
         if not self.cfg.lockstep:  # in lockstep our vehicle waits at its latest position
-            now += (time.monotonic() - self.own_fix_wall) * (self.clock_rate or 1.0)
+            now += (self.clock_s() - self.own_fix_wall) * (self.clock_rate or 1.0)
         q = self.clock_samples[j]
         basis = (self.clock.offset_us(self.sysid), self.clock.offset_us(fix.sysid))
         old_basis = self.clock_basis.get(j)
@@ -514,7 +524,7 @@ class Controller:
     # ------------------------------------------------------------ control
 
     def _start_step(self, time_boot_ms: int) -> None:
-        now = time.monotonic()
+        now = self.clock_s()
         if not self.cfg.lockstep and not self.step_cadence.due(time_boot_ms):
             return  # telemetry faster than the control rate: step at the control rate
         if self.pending is not None:
@@ -593,7 +603,7 @@ class Controller:
             return
         boot_ms, wall, wait = self.instant
         if fix.time_boot_ms >= boot_ms:
-            late = time.monotonic() - wall
+            late = self.clock_s() - wall
             self.instant_heard[j] = late
             self._pace(j, late <= wait)
 
@@ -612,7 +622,7 @@ class Controller:
         if self.pending is None:
             return
         if self.phase == "fly" and self.own_time_s is not None:
-            now = time.monotonic()
+            now = self.clock_s()
             expected = self.pending[3]
             if now < self.pending[1]:
                 if not expected <= self._caught_up():
@@ -631,7 +641,7 @@ class Controller:
             self.commands_sent += 1
             self.last_step_ms = boot_ms
             newest = max([received_wall, *(self.fix_wall.get(j, 0.0) for j in self.neighbours)])
-            self.latencies.append(time.monotonic() - newest)
+            self.latencies.append(self.clock_s() - newest)
             if not self.cfg.lockstep and self.phase == "fly":
                 self._plan_quiet(boot_ms, received_wall)
 
@@ -898,7 +908,7 @@ class Controller:
         """
         if self.own_fix is not None:
             return self.own_fix.time_boot_ms / 1000.0
-        return time.monotonic()
+        return self.clock_s()
 
     def _bring_up(self, now: float) -> None:
         """Advance the bring-up state machine (called every loop iteration; ``now`` in autopilot seconds)."""
@@ -910,8 +920,8 @@ class Controller:
                 self.streams_ok = True
                 self.event("position and time streams flowing")
                 self.phase_wall = self._autopilot_now()
-            elif time.monotonic() - self.last_stream_request >= 1.0:
-                self.last_stream_request = time.monotonic()
+            elif self.clock_s() - self.last_stream_request >= 1.0:
+                self.last_stream_request = self.clock_s()
                 interval_us = 1e6 / (self.cfg.telemetry_rate_hz or 1.0 / self.dt)
                 self._command(MAV_CMD_SET_MESSAGE_INTERVAL, GLOBAL_POSITION_INT_ID, interval_us)
                 self._command(MAV_CMD_SET_MESSAGE_INTERVAL, LOCAL_POSITION_NED_ID, interval_us)
@@ -975,63 +985,43 @@ class Controller:
 
     # ------------------------------------------------------------ loop
 
-    def request_stop(self, *_: object) -> None:
-        self.stop_requested = True
+    def tick(self) -> None:
+        """What is due without input: the 1 Hz HEARTBEAT, the connect and link-lost timeouts,
+        a step whose wait for neighbours ends, the bring-up. Raises LinkTimeout when no
+        HEARTBEAT came within the connect timeout."""
+        now = self.clock_s()
+        self._heartbeat(now)
+        if self.heartbeat_wall is None and now - self.started > self.cfg.connect_timeout_s:
+            raise LinkTimeout(f"no HEARTBEAT from system {self.sysid} on {self.cfg.link} within {self.cfg.connect_timeout_s:g} s")
+        if self.heartbeat_wall is not None and not self.link_lost and now - self.heartbeat_wall > self.cfg.link_lost_s:
+            self.link_lost = True
+            self.event(f"link lost: no HEARTBEAT for {self.cfg.link_lost_s:.0f} s", logging.WARNING)
+        self._maybe_finish()
+        self._bring_up(self._autopilot_now())
 
-    def run(self) -> int:
-        """Fly until stopped; returns 0. Raises LinkTimeout if no HEARTBEAT arrives in time."""
-        gc.collect()
-        gc.freeze()  # the long-lived state (modules, scenario) is never scanned again
-        start = time.monotonic()
-        self.event(f"{READY_TEXT} of system {self.sysid} on {self.cfg.link}")
-        try:
-            while not self.stop_requested:
-                now = time.monotonic()
-                self._heartbeat(now)
-                if self.heartbeat_wall is None and now - start > self.cfg.connect_timeout_s:
-                    raise LinkTimeout(f"no HEARTBEAT from system {self.sysid} on {self.cfg.link} within {self.cfg.connect_timeout_s:g} s")
-                if self.heartbeat_wall is not None and not self.link_lost and now - self.heartbeat_wall > self.cfg.link_lost_s:
-                    self.link_lost = True
-                    self.event(f"link lost: no HEARTBEAT for {self.cfg.link_lost_s:.0f} s", logging.WARNING)
-                window = self._instant_window(now)  # real time: neighbours' positions of our instant still due
-                if now < self.quiet_until and window is None:
-                    time.sleep(self.quiet_until - now)
-                timeout = 0.2
-                if self.pending is not None:
-                    timeout = max(0.0, min(timeout, self.pending[1] - now))
-                if window is not None:
-                    timeout = min(timeout, window)
-                # real time: neighbours first, so a position of theirs that waited with ours (see
-                # _plan_quiet) is used in this step. Lockstep: own first, as the pace of each
-                # neighbour is judged by whether its position was here before our next one
-                order = (self.link, self.swarm) if self.cfg.lockstep else (self.swarm, self.link)
-                fds = [s for s in order if s.fileno() >= 0]
-                try:
-                    ready, _, _ = select.select(fds, [], [], timeout)
-                except InterruptedError:
-                    ready = []
-                for s in ready:
-                    if s is self.swarm:
-                        self._read_swarm(s.recv())
-                    else:
-                        self._read_vehicle(s.recv())
-                self._maybe_finish()
-                self._bring_up(self._autopilot_now())
-        except BpeMavError as exc:
-            self.event(f"error: {exc}", logging.DEBUG)  # recorded; the command line prints it once
-            raise
-        finally:
-            self.close()
-        return 0
+    def wake_plan(self, now: float) -> tuple[float, float]:
+        """(sleep until, then wait for input at most this long) for the host.
 
-    def _read_swarm(self, datagrams: list[tuple[bytes, tuple[str, int]]]) -> None:
+        Real time: asleep until shortly before the next position is due (_plan_quiet), unless
+        neighbours' positions of our instant are still due (their arrival is timed when it
+        happens); then awake until a step's wait for neighbours ends, at most 0.2 s.
+        """
+        window = self._instant_window(now)
+        timeout = 0.2
+        if self.pending is not None:
+            timeout = max(0.0, min(timeout, self.pending[1] - now))
+        if window is not None:
+            timeout = min(timeout, window)
+        return (self.quiet_until if window is None else now), timeout
+
+    def on_swarm(self, datagrams: list[tuple[bytes, Address | None]]) -> None:
         """Neighbours' messages, relayed by their controllers."""
         for datagram, addr in datagrams:
             for msg in self.swarm_codec.decode(datagram):
                 self._log_mavlink("/mavlink/neighbours", msg)
                 self._on_swarm(msg, addr)
 
-    def _read_vehicle(self, datagrams: list[tuple[bytes, tuple[str, int] | None]]) -> None:
+    def on_vehicle(self, datagrams: list[tuple[bytes, Address | None]]) -> None:
         """What our vehicle's link delivered: relayed at once, then handled in order; if
         positions queued up, a step is taken for the newest only (the older ones are fused
         and recorded, but a command for them would already be late)."""
@@ -1070,6 +1060,7 @@ class Controller:
                 self.swarm.send_to(batch, peer)
 
     def close(self) -> None:
+        """Hold the vehicle (one last setpoint) and close the recording; the host closes the links."""
         if self.commanding and self.own_fix is not None:
             # hold at once rather than coasting on the last velocity until the autopilot's timeout
             if self.response is not None and self.command_path == POSITION:
@@ -1081,15 +1072,13 @@ class Controller:
         if self.recorder is not None and not self.recorder.closed:
             self.recorder.metadata("stats", self.stats())
             self.recorder.close()
-        self.link.close()
-        self.swarm.close()
 
     def stats(self) -> dict:
         import resource
 
         lat = np.array(self.latencies) if self.latencies else np.zeros(1)
         return {
-            "cpu_s": time.process_time(), "max_rss_kb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss,
+            "cpu_s": time.process_time(), "max_rss_kb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss,  # of the process
             "commands_sent": self.commands_sent, "steps": self.steps, "saturated_steps": self.saturated_steps,
             "neighbour_fixes": self.table.fixes_in, "lockstep_wait_timeouts": self.wait_timeouts, "spoofed": self.spoofed, "reordered_positions": self.reordered,
  "malformed": self.codec.stats.malformed + self.swarm_codec.stats.malformed,
