@@ -395,32 +395,47 @@ def cmd_controller(args: argparse.Namespace) -> int:
     from bpe_mav.mavlink.codec import load_key
 
     scenario = load_scenario(args.config)
-    if args.vehicle > MAX_SYSID:
-        raise ConfigError(f"--vehicle {args.vehicle}: MAVLink system ids go up to {MAX_SYSID}; a controller flies vehicles 1-{MAX_SYSID}")
+    vehicles = args.vehicle
+    for flag, given in (("--link", args.link), ("--record", args.record)):
+        if given and len(given) != len(vehicles):
+            raise ConfigError(f"{flag}: {len(given)} given for {len(vehicles)} --vehicle (give one per vehicle, in order)")
+    for v in vehicles:
+        if v > MAX_SYSID:
+            raise ConfigError(f"--vehicle {v}: MAVLink system ids go up to {MAX_SYSID}; a controller flies vehicles 1-{MAX_SYSID}")
+    if len(set(vehicles)) != len(vehicles):
+        raise ConfigError(f"--vehicle: {', '.join(map(str, vehicles))} names a vehicle twice")
     start = args.mission_start_us
     if start is None:
         if args.mission_start is None:
             raise ConfigError("give the shared mission start: --mission-start UNIX_SECONDS (the same on every vehicle)")
         start = int(round(args.mission_start * 1e6))
     _port_block("--swarm-base-port", args.swarm_base_port, scenario.n)
-    cfg = ControllerConfig(
-        vehicle=args.vehicle - 1, link=args.link or f"udpin:0.0.0.0:{14540 + args.vehicle - 1}",
-        mission_start_unix_us=start, autopilot=args.autopilot, lockstep=args.lockstep,
-        swarm_hosts=tuple(args.swarm_hosts.split(",")) if args.swarm_hosts else (),
-        swarm_base_port=args.swarm_base_port, connect_timeout_s=args.connect_timeout,
-        takeoff=not args.no_takeoff, signing_key=load_key(args.key_file) if args.key_file else None,
-        telemetry_rate_hz=args.telemetry_rate, stamp_bearings=not args.naive_bearings,
-        response=args.response, command=args.command_path, lead_s=args.lead,
-    )
-    ctl = open_controller(scenario, cfg, record=args.record)
-    host = Host([ctl])
+    key = load_key(args.key_file) if args.key_file else None
+    ctls = []
+    try:
+        for k, v in enumerate(vehicles):
+            cfg = ControllerConfig(
+                vehicle=v - 1, link=args.link[k] if args.link else f"udpin:0.0.0.0:{14540 + v - 1}",
+                mission_start_unix_us=start, autopilot=args.autopilot, lockstep=args.lockstep,
+                swarm_hosts=tuple(args.swarm_hosts.split(",")) if args.swarm_hosts else (),
+                swarm_base_port=args.swarm_base_port, connect_timeout_s=args.connect_timeout,
+                takeoff=not args.no_takeoff, signing_key=key,
+                telemetry_rate_hz=args.telemetry_rate, stamp_bearings=not args.naive_bearings,
+                response=args.response, command=args.command_path, lead_s=args.lead,
+            )
+            ctls.append(open_controller(scenario, cfg, record=args.record[k] if args.record else None))
+    except BaseException:
+        Host(ctls).close()
+        raise
+    host = Host(ctls)
     signal.signal(signal.SIGTERM, host.request_stop)
     signal.signal(signal.SIGINT, host.request_stop)
     t0 = time.monotonic()
     code = host.run()
-    st = ctl.stats()
-    log.info("controller %d: %d commands in %.1f s, latency p50 %.2f ms p99 %.2f ms", ctl.sysid,
-             st["commands_sent"], time.monotonic() - t0, st["latency_p50_ms"], st["latency_p99_ms"])
+    for ctl in ctls:
+        st = ctl.stats()
+        log.info("controller %d: %d commands in %.1f s, latency p50 %.2f ms p99 %.2f ms", ctl.sysid,
+                 st["commands_sent"], time.monotonic() - t0, st["latency_p50_ms"], st["latency_p99_ms"])
     return code
 
 
@@ -467,6 +482,11 @@ def cmd_run(args: argparse.Namespace) -> int:
     if scenario.n > MAX_SYSID:
         raise ConfigError(f"{args.config}: {scenario.n} vehicles; one controller per vehicle needs a MAVLink system id each (1-{MAX_SYSID})")
     firmware = _sitl_args(args) if args.sitl else None
+    if args.in_process:
+        clash = [flag for flag, on in (("--sitl", args.sitl), ("--sign", args.sign), ("--restart", args.restart),
+                                       ("--pack", args.pack != "auto")) if on]
+        if clash:
+            raise ConfigError(f"--in-process: not with {', '.join(clash)} (one process, no sockets to sign or restart)")
     taken: list[tuple[int, int]] = []
     args.swarm_base_port = _run_ports("--swarm-base-port", args.swarm_base_port, 15540, scenario.n, taken)
     if firmware is None:
@@ -491,14 +511,17 @@ def cmd_run(args: argparse.Namespace) -> int:
         controller_args=(*(("--naive-bearings",) if args.naive_bearings else ()), *_vehicle_argv(args)),
         sim_args=(*_impairment_argv(args), *(("--response", args.response) if args.response else ()),
                   *((f"--clock-offsets={','.join(map(repr, args.clock_offsets))}",) if args.clock_offsets else ())),
-        restart=args.restart,
+        restart=args.restart, pack=pack_size(args.pack, scenario.n),
     )
     warn_if_unstable(scenario, scenario.control.rate_hz)
     mode = "lockstep" if opts.lockstep else f"real time x{opts.speedup:g}"
     world = f"real {flavour} SITL ({firmware.binary})" if firmware else f"{flavour} vehicles"
     print(f"{scenario.name}: {scenario.n} {world}, {mode}, {duration:g} s"
           + (f" after {bringup:g} s of bring-up" if bringup else "") + f" -> {out}/")
-    if firmware is None:
+    if args.in_process:
+        facts = _fly_in_process(scenario, args, opts)
+        truth_path = out / "sim.mcap"
+    elif firmware is None:
         epoch = int(time.time()) * 1_000_000
         facts = launch(scenario.n, opts, epoch_unix_us=epoch)
         truth_path = out / "sim.mcap"
@@ -533,6 +556,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     extra = {
         "flavour": flavour, "start": opts.start, "wall_s": facts["wall_s"],
         "controller_restarts": facts["controller_restarts"], "deaths": facts["deaths"],
+        "controller_processes": facts.get("controller_processes"),
         "offline_delay_s": delay, "naive_bearings": args.naive_bearings,
         "response": flown.model.to_dict(), "command": flown.command, "lead_s": flown.lead_s,
         "offline_final_delta_norm": float(predicted.delta_norm[-1]),
@@ -554,6 +578,62 @@ def cmd_run(args: argparse.Namespace) -> int:
                 reference=(predicted.t_s, predicted.delta_norm, f"|delta| offline {rate:g} Hz"))
     print(f"wrote {out}/summary.json, formation.png, errors.png and the MCAP files")
     return 0
+
+
+PACK_AUTO_FROM = 17  # from this many vehicles on, run packs them ...
+PACK_AUTO_PROCESSES = 8  # ... into this many controller processes
+
+
+def _pack(text: str) -> str | int:
+    if text == "auto":
+        return text
+    try:
+        k = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is neither a whole number nor auto") from None
+    if k < 1:
+        raise argparse.ArgumentTypeError(f"{k}: at least one vehicle per process")
+    return k
+
+
+def pack_size(given: str | int, n: int) -> int:
+    """Vehicles per controller process for ``run --pack``."""
+    if given != "auto":
+        return int(given)
+    return 1 if n < PACK_AUTO_FROM else math.ceil(n / PACK_AUTO_PROCESSES)
+
+
+def _fly_in_process(scenario: Scenario, args: argparse.Namespace, opts) -> dict:
+    """run --in-process: the swarm in this process (bpe_mav/swarm.py); the launcher's facts."""
+    import signal
+
+    from bpe_mav.formation.response import for_vehicle
+    from bpe_mav.swarm import Swarm, SwarmOptions
+
+    swarm = Swarm(scenario, opts.duration_s, SwarmOptions(
+        lockstep=opts.lockstep, speedup=opts.speedup, flavour=opts.flavour, start=opts.start, bringup_s=opts.bringup_s,
+        response=for_vehicle(args.response or scenario.vehicle.response, opts.flavour), controller_response=args.response,
+        command=args.command_path, lead_s=args.lead, stamp_bearings=not args.naive_bearings,
+        impairment=_link_spec(args, scenario), clock_offsets_s=tuple(args.clock_offsets or ()), progress_every_s=10.0),
+        out=opts.out)
+    signal.signal(signal.SIGTERM, swarm.request_stop)
+    signal.signal(signal.SIGINT, swarm.request_stop)
+    # the simulator's and controllers' logs go to swarm.log, as run's processes write theirs to files
+    handler = logging.FileHandler(opts.out / "swarm.log")
+    handler.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(name)s: %(message)s"))
+    loggers = [logging.getLogger(name) for name in ("bpe_mav.sim", "bpe_mav.controller")]
+    for lg in loggers:
+        lg.addHandler(handler)
+        lg.propagate = False
+    try:
+        swarm.run()
+    finally:
+        for lg in loggers:
+            lg.removeHandler(handler)
+            lg.propagate = True
+        handler.close()
+    return {"wall_s": swarm.wall_s, "controller_exit_codes": [0] * scenario.n, "controller_restarts": [0] * scenario.n,
+            "deaths": [], "controller_processes": 0}
 
 
 def _run_ports(flag: str, given: int | None, default: int, n: int, taken: list[tuple[int, int]]) -> int:
@@ -825,12 +905,13 @@ def build_parser() -> argparse.ArgumentParser:
     _add_impairment_flags(p)
     p.set_defaults(func=cmd_sim)
 
-    p = sub.add_parser("controller", help="fly one vehicle with the bearing-only law",
+    p = sub.add_parser("controller", help="fly one vehicle (or several) with the bearing-only law",
                        description="One vehicle's controller: reads its own and its neighbours' positions, turns them into bearings, "
-                                   "runs the law and sends targets, on a link to the built-in simulator, ArduPilot or PX4 (SITL or real).")
+                                   "runs the law and sends targets, on a link to the built-in simulator, ArduPilot or PX4 (SITL or real). "
+                                   "Repeat --vehicle (with a --link and a --record each) to fly several from one process.")
     p.add_argument("config", type=Path, help="scenario TOML file, or a shipped scenario's name (bpe-mav scenarios)")
-    p.add_argument("--vehicle", type=int, required=True, metavar="I", help="vehicle number, 1-based (MAVLink sysid I)")
-    p.add_argument("--link", metavar="URL", help="connection string: udpin:0.0.0.0:14540 (PX4 SITL), tcp:127.0.0.1:5760 (ArduPilot SITL), udpout:, serial: (default udpin:0.0.0.0:14540+I-1)")
+    p.add_argument("--vehicle", type=int, required=True, action="append", metavar="I", help="vehicle number, 1-based (MAVLink sysid I); repeat for several")
+    p.add_argument("--link", action="append", metavar="URL", help="connection string: udpin:0.0.0.0:14540 (PX4 SITL), tcp:127.0.0.1:5760 (ArduPilot SITL), udpout:, serial: (default udpin:0.0.0.0:14540+I-1); one per --vehicle")
     p.add_argument("--autopilot", choices=("px4", "ardupilot"), help="default: detect from HEARTBEAT")
     start = p.add_mutually_exclusive_group()
     start.add_argument("--mission-start", type=float, metavar="UNIX_S", help="Unix time of mission t = 0, the same on every vehicle")
@@ -840,7 +921,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--swarm-base-port", type=_base_port, default=15540, metavar="P", help="controller j hears neighbours on P+j-1 (default 15540)")
     p.add_argument("--connect-timeout", type=_positive, default=30.0, metavar="S", help="give up without a HEARTBEAT after S seconds (default 30)")
     p.add_argument("--no-takeoff", action="store_true", help="never arm or take off; only fly a vehicle already in GUIDED/OFFBOARD")
-    p.add_argument("--record", type=Path, metavar="PATH", help="write this controller's MCAP file")
+    p.add_argument("--record", type=Path, action="append", metavar="PATH", help="write this controller's MCAP file; one per --vehicle")
     p.add_argument("--key-file", type=Path, metavar="PATH", help="MAVLink 2 signing key (64 hex digits)")
     p.add_argument("--telemetry-rate", type=_positive, metavar="HZ", help="position stream rate to ask for (default: the control rate; steps stay at the control rate)")
     p.add_argument("--naive-bearings", action="store_true", help="pair each bearing with p*_ij at the command's time instead of the bearing's (the paper's law used naively; for comparison)")
@@ -866,6 +947,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--sign", action="store_true", help="create a signing key in the output directory; every process signs and verifies")
     p.add_argument("--naive-bearings", action="store_true", help="controllers pair bearings with the current p*_ij (for comparison)")
     p.add_argument("--restart", action="store_true", help="start a controller that dies again (default: a death stops the run)")
+    p.add_argument("--pack", type=_pack, default="auto", metavar="K",
+                   help=f"vehicles per controller process (default auto: 1 up to {PACK_AUTO_FROM - 1} vehicles, "
+                        f"else {PACK_AUTO_PROCESSES} processes): one process wakes once per step for all its vehicles")
+    p.add_argument("--in-process", action="store_true",
+                   help="fly the simulator and every controller in this one process over in-memory links "
+                        "(the same MAVLink bytes and recordings; no ground-station stream)")
     p.add_argument("--clock-offsets", type=_offsets, metavar="S1,S2,...", help="the simulated vehicles' GPS clocks this far apart (see sim --clock-offsets)")
     g = p.add_argument_group("real firmware in software-in-the-loop instead of the built-in simulator")
     g.add_argument("--sitl", choices=("ardupilot", "px4"), help="start one instance of this firmware per vehicle (homes below the initial positions, "

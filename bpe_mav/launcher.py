@@ -54,12 +54,13 @@ class RunOptions:
     gcs_port: int | None = 14550
     sign: bool = False
     restart: bool = False  # start a controller again when it dies
+    pack: int = 1  # vehicles per controller process (controller/host.py)
     sim_args: tuple[str, ...] = ()
     controller_args: tuple[str, ...] = ()
 
 
 # what a run writes into its directory: nothing else there is touched
-RUN_PATTERNS = ("controller_*.mcap", "controller_*.log", "sim.mcap", "sim.log", "truth.mcap", "summary.json", "formation.png",
+RUN_PATTERNS = ("controller_*.mcap", "controller_*.log", "sim.mcap", "sim.log", "swarm.log", "truth.mcap", "summary.json", "formation.png",
                 "errors.png", "analysis", "csv", "signing.key", "sitl_*", "vehicles.tlog")
 
 
@@ -189,62 +190,72 @@ def describe_exit(code: int) -> str:
 
 
 class _Controllers:
-    """One controller process per vehicle: started, watched (a death is reported, or, with
-    ``restart``, answered by a new process recording to controller_I.rK.mcap), stopped."""
+    """The controller processes, each flying ``opts.pack`` vehicles (one by default):
+    started, watched (a death is reported, or, with ``restart``, answered by a new process
+    whose vehicles record to controller_I.rK.mcap), stopped."""
 
     def __init__(self, n: int, opts: RunOptions, *, mission_start_us: int, key_args: list[str],
                  links: list[str], progress) -> None:
         self.opts, self.links, self.progress = opts, links, progress
         self.py = PYTHON
         self.mission_start_us, self.key_args = mission_start_us, key_args
+        self.packs = [list(range(a, min(n, a + opts.pack))) for a in range(0, n, opts.pack)]  # vehicles of each process
         self.restarts = [0] * n
         self.deaths: list[str] = []
-        self._due: dict[int, float] = {}  # controller index -> when to restart it
-        self.procs = [self._start(i) for i in range(n)]
+        self._due: dict[int, float] = {}  # process index -> when to restart it
+        self.procs = [self._start(p) for p in range(len(self.packs))]
 
     def _name(self, i: int) -> str:
         return f"controller_{i + 1}" + (f".r{self.restarts[i]}" if self.restarts[i] else "")
 
-    def _start(self, i: int) -> subprocess.Popen:
+    def _what(self, p: int) -> str:
+        vs = self.packs[p]
+        return f"controller {vs[0] + 1}" if len(vs) == 1 else f"controller of vehicles {vs[0] + 1}-{vs[-1] + 1}"
+
+    def _log(self, p: int) -> Path:
+        return self.opts.out / f"{self._name(self.packs[p][0])}.log"
+
+    def _start(self, p: int) -> subprocess.Popen:
         o = self.opts
-        name = self._name(i)
-        args = self.py + ["controller", str(o.config), "--vehicle", str(i + 1), "--link", self.links[i],
-                          "--mission-start-us", str(self.mission_start_us), "--swarm-base-port", str(o.swarm_base_port),
-                          "--record", str(o.out / f"{name}.mcap"), *self.key_args, *o.controller_args]
+        args = self.py + ["controller", str(o.config), "--mission-start-us", str(self.mission_start_us),
+                          "--swarm-base-port", str(o.swarm_base_port), *self.key_args, *o.controller_args]
+        for i in self.packs[p]:
+            args += ["--vehicle", str(i + 1), "--link", self.links[i], "--record", str(o.out / f"{self._name(i)}.mcap")]
         if o.lockstep:
             args.append("--lockstep")
-        return _spawn(args, o.out / f"{name}.log")
+        return _spawn(args, self._log(p))
 
     def await_ready(self) -> None:
-        _await_ready(self.procs, [self.opts.out / f"controller_{i + 1}.log" for i in range(len(self.procs))])
+        _await_ready(self.procs, [self._log(p) for p in range(len(self.procs))])
 
     def check(self) -> None:
         """Report or restart the controllers that died; RunError when a death ends the run."""
-        for i, c in enumerate(self.procs):
+        for p, c in enumerate(self.procs):
             code = c.poll()
             if code is None:
                 continue
-            name = self._name(i)
-            logp = self.opts.out / f"{name}.log"
-            what = f"controller {i + 1} {describe_exit(code)}"
+            logp = self._log(p)
+            what = f"{self._what(p)} {describe_exit(code)}"
             last = _last_line(logp)
             if not self.opts.restart:
                 raise RunError(f"{what}: {last or 'no message'} (log: {logp})")
-            if i not in self._due:
+            if p not in self._due:
                 self.deaths.append(what)
-                self.progress(f"  {what}{': ' + last if last and code > 0 else ''}; restarting it in {RESTART_DELAY_S:g} s ({name}.mcap kept)")
-                self._due[i] = time.monotonic() + RESTART_DELAY_S
-            elif time.monotonic() >= self._due[i]:
-                del self._due[i]
-                self.restarts[i] += 1
-                self.procs[i] = self._start(i)
+                kept = ", ".join(f"{self._name(i)}.mcap" for i in self.packs[p])
+                self.progress(f"  {what}{': ' + last if last and code > 0 else ''}; restarting it in {RESTART_DELAY_S:g} s ({kept} kept)")
+                self._due[p] = time.monotonic() + RESTART_DELAY_S
+            elif time.monotonic() >= self._due[p]:
+                del self._due[p]
+                for i in self.packs[p]:
+                    self.restarts[i] += 1
+                self.procs[p] = self._start(p)
 
     def stop(self) -> None:
         _stop(self.procs)
 
     def facts(self) -> dict:
         return {"controller_exit_codes": [c.returncode for c in self.procs],
-                "controller_restarts": self.restarts, "deaths": self.deaths}
+                "controller_restarts": self.restarts, "deaths": self.deaths, "controller_processes": len(self.procs)}
 
 
 def _signing(opts: RunOptions) -> list[str]:

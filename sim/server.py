@@ -18,6 +18,7 @@ import logging
 import selectors
 import signal
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -168,7 +169,9 @@ def group_events(events: list[tuple[int, str]]) -> list[str]:
 
 
 class Simulator:
-    def __init__(self, scenario: Scenario, config: SimConfig, *, record: Path | None = None) -> None:
+    def __init__(self, scenario: Scenario, config: SimConfig, *, record: Path | None = None,
+                 links: list[Link] | None = None) -> None:
+        """``links``: one per vehicle to its controller (default: UDP to controller_host:base_port + i)."""
         self.scenario = scenario
         self.config = config
         self.profile = PROFILES[config.flavour]
@@ -210,25 +213,34 @@ class Simulator:
             for pair in self.codecs:
                 for c in pair:
                     c.set_signing_timestamp(signing_timestamp(config.epoch_unix_us / 1e6))
-        hosts = config.controller_host.split(",")
-        if len(hosts) not in (1, len(self.vehicles)):
-            raise ConfigError(f"--controller-host: {len(hosts)} hosts for {len(self.vehicles)} vehicles (give one, or one per vehicle)")
-        hosts = resolve_hosts("--controller-host", hosts)
-        require_open_files(len(self.vehicles) + 1, f"the simulator's {len(self.vehicles)} vehicles (a UDP socket each)",
-                           "raise the limit (ulimit -n) or fly fewer vehicles")
-        self.links = [UdpLink(f"sim vehicle {v.sysid}", bind=None, peer=(hosts[v.index % len(hosts)], config.base_port + v.index))
-                      for v in self.vehicles]
-        self.gcs = None
-        if config.gcs_port and len(self.vehicles) > 255:
+        self.gcs: Link | None = None
+        if links is not None:
+            if len(links) != len(self.vehicles):
+                raise ConfigError(f"{len(links)} links for {len(self.vehicles)} vehicles")
+            self.links = list(links)
+        else:
+            hosts = config.controller_host.split(",")
+            if len(hosts) not in (1, len(self.vehicles)):
+                raise ConfigError(f"--controller-host: {len(hosts)} hosts for {len(self.vehicles)} vehicles (give one, or one per vehicle)")
+            hosts = resolve_hosts("--controller-host", hosts)
+            require_open_files(len(self.vehicles) + 1, f"the simulator's {len(self.vehicles)} vehicles (a UDP socket each)",
+                               "raise the limit (ulimit -n) or fly fewer vehicles")
+            self.links = [UdpLink(f"sim vehicle {v.sysid}", bind=None, peer=(hosts[v.index % len(hosts)], config.base_port + v.index))
+                          for v in self.vehicles]
+        gcs_port = config.gcs_port if links is None else None  # given links: no ground-station stream beside them
+        if gcs_port and len(self.vehicles) > 255:
             log.warning("%d vehicles but MAVLink has 255 system ids: the ground-station stream is off", len(self.vehicles))
-        elif config.gcs_port:
+        elif gcs_port:
             self.gcs = UdpLink("sim gcs", bind=None, peer=(resolve_hosts("--gcs-host", [config.gcs_host])[0], config.gcs_port))
         self.gcs_decoder = Codec(0, 0, signing_key=config.signing_key)
         self.selector = selectors.DefaultSelector()  # epoll: thousands of sockets
         for link, v in zip(self.links, self.vehicles):
-            self.selector.register(link.sock, selectors.EVENT_READ, v)
+            self.selector.register(link.fileno(), selectors.EVENT_READ, v)
         if self.gcs is not None:
-            self.selector.register(self.gcs.sock, selectors.EVENT_READ, None)
+            self.selector.register(self.gcs.fileno(), selectors.EVENT_READ, None)
+        # called before each wait for input, returning how long the wait may be at most:
+        # the in-process swarm (bpe_mav/swarm.py) runs its controllers there
+        self.idle: Callable[[], float] | None = None
         self.lateness = DelayHistogram()
         self.answer_latency = DelayHistogram()  # a position's publication -> the setpoint echoing it arrives
         self.published_wall: dict[int, float] = {}  # time_boot_ms of recent positions -> wall time published
@@ -433,17 +445,12 @@ class Simulator:
             datagrams = self._frame_fleet(per_message, senders, codecs, self.sysids)
             self.bulk_messages_out[link_index] += due.sum(axis=1)
             if link_index == GCS_LINK:
-                send = self.gcs.sock.sendto
-                peer = self.gcs.peer
                 for data in datagrams:
-                    send(data, peer)
+                    self.gcs.send(data)
             elif self.down is None and self.recorder is None and not self.config.lockstep:
+                links = self.links
                 for i, data in zip(senders.tolist(), datagrams):  # the hot loop: one syscall per vehicle
-                    link = self.links[i]
-                    try:
-                        link.sock.sendto(data, link.peer)
-                    except OSError:
-                        link.stats.send_errors += 1
+                    links[i].send(data)
                 self.newest_ms[has_gpi] = np.maximum(self.newest_ms[has_gpi], gpi_ms)
             else:
                 for i, data in zip(senders.tolist(), datagrams):
@@ -554,6 +561,8 @@ class Simulator:
 
     def _poll(self, timeout_s: float, t: float) -> None:
         """Wait up to ``timeout_s`` for input and handle everything that arrived."""
+        if self.idle is not None:
+            timeout_s = min(timeout_s, self.idle())
         try:
             events = self.selector.select(max(0.0, timeout_s))
         except InterruptedError:

@@ -1,0 +1,113 @@
+"""The whole swarm in one process: the simulator and every controller over in-memory links.
+
+The same simulator (sim/server.py) and controllers (controller/core.py) as ``bpe-mav run``
+flies with one process each, speaking the same MAVLink bytes, recording the same MCAP
+files; only the links are in memory (mavlink/transport.py: MemoryNetwork) and one thread
+runs everything: whenever the simulator waits for input, the controllers handle what
+reached them until nothing more moves, and are ticked. In lockstep the run is
+deterministic and equals the multi-process one frame by frame.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+from bpe_mav.controller.core import Controller, ControllerConfig
+from bpe_mav.formation.response import ResponseModel
+from bpe_mav.formation.scenario import LinkImpairment, Scenario
+from bpe_mav.mavlink.transport import MemoryNetwork
+
+MAX_IDLE_WAIT_S = 0.2
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class SwarmOptions:
+    """How the in-process swarm flies: the simulator's side (flavour, start, clock,
+    impairment, clock offsets, response) and the controllers' (command path, lead,
+    bearing stamping), as ``bpe-mav run`` takes them."""
+
+    lockstep: bool = True
+    speedup: float = 1.0
+    flavour: str = "px4"
+    start: str = "paper"
+    bringup_s: float = 0.0
+    response: ResponseModel | None = None  # the simulated vehicles' (None: the scenario's)
+    controller_response: str | None = None  # the controllers' model name (None: the scenario's)
+    command: str | None = None
+    lead_s: float | None = None
+    stamp_bearings: bool = True
+    impairment: LinkImpairment = LinkImpairment()
+    clock_offsets_s: tuple[float, ...] = ()
+    progress_every_s: float | None = None
+
+
+class Swarm:
+    """The simulator and one controller per vehicle, wired in memory; ``run`` flies them."""
+
+    def __init__(self, scenario: Scenario, duration_s: float, opts: SwarmOptions = SwarmOptions(), *,
+                 out: Path | None = None, epoch_unix_us: int | None = None) -> None:
+        from sim.server import SimConfig, Simulator
+
+        n = scenario.n
+        epoch = epoch_unix_us if epoch_unix_us is not None else int(time.time()) * 1_000_000
+        self.mission_start_us = epoch + int(round(opts.bringup_s * 1e6))
+        net = self.network = MemoryNetwork()
+        swarm_addresses = [("swarm", j) for j in range(n)]
+        ctl_links = [net.link(f"memory:controller_{i + 1}", bind=("controller", i)) for i in range(n)]
+        sim_links = [net.link(f"memory:sim_vehicle_{i + 1}", peer=("controller", i)) for i in range(n)]
+        swarm_links = [net.link(f"memory:swarm_{j + 1}", bind=a) for j, a in enumerate(swarm_addresses)]
+        cfg = SimConfig(flavour=opts.flavour, start=opts.start, lockstep=opts.lockstep, speedup=opts.speedup,
+                        duration_s=duration_s + opts.bringup_s, gcs_port=None, epoch_unix_us=epoch,
+                        mission_start_unix_us=self.mission_start_us, response=opts.response,
+                        clock_offsets_s=opts.clock_offsets_s, impairment=opts.impairment,
+                        progress_every_s=opts.progress_every_s)
+        self.sim = Simulator(scenario, cfg, record=out / "sim.mcap" if out else None, links=sim_links)
+        self.controllers: list[Controller] = []
+        for i in range(n):
+            c = ControllerConfig(vehicle=i, link=ctl_links[i].url, mission_start_unix_us=self.mission_start_us,
+                                 lockstep=opts.lockstep, response=opts.controller_response, command=opts.command,
+                                 lead_s=opts.lead_s, stamp_bearings=opts.stamp_bearings)
+            rec = Controller.open_recording(out / f"controller_{i + 1}.mcap", scenario, c) if out else None
+            self.controllers.append(Controller(scenario, c, link=ctl_links[i], swarm=swarm_links[i],
+                                               addresses=swarm_addresses, recorder=rec))
+        self.sim.idle = self._idle
+        self.wall_s = 0.0
+
+    def _idle(self) -> float:
+        """Let the controllers handle what reached them until nothing more moves, then tick
+        them; returns how long the simulator may wait before they need the next tick."""
+        ctls = self.controllers
+        moved = True
+        while moved:
+            moved = False
+            for c in ctls:  # the vehicle's link first, as a lockstep host reads it
+                if c.link.inbox:
+                    c.on_vehicle(c.link.recv())
+                    moved = True
+                if c.swarm.inbox:
+                    c.on_swarm(c.swarm.recv())
+                    moved = True
+        now = time.monotonic()
+        wait = MAX_IDLE_WAIT_S
+        for c in ctls:
+            c.tick()
+            wait = min(wait, c.wake_plan(now)[1])
+        return wait
+
+    def request_stop(self, *_: object) -> None:
+        self.sim.request_stop()
+
+    def run(self) -> int:
+        """Fly to the end of the mission; returns the frames simulated."""
+        wall0 = time.monotonic()
+        try:
+            frames = self.sim.run()
+        finally:
+            for c in self.controllers:
+                c.close()
+            for link in (*(c.link for c in self.controllers), *(c.swarm for c in self.controllers)):
+                link.close()
+        self.wall_s = time.monotonic() - wall0
+        return frames
