@@ -234,32 +234,13 @@ def _add_vehicle_flags(p: argparse.ArgumentParser, *, lead: bool = True) -> None
         g.add_argument("--lead", type=_non_negative, metavar="S", help="command lead (default: the response's phase lag)")
 
 
-class VehicleFlight:
-    """The response, command path and lead a process flies with: the scenario's [vehicle]
-    with the command line's overrides."""
+def vehicle_flight(scenario: Scenario, args: argparse.Namespace, autopilot: str, rate_hz: float):
+    """The response, command path and lead flown: the scenario's [vehicle] with the command
+    line's overrides (bpe_mav/api.py: vehicle_flight)."""
+    from bpe_mav.api import vehicle_flight as flight
 
-    def __init__(self, model, command: str, lead_s: float) -> None:
-        self.model, self.command, self.lead_s = model, command, lead_s
-
-    def kwargs(self) -> dict:
-        return {"response": self.model, "command": self.command, "lead_s": self.lead_s}
-
-    def describe(self) -> str:
-        return f"{self.model.name} response, {self.command} targets" + (f" led {self.lead_s:.3g} s" if self.command == "position" else "")
-
-
-def vehicle_flight(scenario: Scenario, args: argparse.Namespace, autopilot: str, rate_hz: float) -> VehicleFlight:
-    from bpe_mav.formation.response import command_lead_s, for_vehicle
-
-    v = scenario.vehicle
-    model = for_vehicle(getattr(args, "response", None) or v.response, autopilot)
-    from bpe_mav.formation.command import choose
-
-    command = choose(getattr(args, "command_path", None) or v.command, model.ideal)
-    lead = getattr(args, "lead", None)
-    if lead is None:
-        lead = v.lead_s if v.lead_s is not None else command_lead_s(model, scenario.desired.rotation_rate_rad_s, 1.0 / rate_hz)
-    return VehicleFlight(model, command, lead)
+    return flight(scenario, response=getattr(args, "response", None), command=getattr(args, "command_path", None),
+                  lead_s=getattr(args, "lead", None), autopilot=autopilot, rate_hz=rate_hz)
 
 
 # ---------------------------------------------------------------- sim

@@ -72,26 +72,26 @@ class Swarm:
             rec = Controller.open_recording(out / f"controller_{i + 1}.mcap", scenario, c) if out else None
             self.controllers.append(Controller(scenario, c, link=ctl_links[i], swarm=swarm_links[i],
                                                addresses=swarm_addresses, recorder=rec))
+        self._ends = list(zip(self.controllers, ctl_links, swarm_links))  # each controller's own ends
         self.sim.idle = self._idle
         self.wall_s = 0.0
 
     def _idle(self) -> float:
         """Let the controllers handle what reached them until nothing more moves, then tick
         them; returns how long the simulator may wait before they need the next tick."""
-        ctls = self.controllers
         moved = True
         while moved:
             moved = False
-            for c in ctls:  # the vehicle's link first, as a lockstep host reads it
-                if c.link.inbox:
-                    c.on_vehicle(c.link.recv())
+            for c, link, swarm in self._ends:  # the vehicle's link first, as a lockstep host reads it
+                if link.inbox:
+                    c.on_vehicle(link.recv())
                     moved = True
-                if c.swarm.inbox:
-                    c.on_swarm(c.swarm.recv())
+                if swarm.inbox:
+                    c.on_swarm(swarm.recv())
                     moved = True
         now = time.monotonic()
         wait = MAX_IDLE_WAIT_S
-        for c in ctls:
+        for c in self.controllers:
             c.tick()
             wait = min(wait, c.wake_plan(now)[1])
         return wait

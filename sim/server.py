@@ -18,7 +18,7 @@ import logging
 import selectors
 import signal
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -170,7 +170,7 @@ def group_events(events: list[tuple[int, str]]) -> list[str]:
 
 class Simulator:
     def __init__(self, scenario: Scenario, config: SimConfig, *, record: Path | None = None,
-                 links: list[Link] | None = None) -> None:
+                 links: Sequence[Link] | None = None) -> None:
         """``links``: one per vehicle to its controller (default: UDP to controller_host:base_port + i)."""
         self.scenario = scenario
         self.config = config

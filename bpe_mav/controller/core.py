@@ -215,14 +215,14 @@ class Controller:
         self.no_local_reported = False
         self.settled_since: float | None = None  # autopilot seconds since the takeoff looked done
         self.own_fix_wall = 0.0  # wall time our latest position arrived
-        self.clock_samples = {j: deque(maxlen=CLOCK_SAMPLES) for j in self.neighbours}
+        self.clock_samples: dict[int, deque[float]] = {j: deque(maxlen=CLOCK_SAMPLES) for j in self.neighbours}
         self.clock_basis: dict[int, tuple[int, int]] = {}  # neighbour -> (our, its) clock offsets of its samples
         self.clock_reported: dict[int, float] = {}
         # vehicle state from its messages
         self.heartbeat_wall: float | None = None
         self.armed = False
         self.custom_mode: int | None = None
-        self.own_fix = None
+        self.own_fix: PositionFix | None = None
         self.own_time_s: float | None = None
         self.relative_alt_m = 0.0
         self.acks: dict[int, int] = {}
@@ -255,7 +255,7 @@ class Controller:
         self.step_wall: tuple[float, int] | None = None  # (wall arrival, time_boot_ms) of the clock rate's baseline
         self.clock_rate: float | None = None  # vehicle seconds per wall second (1 in real time, K at --speedup K)
         self.wait_timeouts = 0  # steps that went on without a neighbour waited for (lockstep, and real time)
-        self.pace = {j: deque(maxlen=PACE_STEPS) for j in self.neighbours}  # was j's position of our last instant here by our next?
+        self.pace: dict[int, deque[bool]] = {j: deque(maxlen=PACE_STEPS) for j in self.neighbours}  # was j's position of our last instant here by our next?
         self.pace_count = {j: 0 for j in self.neighbours}
         self.instant: tuple[int, float, float] | None = None  # real time: (boot ms, wall, wait) of our latest step
         self.instant_heard: dict[int, float | None] = {}  # neighbour -> how late its position of that instant came
@@ -263,7 +263,8 @@ class Controller:
         self.lead_samples: deque[float] = deque(maxlen=LEAD_SAMPLES)
         self.timesync_sent: set[int] = set()
         self.last_timesync_ms: int | None = None
-        self._log_fix, self._log_fix_ns = None, 0  # the own fix _log_ns last timed, and its time
+        self._log_fix: PositionFix | None = None  # the own fix _log_ns last timed, and its time
+        self._log_fix_ns = 0
         self.recorder = recorder
         self.started = clock()
         if self.profile is not None:
@@ -272,6 +273,7 @@ class Controller:
     def _resolve_response(self) -> None:
         """The vehicle's response model and the command lead, once its autopilot is known."""
         v = self.scenario.vehicle
+        assert self.profile is not None
         self.response = plant.for_vehicle(self.cfg.response or v.response, self.profile.name)
         self.command_path = choose(self.command_path, self.response.ideal)
         lead = self.cfg.lead_s if self.cfg.lead_s is not None else v.lead_s
@@ -311,8 +313,8 @@ class Controller:
         fix = self.own_fix
         if fix is not None and fix is self._log_fix:
             return self._log_fix_ns
-        if fix is not None and self.clock.knows(self.sysid):
-            t = self.clock.mission_time_s(self.sysid, fix.time_boot_ms)
+        t = None if fix is None else self.clock.mission_time_s(self.sysid, fix.time_boot_ms)
+        if t is not None:
             self._log_fix, self._log_fix_ns = fix, int(self.cfg.mission_start_unix_us * 1000 + t * 1e9)
             return self._log_fix_ns
         return time.time_ns()
@@ -373,7 +375,9 @@ class Controller:
             own = self.fused[self.index]
             own.on_local(msg.time_boot_ms, (msg.x, msg.y, msg.z), (msg.vx, msg.vy, msg.vz))
             if self.command_path == POSITION:  # only the position path adds the drift to its targets
-                self.drift.update(msg.time_boot_ms / 1000.0, own.local[1], own.local[2])
+                local = own.local
+                assert local is not None  # just set
+                self.drift.update(msg.time_boot_ms / 1000.0, local[1], local[2])
         elif kind == "SYSTEM_TIME":
             self.clock.observe(self.sysid, msg.time_unix_usec, msg.time_boot_ms)
         elif kind == "HEARTBEAT":
@@ -454,7 +458,8 @@ class Controller:
             self.spoofed += 1
             if not self.spoof_reported:
                 self.spoof_reported = True
-                self.event(f"message claiming system {src + 1} from {addr[0]}:{addr[1]}, not its controller's "
+                where = "an unknown sender" if addr is None else f"{addr[0]}:{addr[1]}"
+                self.event(f"message claiming system {src + 1} from {where}, not its controller's "
                            f"{self.swarm_addresses[src][0]}:{self.swarm_addresses[src][1]}: dropped (counted in stats)", logging.WARNING)
             return
         if src not in self.neighbours and self.safety.min_separation_m <= 0:
@@ -501,7 +506,10 @@ class Controller:
         if not self.cfg.lockstep:  # in lockstep our vehicle waits at its latest position
             now += (self.clock_s() - self.own_fix_wall) * (self.clock_rate or 1.0)
         q = self.clock_samples[j]
-        basis = (self.clock.offset_us(self.sysid), self.clock.offset_us(fix.sysid))
+        ours, theirs = self.clock.offset_us(self.sysid), self.clock.offset_us(fix.sysid)
+        if ours is None or theirs is None:
+            return
+        basis = (ours, theirs)
         old_basis = self.clock_basis.get(j)
         if old_basis is None or any(abs(a - b) > CLOCK_JUMP_US for a, b in zip(basis, old_basis)):
             q.clear()
@@ -632,6 +640,7 @@ class Controller:
         self._finish_step()
 
     def _finish_step(self) -> None:
+        assert self.pending is not None
         boot_ms, _, received_wall, _ = self.pending
         self.pending = None
         target = self._target()
@@ -763,6 +772,7 @@ class Controller:
             self.sigma = p_tilde  # (re)start the reference where the vehicle is
             self.fb_rate = FeedbackRate()
             self.ref_offset = None
+            assert self.response is not None  # resolved with the autopilot
             self.tracking = None if self.response.ideal else TrackingIntegral(self.motion, start_s=self.fade_in_s)
             step = 0.0
         else:
@@ -958,8 +968,9 @@ class Controller:
             else:
                 self._set_phase("climb")
             return
-        if self.phase in ("takeoff", "climb"):
-            own_z = self.own_fix.enu_m[2]
+        fix = self.own_fix
+        if self.phase in ("takeoff", "climb") and fix is not None:
+            own_z = fix.enu_m[2]
             if not self.armed:
                 self._set_phase("engage")
             elif self.phase == "climb":
@@ -968,7 +979,7 @@ class Controller:
             else:
                 # ArduCopter: any target would cancel a takeoff still running, so wait until it
                 # is over: at the altitude and no longer climbing, for a second
-                settled = own_z >= self._target_altitude_enu() - TAKEOFF_DONE_M and abs(self.own_fix.velocity_enu_m_s[2]) < 0.1
+                settled = own_z >= self._target_altitude_enu() - TAKEOFF_DONE_M and abs(fix.velocity_enu_m_s[2]) < 0.1
                 if not settled:
                     self.settled_since = None
                 elif self.settled_since is None:

@@ -93,7 +93,7 @@ def _scatter_laplacian(graph: Graph, w: np.ndarray) -> np.ndarray:
 def _add_laplacian(out: np.ndarray, tails: np.ndarray, heads: np.ndarray, w: np.ndarray) -> None:
     """out (K, n, n, d, d) += the blocks of the edges (tails, heads) with matrices w (K, c, d, d)."""
     for a, b, sign in ((tails, tails, 1.0), (heads, heads, 1.0), (tails, heads, -1.0), (heads, tails, -1.0)):
-        np.add.at(out, (slice(None), a, b), sign * w)
+        np.add.at(out, (slice(None), a, b), sign * w)  # type: ignore[arg-type]  # numpy's stubs miss tuple indices
 
 
 def _range_map(graph: Graph, d: int) -> np.ndarray:
@@ -211,7 +211,7 @@ def _report(graph: Graph, bearings_of, n_samples: int, d: int, dt_s: float, wind
     steps = int(round(window_s / dt_s))
     n_windows = n_samples - steps
     acyclic, nd = is_acyclic(graph), graph.n * d
-    picks = None
+    picks = np.zeros(0, dtype=int)  # cyclic graphs: the windows whose Laplacian margin is computed
     if not acyclic:
         afford = min(MARGIN_FLOPS / (3.0 * nd**3), LAPLACIAN_BYTES / (8.0 * nd * nd))
         count = int(min(n_windows, max(2, afford)))

@@ -61,7 +61,7 @@ def decay_rate(t_s: np.ndarray, values: np.ndarray, *, floor: float = 1e-9) -> f
     return float(-slope)
 
 
-def min_distance(positions_m: np.ndarray) -> tuple[float, float, tuple[int, int]]:
+def min_distance(positions_m: np.ndarray) -> tuple[float, int, tuple[int, int]]:
     """Smallest inter-agent distance over the run (Assumption 3): (metres, sample index, pair)."""
     n = positions_m.shape[1]
     iu, ju = np.triu_indices(n, k=1)

@@ -408,7 +408,7 @@ class MemoryLink(Link):
             inbox.clear()
         else:
             out = [inbox.popleft() for _ in range(limit)]
-        if self._signalled and not inbox:
+        if self._signalled and not inbox and self._fd is not None:
             os.read(self._fd[0], 8)
             self._signalled = False
         return out

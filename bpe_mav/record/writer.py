@@ -69,7 +69,7 @@ class Recorder:
         path: str | Path,
         *,
         profile: str = "bpe-mav",
-        metadata: dict[str, dict[str, str]] | None = None,
+        metadata: dict[str, dict[str, Any]] | None = None,
         flush_interval_s: float = 1.0,
     ) -> None:
         self.path = Path(path)

@@ -1,0 +1,215 @@
+"""The controller core (controller/core.py) driven directly: real MAVLink bytes on in-memory
+links, a clock the test sets, no process, no socket, no sleep. Each test takes milliseconds."""
+
+import numpy as np
+import pytest
+
+from bpe_mav.config import load_scenario
+from bpe_mav.controller.core import Controller, ControllerConfig, LinkTimeout
+from bpe_mav.mavlink.autopilot import ARDUPILOT_MODES, PX4_MODES
+from bpe_mav.mavlink.codec import Codec, mavlink
+from bpe_mav.mavlink.frames import GeodeticOrigin, enu_to_geodetic
+from bpe_mav.mavlink.transport import MemoryNetwork
+
+MISSION_START_US = 1_800_000_000_000_000
+BOOT_AT_START_MS = 60_000  # each vehicle's boot time at mission time 0
+ARMED, CUSTOM = 128, 1
+SET_MESSAGE_INTERVAL, DO_SET_MODE, ARM_DISARM, NAV_TAKEOFF = 511, 176, 400, 22
+
+
+class Clock:
+    def __init__(self) -> None:
+        self.t = 500.0
+
+    def __call__(self) -> float:
+        return self.t
+
+
+class Rig:
+    """Vehicle 1's controller; the test plays its autopilot and its neighbours' controllers."""
+
+    def __init__(self, configs, *, autopilot="px4", lockstep=True, clock_ahead_s=None, **cfg) -> None:
+        self.sc = load_scenario(configs / "paper_2d_square.toml")
+        self.net, self.clock = MemoryNetwork(), Clock()
+        self.addresses = [("swarm", j) for j in range(self.sc.n)]
+        self.autopilot = self.net.link("autopilot of vehicle 1", peer=("controller", 0))
+        self.peers = {j: self.net.link(f"controller {j + 1}", bind=self.addresses[j]) for j in range(1, self.sc.n)}
+        config = ControllerConfig(vehicle=0, link="memory", mission_start_unix_us=MISSION_START_US, autopilot=autopilot,
+                                  lockstep=lockstep, **cfg)
+        self.ctl = Controller(self.sc, config, link=self.net.link("memory", bind=("controller", 0)),
+                              swarm=self.net.link("swarm 1", bind=self.addresses[0]), addresses=self.addresses, clock=self.clock)
+        self.codecs = [Codec(j + 1, 1) for j in range(self.sc.n)]
+        self.rx = Codec(200, 0)
+        s = self.sc.site
+        self.origin = GeodeticOrigin(s.origin_lat_deg, s.origin_lon_deg, s.origin_alt_m)
+        self.clock_ahead_s = clock_ahead_s or {}
+
+    # what the autopilot and the neighbours' controllers send
+    def _from(self, j: int, *msgs) -> None:
+        data = b"".join(self.codecs[j].encode(m) for m in msgs)
+        if j == 0:
+            self.autopilot.send(data)
+        else:
+            self.peers[j].send_to(data, self.addresses[0])
+
+    def heartbeat(self, mode: int, armed: bool, autopilot: int = 12) -> None:
+        self._from(0, mavlink.MAVLink_heartbeat_message(2, autopilot, CUSTOM | (ARMED if armed else 0), mode, 4, 3))
+
+    def position(self, j: int, t_s: float, enu, vel_enu=(0.0, 0.0, 0.0)) -> None:
+        """Vehicle j's SYSTEM_TIME and GLOBAL_POSITION_INT at mission time t_s."""
+        boot_ms = BOOT_AT_START_MS + round(t_s * 1000)
+        unix_us = MISSION_START_US + round((t_s + self.clock_ahead_s.get(j, 0.0)) * 1e6)
+        lat, lon, alt = (float(x[0]) for x in enu_to_geodetic(np.asarray(enu, float)[None], self.origin))
+        e, n, u = vel_enu
+        self._from(j, mavlink.MAVLink_system_time_message(unix_us, boot_ms),
+                   mavlink.MAVLink_global_position_int_message(boot_ms, round(lat * 1e7), round(lon * 1e7), round(alt * 1000),
+                                                               round(enu[2] * 1000), round(n * 100), round(e * 100), round(-u * 100), 0))
+
+    def deliver(self) -> None:
+        """What reached the controller, handed over as a host does; then a tick."""
+        for link, handle in ((self.ctl.link, self.ctl.on_vehicle), (self.ctl.swarm, self.ctl.on_swarm)):
+            got = link.recv()
+            if got:
+                handle(got)
+        self.ctl.tick()
+
+    def sent(self) -> list:
+        return [m for data, _ in self.autopilot.recv() for m in self.rx.decode(data)]
+
+    def desired_enu(self, t_s: float) -> np.ndarray:
+        return self.sc.to_enu(self.sc.motion().positions(t_s))
+
+
+def _commands(msgs) -> list[int]:
+    return [m.command for m in msgs if m.get_type() == "COMMAND_LONG"]
+
+
+def _setpoints(msgs) -> list:
+    return [m for m in msgs if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED"]
+
+
+def _flying_px4(configs, **kw) -> Rig:
+    """A PX4 vehicle already flying OFFBOARD at its initial position: the controller takes it over."""
+    rig = Rig(configs, **kw)
+    rig.heartbeat(PX4_MODES["OFFBOARD"], armed=True)
+    rig.position(0, -1.0, rig.desired_enu(0.0)[0])
+    rig.deliver()  # the streams flow ...
+    rig.ctl.tick()  # ... and it is flying offboard: taken over as it is
+    assert rig.ctl.phase == "fly"
+    rig.sent()
+    return rig
+
+
+def test_a_lockstep_step_answers_once_every_neighbour_of_its_instant_is_in(configs):
+    rig = _flying_px4(configs)
+    assert rig.ctl.neighbours == (1,)  # the paper's square flies a path graph: vehicle 1 hears 2
+    p = rig.desired_enu(0.0)
+    rig.position(0, 0.0, p[0])
+    rig.deliver()
+    assert _setpoints(rig.sent()) == []  # the first step waits for every neighbour
+    rig.position(2, 0.0, p[2])  # not a neighbour: not waited for
+    rig.deliver()
+    assert _setpoints(rig.sent()) == []
+    rig.position(1, 0.0, p[1])
+    rig.deliver()
+    (sp,) = _setpoints(rig.sent())
+    assert sp.time_boot_ms == BOOT_AT_START_MS  # echoes the position it answers (the simulator's lockstep)
+    # at the desired formation the bearings agree and the command is the desired velocity
+    dt = 1.0 / rig.sc.control.rate_hz
+    want = (rig.desired_enu(dt)[0] - p[0]) / dt
+    assert np.hypot(sp.vy - want[0], sp.vx - want[1]) < 0.02 and abs(sp.vz) < 1e-6
+    assert np.hypot(*want[:2]) > 0.3
+
+    # a neighbour that does not come: the step goes on after lockstep_wait_s, counted
+    rig.position(0, dt, rig.desired_enu(dt)[0])
+    rig.deliver()
+    assert _setpoints(rig.sent()) == []
+    rig.clock.t += rig.ctl.cfg.lockstep_wait_s - 0.01
+    rig.deliver()
+    assert _setpoints(rig.sent()) == [] and rig.ctl.wait_timeouts == 0
+    rig.clock.t += 0.02
+    rig.deliver()
+    assert [s.time_boot_ms for s in _setpoints(rig.sent())] == [BOOT_AT_START_MS + 20] and rig.ctl.wait_timeouts == 1
+
+
+def test_a_relayed_position_from_the_wrong_controller_is_dropped_and_counted(configs):
+    rig = _flying_px4(configs)
+    p = rig.desired_enu(0.0)
+    data = rig.codecs[1].encode(mavlink.MAVLink_system_time_message(MISSION_START_US, BOOT_AT_START_MS))
+    rig.peers[3].send_to(data, rig.addresses[0])  # system 2's message from vehicle 4's controller
+    gpi = mavlink.MAVLink_global_position_int_message(BOOT_AT_START_MS, 0, 0, 0, 0, 0, 0, 0, 0)
+    rig.peers[3].send_to(rig.codecs[1].encode(gpi), rig.addresses[0])
+    rig.deliver()
+    assert rig.ctl.spoofed == 2 and 1 not in rig.ctl.table.latest
+    rig.position(1, 0.0, p[1])  # vehicle 2's own, from its controller: taken
+    rig.deliver()
+    assert rig.ctl.spoofed == 2 and rig.ctl.table.latest[1].time_boot_ms == BOOT_AT_START_MS
+    assert rig.ctl.stats()["spoofed"] == 2
+
+
+def test_ardupilot_is_taken_up_and_sent_nothing_while_its_takeoff_runs(configs):
+    rig = Rig(configs, autopilot="ardupilot", lockstep=False)
+    alt = rig.sc.site.altitude_m
+    home = rig.desired_enu(0.0)[0] * [1, 1, 0]
+    rig.heartbeat(ARDUPILOT_MODES["STABILIZE"], armed=False, autopilot=3)
+    rig.deliver()
+    asked = rig.sent()
+    assert sorted(m.param1 for m in asked if m.get_type() == "COMMAND_LONG" and m.command == SET_MESSAGE_INTERVAL) == [2, 32, 33]
+    t, dt = -30.0, 0.02
+    mode, armed, z, log = ARDUPILOT_MODES["STABILIZE"], False, 0.0, []
+    for _ in range(int(25.0 / dt)):  # 25 s of the vehicle's time, the autopilot played by the test
+        rig.heartbeat(mode, armed, autopilot=3)
+        climbing = any(c == NAV_TAKEOFF for _, c in log) and z < alt
+        z = min(alt, z + 1.5 * dt) if climbing else z
+        rig.position(0, t, home + [0, 0, z], (0, 0, 1.5 if climbing else 0.0))
+        rig.clock.t += dt
+        rig.deliver()
+        for m in rig.sent():
+            if m.get_type() == "COMMAND_LONG":
+                log.append((t, m.command))
+                if m.command == DO_SET_MODE and int(m.param2) == ARDUPILOT_MODES["GUIDED"]:
+                    mode = ARDUPILOT_MODES["GUIDED"]
+                elif m.command == ARM_DISARM and m.param1 == 1:
+                    armed = True
+                elif m.command == NAV_TAKEOFF:
+                    assert m.param7 == pytest.approx(alt)
+            elif m.get_type() == "SET_POSITION_TARGET_LOCAL_NED":
+                log.append((t, "setpoint"))
+        t += dt
+    commands = [c for _, c in log if c not in (SET_MESSAGE_INTERVAL, "setpoint")]
+    assert commands == [DO_SET_MODE, ARM_DISARM, NAV_TAKEOFF]  # GUIDED, arm, take off, each once
+    t_takeoff = next(t for t, c in log if c == NAV_TAKEOFF)
+    t_first = next(t for t, c in log if c == "setpoint" and t > t_takeoff)
+    t_up = t_takeoff + alt / 1.5
+    # no target while it climbs (one would cancel the takeoff), the first a second after it settled
+    assert t_up + 1.0 <= t_first <= t_up + 1.1
+    assert rig.ctl.phase == "fly"
+
+
+def test_no_heartbeat_within_the_connect_timeout_is_one_typed_error(configs):
+    rig = Rig(configs, connect_timeout_s=5.0)
+    rig.deliver()
+    rig.clock.t += 5.01
+    with pytest.raises(LinkTimeout, match="no HEARTBEAT from system 1 on memory within 5 s"):
+        rig.deliver()
+
+
+def test_a_neighbour_clock_0_7_s_ahead_is_measured_reported_and_its_positions_re_timed(configs):
+    rig = _flying_px4(configs, lockstep=False, clock_ahead_s={1: 0.7})
+    dt = 0.02
+    for k in range(60):
+        t = k * dt
+        p = rig.desired_enu(t)
+        for j in (1, 3, 0):  # the neighbours' relays come just before our own position
+            rig.position(j, t, p[j])
+        rig.deliver()
+        rig.clock.t += dt
+    assert rig.ctl.table.clock_offset_s[1] == pytest.approx(0.7, abs=0.01)
+    assert rig.ctl.table.clock_offset_s.get(3, 0.0) == 0.0
+    assert 1 in rig.ctl.clock_reported and not rig.ctl.stale_reported  # reported, never dropped as stale
+    sps = _setpoints(rig.sent())
+    assert len(sps) >= 55
+    last = sps[-1]
+    t = (last.time_boot_ms - BOOT_AT_START_MS) / 1000
+    want = (rig.desired_enu(t + dt)[0] - rig.desired_enu(t)[0]) / dt
+    assert np.hypot(last.vy - want[0], last.vx - want[1]) < 0.02  # its bearing paired with the right p*_ij
