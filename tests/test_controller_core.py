@@ -206,7 +206,7 @@ def test_a_neighbour_clock_0_7_s_ahead_is_measured_reported_and_its_positions_re
         rig.clock.t += dt
     assert rig.ctl.table.clock_offset_s[1] == pytest.approx(0.7, abs=0.01)
     assert rig.ctl.table.clock_offset_s.get(3, 0.0) == 0.0
-    assert 1 in rig.ctl.clock_reported and not rig.ctl.stale_reported  # reported, never dropped as stale
+    assert 1 in rig.ctl.clocks.reported and not rig.ctl.stale_reported  # reported, never dropped as stale
     sps = _setpoints(rig.sent())
     assert len(sps) >= 55
     last = sps[-1]

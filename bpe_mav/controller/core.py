@@ -47,7 +47,10 @@ from pathlib import Path
 import numpy as np
 
 from bpe_mav.controller.cadence import Cadence
+from bpe_mav.controller.clocks import ClockOffsets
 from bpe_mav.controller.neighbours import REBOOT_STEP_MS, NeighbourTable
+from bpe_mav.controller.pacing import PaceRecord
+from bpe_mav.controller.separation import SeparationMonitor
 from bpe_mav.errors import BpeMavError
 from bpe_mav.formation import response as plant
 from bpe_mav.formation.bearing import bearings as desired_bearings
@@ -72,10 +75,6 @@ log = logging.getLogger("bpe_mav.controller")
 MAV_CMD_NAV_TAKEOFF, MAV_CMD_DO_SET_MODE, MAV_CMD_COMPONENT_ARM_DISARM = 22, 176, 400
 MAV_CMD_SET_MESSAGE_INTERVAL = 511
 GLOBAL_POSITION_INT_ID, LOCAL_POSITION_NED_ID, SYSTEM_TIME_ID = 33, 32, 2
-PACE_STEPS, PACE_MIN = 100, 0.99  # a neighbour in pace less often than this is not waited for (lockstep)
-# real time: a busy machine makes a neighbour late now and then (two late steps dropped it
-# from the wait for up to 2 s at 0.99); a SITL instance is late nearly always
-REALTIME_PACE_MIN = 0.9
 # Real time: the longest wait for a neighbour's position of our instant (its controller
 # relays it as soon as it has it): 5 ms, at most a quarter of a control step.
 REALTIME_WAIT_S, REALTIME_WAIT_SHARE = 0.005, 0.25
@@ -86,11 +85,8 @@ QUIET_MARGIN_S = 0.002  # real time: wake this long before the next position is 
 MAX_QUIET_S = 0.2
 RELAYED = (SYSTEM_TIME_ID, LOCAL_POSITION_NED_ID, GLOBAL_POSITION_INT_ID)  # what neighbours need of our vehicle
 ALTITUDE_GAIN = 1.0  # 1/s, vertical hold of 2-D formations
-CLOCK_SAMPLES = 50  # arrivals per neighbour whose median is its clock offset
 HOLD_REACH_M = 5.0  # before mission start, a vehicle this close to its initial position holds there
 RATE_BASELINE_MS = 1000  # vehicle time over which the vehicle's clock rate is measured against the wall clock
-CLOCK_JUMP_US = 20_000  # a SYSTEM_TIME offset moving more than this is a clock jump: samples start afresh
-CLOCK_DISAGREEMENT_S = 0.1  # a neighbour's clock further off than this is re-timed and reported
 TAKEOFF_DONE_M = 0.2  # ArduCopter's takeoff is taken as over this close to the altitude, settled
 
 
@@ -197,7 +193,7 @@ class Controller:
         self.spoof_reported = False
         self.track: deque[tuple[float, np.ndarray]] = deque(maxlen=TRACK_STEPS)  # own (mission time, position)
         self.others: dict[int, tuple[float, np.ndarray]] = {}  # non-neighbour -> (mission time, position), for the monitor
-        self.breached: set[int] = set()
+        self.separation = SeparationMonitor(scenario.safety.min_separation_m, config.neighbour_timeout_s)
         self.profile: AutopilotProfile | None = PROFILES[config.autopilot] if config.autopilot else None
         self.command_path = config.command or scenario.vehicle.command  # "auto" is resolved with the response
         self.response: plant.ResponseModel | None = None  # known once the autopilot is (see _resolve_response)
@@ -215,9 +211,8 @@ class Controller:
         self.no_local_reported = False
         self.settled_since: float | None = None  # autopilot seconds since the takeoff looked done
         self.own_fix_wall = 0.0  # wall time our latest position arrived
-        self.clock_samples: dict[int, deque[float]] = {j: deque(maxlen=CLOCK_SAMPLES) for j in self.neighbours}
-        self.clock_basis: dict[int, tuple[int, int]] = {}  # neighbour -> (our, its) clock offsets of its samples
-        self.clock_reported: dict[int, float] = {}
+        self.clocks = ClockOffsets(self.neighbours)
+        self.table.clock_offset_s = self.clocks.offset_s  # the table re-times by them
         # vehicle state from its messages
         self.heartbeat_wall: float | None = None
         self.armed = False
@@ -255,8 +250,7 @@ class Controller:
         self.step_wall: tuple[float, int] | None = None  # (wall arrival, time_boot_ms) of the clock rate's baseline
         self.clock_rate: float | None = None  # vehicle seconds per wall second (1 in real time, K at --speedup K)
         self.wait_timeouts = 0  # steps that went on without a neighbour waited for (lockstep, and real time)
-        self.pace: dict[int, deque[bool]] = {j: deque(maxlen=PACE_STEPS) for j in self.neighbours}  # was j's position of our last instant here by our next?
-        self.pace_count = {j: 0 for j in self.neighbours}
+        self.pace = PaceRecord(self.neighbours)  # was j's position of our instant here in time? (controller/pacing.py)
         self.instant: tuple[int, float, float] | None = None  # real time: (boot ms, wall, wait) of our latest step
         self.instant_heard: dict[int, float | None] = {}  # neighbour -> how late its position of that instant came
         self.lead_s = 0.0  # measured lag from a position's time to its command taking effect
@@ -488,44 +482,16 @@ class Controller:
                         "t_s": self.table.mission_time_s(src), "position_m": self.positions[src].tolist()})
 
     def _clock_sample(self, j: int, fix) -> None:
-        """How far neighbour j's clock is ahead of ours, from when its position arrives.
-
-        Each vehicle times its positions by its own GPS clock (SYSTEM_TIME). Real vehicles
-        agree to well under a millisecond; SITL instances started one after another were
-        0.7 s apart, more than the neighbour timeout. A relayed position is a few
-        milliseconds old when it arrives, so its time less our own clock now is the
-        disagreement (plus that latency); the median of the last 50 is used. Beyond
-        0.1 s the neighbour's fixes are re-timed onto our clock (never dropped for it), and
-        the disagreement is reported. A clock that jumps (an autopilot's time before and
-        after its GPS fix) starts the samples afresh: they are only compared on one basis.
-        """
+        """One arrival of neighbour j's position for its clock's offset (controller/clocks.py)."""
         t_j = self.clock.mission_time_s(fix.sysid, fix.time_boot_ms)
-        if t_j is None or self.own_time_s is None:
+        ours, theirs = self.clock.offset_us(self.sysid), self.clock.offset_us(fix.sysid)
+        if t_j is None or self.own_time_s is None or ours is None or theirs is None:
             return
         now = self.own_time_s
         if not self.cfg.lockstep:  # in lockstep our vehicle waits at its latest position
             now += (self.clock_s() - self.own_fix_wall) * (self.clock_rate or 1.0)
-        q = self.clock_samples[j]
-        ours, theirs = self.clock.offset_us(self.sysid), self.clock.offset_us(fix.sysid)
-        if ours is None or theirs is None:
-            return
-        basis = (ours, theirs)
-        old_basis = self.clock_basis.get(j)
-        if old_basis is None or any(abs(a - b) > CLOCK_JUMP_US for a, b in zip(basis, old_basis)):
-            q.clear()
-            self.clock_basis[j] = basis
-        q.append(t_j - now)
-        if len(q) < 20 or len(q) % 10:
-            return
-        offset = statistics.median(q)
-        if abs(offset) < CLOCK_DISAGREEMENT_S:
-            offset = 0.0
-        old = self.table.clock_offset_s.get(j, 0.0)
-        if abs(offset - old) >= 0.02 or (offset == 0.0) != (old == 0.0):
-            self.table.clock_offset_s[j] = offset
-        reported = self.clock_reported.get(j)
-        if offset and (reported is None or abs(offset - reported) > CLOCK_DISAGREEMENT_S):
-            self.clock_reported[j] = offset
+        offset = self.clocks.sample(j, t_j, now, (ours, theirs))
+        if offset is not None:
             self.event(f"clock disagreement: vehicle {j + 1}'s GPS clock runs {abs(offset):.2f} s "
                        f"{'ahead of' if offset > 0 else 'behind'} ours; its positions are re-timed onto our clock", logging.WARNING)
 
@@ -552,8 +518,8 @@ class Controller:
             if self.cfg.lockstep:
                 for j in self.neighbours:
                     ok = self._heard_since(j, ms_prev)
-                    self._pace(j, ok)
-                    if ok and (len(self.pace[j]) < 20 or self.pace_count[j] >= PACE_MIN * len(self.pace[j])):
+                    self.pace.add(j, ok)
+                    if self.pace.waited_in_lockstep(j, ok):
                         expected.add(j)
                 wait = self.cfg.lockstep_wait_s
             else:
@@ -567,15 +533,14 @@ class Controller:
                 wait = min(REALTIME_WAIT_S, REALTIME_WAIT_SHARE * self.dt)
                 for j, late in self.instant_heard.items():  # the previous instant: whoever never came was late
                     if late is None:
-                        self._pace(j, False)
+                        self.pace.add(j, False)
                 self.instant = (time_boot_ms, now, wait)
                 for j in self.neighbours:  # (the same dict every step: no allocation per step)
-                    q = self.pace[j]  # in pace from the start until late once: the first second counts most
-                    if (len(q) < 20 and self.pace_count[j] == len(q)) or self.pace_count[j] >= REALTIME_PACE_MIN * len(q):
+                    if self.pace.waited_in_real_time(j):
                         expected.add(j)
                     if self._heard_since(j, time_boot_ms):  # came before our own
                         self.instant_heard[j] = 0.0
-                        self._pace(j, True)
+                        self.pace.add(j, True)
                     else:
                         self.instant_heard[j] = None
         elif self.cfg.lockstep:
@@ -587,14 +552,6 @@ class Controller:
 
     # Lockstep pacing compares boot times: the simulator's vehicles share a frame clock,
     # while their GPS clocks (and so mission times) may disagree by any amount.
-
-    def _pace(self, j: int, ok: bool) -> None:
-        """One more step of neighbour j's pace record (the last PACE_STEPS)."""
-        q = self.pace[j]
-        if len(q) == q.maxlen:
-            self.pace_count[j] -= q[0]
-        q.append(ok)
-        self.pace_count[j] += ok
 
     def _instant_window(self, now: float) -> float | None:
         """Real time: how long the wait for neighbours' positions of our latest instant stays
@@ -613,7 +570,7 @@ class Controller:
         if fix.time_boot_ms >= boot_ms:
             late = self.clock_s() - wall
             self.instant_heard[j] = late
-            self._pace(j, late <= wait)
+            self.pace.add(j, late <= wait)
 
     def _heard_since(self, j: int, boot_ms: int) -> bool:
         fix = self.table.latest.get(j)
@@ -845,30 +802,23 @@ class Controller:
         return track[0][1]
 
     def _monitor_separation(self, p_i: np.ndarray, t: float) -> None:
-        """Minimum-separation monitor (Assumption 3) over every vehicle heard recently.
-
-        Distances are used here only, never by the law. A new breach is an event and a
-        record on /controller/separation; with [safety] hold the vehicle holds from then on.
-        """
+        """The separation monitor (controller/separation.py) over every vehicle heard; a new
+        breach is an event and a record on /controller/separation, and with [safety] hold
+        the vehicle holds from then on."""
         heard = [(j, self.table.mission_time_s(j), self.positions.get(j)) for j in self.neighbours]
         heard += [(j, tj, pj) for j, (tj, pj) in self.others.items()]
         limit = self.safety.min_separation_m
-        for j, t_j, p_j in heard:
-            if t_j is None or p_j is None or t - t_j > self.cfg.neighbour_timeout_s:
-                continue
-            dist = float(np.linalg.norm(p_j - p_i))
-            if dist < limit and j not in self.breached:
-                self.breached.add(j)
-                self.event(f"separation breach: vehicle {j + 1} is {dist:.3g} m away (minimum {limit:g} m)"
-                           + ("; holding" if self.safety.hold else ""), logging.WARNING)
-                if self.recorder:
-                    self.recorder.write("/controller/separation", self._log_ns(), {
-                        "t_s": t, "vehicle": self.sysid, "other": j + 1, "distance_m": dist, "min_separation_m": limit})
-                if self.safety.hold and self.phase == "fly":
-                    self._set_phase("hold")
-            elif dist >= limit and j in self.breached:
-                self.breached.discard(j)
-                self.event(f"separation restored: vehicle {j + 1} is {dist:.3g} m away")
+        new, restored = self.separation.check(p_i, t, heard)
+        for j, dist in new:
+            self.event(f"separation breach: vehicle {j + 1} is {dist:.3g} m away (minimum {limit:g} m)"
+                       + ("; holding" if self.safety.hold else ""), logging.WARNING)
+            if self.recorder:
+                self.recorder.write("/controller/separation", self._log_ns(), {
+                    "t_s": t, "vehicle": self.sysid, "other": j + 1, "distance_m": dist, "min_separation_m": limit})
+            if self.safety.hold and self.phase == "fly":
+                self._set_phase("hold")
+        for j, dist in restored:
+            self.event(f"separation restored: vehicle {j + 1} is {dist:.3g} m away")
 
     def _to_enu_velocity(self, v: np.ndarray, fix) -> np.ndarray:
         if self.scenario.dimension == 3:
