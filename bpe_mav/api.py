@@ -20,6 +20,7 @@ from __future__ import annotations
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 from bpe_mav.formation.command import choose
 from bpe_mav.formation.excitation import ExcitationReport, desired_excitation
@@ -98,11 +99,14 @@ def simulate(scenario: Scenario | str | Path, *, duration_s: float | None = None
 
 @dataclass(frozen=True, slots=True)
 class Flight:
-    """What ``fly`` measured: the formation's errors from the simulator's ground truth,
-    where the recordings are (None when not kept), the wall time and each controller's
-    commands."""
+    """What ``fly`` measured: the formation's errors from the simulator's ground truth
+    (``summary``), the offline law flown by the same plant (``predicted``), the report
+    ``run`` writes to summary.json (``report``), where the recordings are (None when not
+    kept), the wall time, the frames and each controller's commands."""
 
     summary: Summary
+    predicted: Summary
+    report: dict[str, Any]
     out: Path | None
     wall_s: float
     frames: int
@@ -119,21 +123,25 @@ def fly(scenario: Scenario | str | Path, *, duration_s: float | None = None, out
     real time times ``speedup``. ``out``: a directory for the MCAP recordings (default: not
     kept). ``response``, ``command``, ``lead_s`` as for ``simulate``; ``impairment`` on
     every vehicle link (default: the scenario's [link])."""
-    from bpe_mav.analysis import load_truth, truth_summary
+    from bpe_mav.report import report_run
     from bpe_mav.swarm import Swarm, SwarmOptions
 
     sc = _scenario(scenario)
     duration = duration_s if duration_s is not None else sc.duration_s
+    link = impairment if impairment is not None else sc.link
     opts = SwarmOptions(lockstep=lockstep, speedup=speedup, flavour=flavour, start=start,
                         bringup_s=0.0 if start == "paper" else (60.0 if flavour == "ardupilot" else 20.0),
                         response=for_vehicle(response or sc.vehicle.response, flavour), controller_response=response,
-                        command=command, lead_s=lead_s, stamp_bearings=stamp_bearings,
-                        impairment=impairment if impairment is not None else sc.link)
+                        command=command, lead_s=lead_s, stamp_bearings=stamp_bearings, impairment=link)
+    flown = vehicle_flight(sc, response=response, command=command, lead_s=lead_s, autopilot=flavour)
+    mode = "lockstep" if lockstep else f"real time x{speedup:g}"
     with tempfile.TemporaryDirectory(prefix="bpe-mav-") as tmp:
         where = Path(out) if out is not None else Path(tmp)
         where.mkdir(parents=True, exist_ok=True)
         swarm = Swarm(sc, duration, opts, out=where)
         frames = swarm.run()
-        summary = truth_summary(load_truth(where / "sim.mcap", sc), sc)
-    return Flight(summary=summary, out=Path(out) if out is not None else None, wall_s=swarm.wall_s, frames=frames,
-                  commands_sent=tuple(c.commands_sent for c in swarm.controllers))
+        rep = report_run(sc, where, where / "sim.mcap", duration_s=duration, flown=flown, link=link, stamp_bearings=stamp_bearings,
+                         mode=f"mavlink {mode} in process", extra={"flavour": flavour, "start": start, "wall_s": swarm.wall_s,
+                                                                    "controller_processes": 0})
+    return Flight(summary=rep.summary, predicted=rep.predicted, report=rep.data, out=Path(out) if out is not None else None,
+                  wall_s=swarm.wall_s, frames=frames, commands_sent=tuple(c.commands_sent for c in swarm.controllers))

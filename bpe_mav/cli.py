@@ -19,6 +19,7 @@ from bpe_mav.formation.excitation import ExcitationReport, desired_excitation
 from bpe_mav.formation.metrics import Summary, linearised_rate, summarize
 from bpe_mav.formation.scenario import Scenario, grid_scenario
 from bpe_mav.formation.simulate import simulate_continuous, simulate_sampled
+from bpe_mav.report import report_run, summary_json
 
 log = logging.getLogger("bpe_mav")
 
@@ -112,14 +113,6 @@ def cmd_check(args: argparse.Namespace) -> int:
 
 
 # ---------------------------------------------------------------- simulate
-
-
-def summary_json(scenario: Scenario, summary: Summary, *, mode: str, extra: dict | None = None) -> dict:
-    data = {"scenario": scenario.name, "mode": mode, **summary.to_json(0.1)}
-    data["linearised_rate_per_s"] = linearised_rate(scenario.graph(), scenario.motion(), scenario.control.kp)
-    if extra:
-        data.update(extra)
-    return data
 
 
 def print_summary(summary: Summary, predicted_rate: float, *, file=None) -> None:
@@ -456,7 +449,7 @@ def _homes(scenario: Scenario) -> list[tuple[float, float, float]]:
 def cmd_run(args: argparse.Namespace) -> int:
     import time
 
-    from bpe_mav.analysis import convert_tlog, load_truth, truth_summary
+    from bpe_mav.analysis import convert_tlog
     from bpe_mav.launcher import RunOptions, launch, launch_sitl
 
     scenario = load_scenario(args.config)
@@ -512,42 +505,27 @@ def cmd_run(args: argparse.Namespace) -> int:
         truth_path = out / "truth.mcap"
         counts = convert_tlog(out / "vehicles.tlog", truth_path, scenario, facts["mission_start_unix_us"])
         print(f"recorded {counts['messages']} telemetry messages of the vehicles -> vehicles.tlog, truth.mcap")
-    truth = load_truth(truth_path, scenario)
-    if truth.frames == 0:
-        raise ConfigError(f"{truth_path}: no ground truth was recorded")
-    if truth.t_s[-1] < duration - 2.0 / scenario.control.rate_hz:
-        world = "the simulator" if firmware is None else "the vehicles' telemetry"
-        raise ConfigError(f"the run was cut short: {world} ended at mission time {truth.t_s[-1]:.1f} s of {duration:g} s "
-                          f"(recordings kept in {out}/; see {'sim.log' if firmware is None else 'sitl_*.log'})")
-    summary = truth_summary(truth, scenario)
     rate = scenario.control.rate_hz
-    link = _link_spec(args, scenario)
-    # mean round trip, position down and command up; the simulator delivers on its frames
-    delay = 2 * math.ceil(round((link.latency_s + link.jitter_s / 2) * rate, 6)) / rate
     flown = vehicle_flight(scenario, args, flavour, rate)
-    offline = simulate_sampled(scenario.graph(), scenario.motion(), scenario.initial_positions(), kp=scenario.control.kp,
-                               rate_hz=rate, duration_s=duration, max_speed_m_s=scenario.control.max_speed_m_s,
-                               delay_s=delay, stamp_bearings=not args.naive_bearings, **flown.kwargs())
-    predicted = summarize(offline.t_s, offline.positions_m, offline.desired_m, offline.saturated)
+    extra = {
+        "flavour": flavour, "start": opts.start, "wall_s": facts["wall_s"],
+        "controller_restarts": facts["controller_restarts"], "deaths": facts["deaths"],
+        "controller_processes": facts.get("controller_processes"),
+    }
+    if firmware is not None:
+        extra["sitl"] = {"autopilot": flavour, "binary": str(firmware.binary), "data": str(firmware.data),
+                         "mission_start_unix_us": facts["mission_start_unix_us"], "telemetry_frames": facts["telemetry_frames"]}
+    in_process = "swarm.log" if args.in_process else "sim.log"
+    rep = report_run(scenario, out, truth_path, duration_s=duration, flown=flown, link=_link_spec(args, scenario),
+                     stamp_bearings=not args.naive_bearings, mode=f"mavlink {mode}" + (f" sitl {flavour}" if firmware else ""),
+                     extra=extra, source="the simulator" if firmware is None else "the vehicles' telemetry",
+                     log_hint=in_process if firmware is None else "sitl_*.log")
+    truth, summary, predicted, delay, data = rep.truth, rep.summary, rep.predicted, rep.delay_s, rep.data
     speed = truth.t_s[-1] - truth.t_s[0]
     print(f"MAVLink run ({facts['wall_s']:.1f} s wall, {speed / facts['wall_s']:.1f}x real time):")
     print_summary(summary, linearised_rate(scenario.graph(), scenario.motion(), scenario.control.kp))
     print(f"offline sampled law at {rate:g} Hz, {flown.describe()}" + (f", {delay:g} s delay" if delay else "") + f": |delta| {predicted.delta_norm[-1]:.4g} m, |p~| {predicted.p_tilde_norm[-1]:.4g} m, "
           f"time to 1e-2 {f'{predicted.time_to_delta:.2f} s' if predicted.time_to_delta is not None else 'not reached'}")
-    extra = {
-        "flavour": flavour, "start": opts.start, "wall_s": facts["wall_s"],
-        "controller_restarts": facts["controller_restarts"], "deaths": facts["deaths"],
-        "controller_processes": facts.get("controller_processes"),
-        "offline_delay_s": delay, "naive_bearings": args.naive_bearings,
-        "response": flown.model.to_dict(), "command": flown.command, "lead_s": flown.lead_s,
-        "offline_final_delta_norm": float(predicted.delta_norm[-1]),
-        "offline_final_p_tilde_norm": float(predicted.p_tilde_norm[-1]),
-    }
-    if firmware is not None:
-        extra["sitl"] = {"autopilot": flavour, "binary": str(firmware.binary), "data": str(firmware.data),
-                         "mission_start_unix_us": facts["mission_start_unix_us"], "telemetry_frames": facts["telemetry_frames"]}
-    data = summary_json(scenario, summary, mode=f"mavlink {mode}" + (f" sitl {flavour}" if firmware else ""), extra=extra)
-    data.update(_process_stats(out, scenario.n, truth_path))
     _write_json(out / "summary.json", data)
     warn_rejected([(v["vehicle"], v.get("sim_setpoints_rejected", 0), v.get("sim_setpoints_applied", 0)) for v in data["vehicles"]])
     from bpe_mav.plots import plot_errors, plot_formation
@@ -646,25 +624,6 @@ def warn_rejected(counts: list[tuple[int, int, int]]) -> None:
         print(f"bpe-mav: warning: the vehicles rejected {rejected} setpoints and applied {applied} (vehicles {vehicle_list([v for v, _, _ in bad])}): "
               "a non-finite target or one over the autopilot's limits, e.g. from an unstable law (see summary.json sim_setpoints_rejected)",
               file=sys.stderr)
-
-
-def _process_stats(out: Path, n: int, truth_path: Path) -> dict:
-    """Per-vehicle command counts (controllers) and link statistics (simulator)."""
-    from bpe_mav.record.reader import read_messages, read_metadata
-
-    stats = None
-    for rec in read_messages(truth_path, ["/sim/stats"]):
-        stats = rec.data
-    vehicles = []
-    for i in range(n):
-        files = [out / f"controller_{i + 1}.mcap", *sorted(out.glob(f"controller_{i + 1}.r*.mcap"))]
-        per_file = [read_metadata(f).get("stats", {}) for f in files]  # a killed controller's file has none
-        ctl = per_file[-1]
-        sim_v = stats["vehicles"][i] if stats else {}
-        vehicles.append({"vehicle": i + 1, "commands_sent": sum(int(st.get("commands_sent", 0)) for st in per_file),
-                         "latency_p50_ms": float(ctl.get("latency_p50_ms", "nan")),
-                         "latency_p99_ms": float(ctl.get("latency_p99_ms", "nan")), **{f"sim_{k}": v for k, v in sim_v.items() if k != "sysid"}})
-    return {"vehicles": vehicles, "lockstep_timeouts": stats.get("lockstep_timeouts") if stats else None}
 
 
 # ---------------------------------------------------------------- analyze

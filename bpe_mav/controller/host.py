@@ -15,12 +15,13 @@ import gc
 import logging
 import select
 import time
+from collections import deque
 from pathlib import Path
 
 from bpe_mav.controller.core import Controller, ControllerConfig, check_vehicle, swarm_addresses
 from bpe_mav.errors import BpeMavError
 from bpe_mav.formation.scenario import Scenario
-from bpe_mav.mavlink.transport import LinkError, UdpLink, open_link
+from bpe_mav.mavlink.transport import Address, Link, LinkError, UdpLink, open_link
 
 log = logging.getLogger("bpe_mav.controller")
 
@@ -56,12 +57,53 @@ def open_controller(scenario: Scenario, config: ControllerConfig, *, record: Pat
         raise
 
 
+class LocalSwarm(Link):
+    """A controller's swarm link in a host of several: a relay to a controller on the same
+    loop is handed over in memory (no syscall, no second wakeup), from the address the
+    neighbour's spoof filter expects; the rest goes out on the UDP link, whence the rest
+    comes in."""
+
+    def __init__(self, udp: Link, address: Address, local: dict[Address, "LocalSwarm"]) -> None:
+        super().__init__(udp.url)
+        self.udp, self.address, self.local = udp, address, local
+        self.inbox: deque[tuple[bytes, Address]] = deque()
+        local[address] = self
+
+    def fileno(self) -> int:
+        return self.udp.fileno()
+
+    def send(self, data: bytes) -> None:
+        self.udp.send(data)
+
+    def send_to(self, data: bytes, addr: Address) -> None:
+        dest = self.local.get(addr)
+        if dest is None:
+            self.udp.send_to(data, addr)
+        else:
+            dest.inbox.append((bytes(data), self.address))
+            self.stats.bytes_out += len(data)
+
+    def recv(self, limit: int = 1 << 30) -> list[tuple[bytes, Address | None]]:
+        out: list[tuple[bytes, Address | None]] = list(self.inbox)
+        self.inbox.clear()
+        return out + self.udp.recv(limit)
+
+    def close(self) -> None:
+        super().close()
+        self.udp.close()
+
+
 class Host:
     """Runs ``controllers`` on one loop until stopped; each keeps its own links and recording."""
 
     def __init__(self, controllers: list[Controller]) -> None:
         self.controllers = controllers
         self.stop_requested = False
+        self.local: dict[Address, LocalSwarm] = {}
+        self._local_of: dict[int, LocalSwarm] = {}  # vehicle index -> its controller's swarm link here
+        if len(controllers) > 1:  # relays between the controllers hosted here stay in memory
+            for c in controllers:
+                c.swarm = self._local_of[c.index] = LocalSwarm(c.swarm, c.swarm_addresses[c.index], self.local)
 
     def request_stop(self, *_: object) -> None:
         self.stop_requested = True
@@ -95,8 +137,6 @@ class Host:
                     ready = set(select.select(fds, [], [], timeout)[0])
                 except InterruptedError:
                     continue
-                if not ready:
-                    continue
                 for c in ctls:
                     # lockstep: own first, as the pace of each neighbour is judged by whether
                     # its position was here before our next one; real time: neighbours first, so
@@ -105,13 +145,20 @@ class Host:
                     if c.cfg.lockstep:
                         if own in ready:
                             c.on_vehicle(c.link.recv())
-                        if swarm in ready:
+                        if swarm in ready or self._relayed(c):
                             c.on_swarm(c.swarm.recv())
                     else:
-                        if swarm in ready:
+                        if swarm in ready or self._relayed(c):
                             c.on_swarm(c.swarm.recv())
                         if own in ready:
                             c.on_vehicle(c.link.recv())
+                moved = bool(self.local)
+                while moved:  # what the controllers relayed to each other meanwhile
+                    moved = False
+                    for c in ctls:
+                        if self._relayed(c):
+                            c.on_swarm(c.swarm.recv())
+                            moved = True
         except BpeMavError as exc:
             for c in ctls:
                 c.event(f"error: {exc}", logging.DEBUG)  # recorded; the command line prints it once
@@ -119,6 +166,10 @@ class Host:
         finally:
             self.close()
         return 0
+
+    def _relayed(self, c: Controller) -> bool:
+        local = self._local_of.get(c.index)
+        return local is not None and bool(local.inbox)
 
     def close(self) -> None:
         for c in self.controllers:
