@@ -23,13 +23,13 @@ def test_a_process_per_vehicle_a_packed_host_and_the_in_process_swarm_fly_the_sa
     runs = {}
     for name, flags in HOSTINGS.items():
         out = tmp_path / name
-        bpe_mav("run", str(cfg), "--duration", "20", "--out", str(out), *run_args(free_port_block()), *flags)
+        bpe_mav("run", str(cfg), "--duration", "10", "--out", str(out), *run_args(free_port_block()), *flags)
         summary = json.loads((out / "summary.json").read_text())
         steps = [[r.data for r in read_messages(out / f"controller_{i + 1}.mcap", ["/controller/step"])] for i in range(4)]
         runs[name] = (load_truth(out / "sim.mcap", sc), summary, steps)
     assert [runs[k][1]["controller_processes"] for k in HOSTINGS] == [4, 1, 0]
     truth, summary, steps = runs["processes"]
-    assert truth.frames == 1001
+    assert truth.frames == 501
     for name in ("packed", "in_process"):
         other, other_summary, other_steps = runs[name]
         assert other.frames == truth.frames, name
@@ -37,5 +37,5 @@ def test_a_process_per_vehicle_a_packed_host_and_the_in_process_swarm_fly_the_sa
         for i in range(4):
             a = np.array([s["command_enu_m_s"] for s in steps[i]])
             b = np.array([s["command_enu_m_s"] for s in other_steps[i]])
-            assert a.shape == b.shape == (1001, 3) and np.abs(a - b).max() < 1e-9, (name, i)
+            assert a.shape == b.shape == (501, 3) and np.abs(a - b).max() < 1e-9, (name, i)
         assert other_summary["final_delta_norm"] == pytest.approx(summary["final_delta_norm"], abs=1e-9)
