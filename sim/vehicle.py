@@ -141,7 +141,10 @@ class Vehicle:
         self.last_setpoint_s: float | None = 0.0 if spec.airborne else None  # arrival of the newest one
         self.frames = np.zeros(2, dtype=np.int64)  # frames armed in OFFBOARD / GUIDED, of which with a fresh setpoint
         self.sp_stale = False
-        self.heartbeat_now = False
+        # a vehicle spawned flying offboard announces itself at once: its setpoint-loss timer runs
+        # from t = 0, and a controller learns its mode only from a HEARTBEAT (1 Hz, at the vehicle's
+        # stream phase: up to a second later, too late in a process hosting many controllers)
+        self.heartbeat_now = spec.airborne
         self.streams = streams  # one per link, shared by the fleet (sim/telemetry.py)
         self.describe = describe  # (index, msg_id, t_s) -> the streamed message of this vehicle now
         self.params = self._default_params()

@@ -288,7 +288,7 @@ class Controller:
     @staticmethod
     def open_recording(path: Path, scenario: Scenario, config: ControllerConfig) -> Recorder:
         """The controller's MCAP recording and its channels."""
-        rec = Recorder(path, metadata={
+        rec = Recorder(path, flush_phase=(config.vehicle * 0.6180339887) % 1.0, metadata={
             "scenario": {"json": json.dumps(scenario.to_dict()), "toml": scenario.text, "source": scenario.source},
             "run": {"process": "controller", "vehicle": config.vehicle + 1, "link": config.link,
                     "mission_start_unix_us": config.mission_start_unix_us, "lockstep": config.lockstep},

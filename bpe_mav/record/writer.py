@@ -71,7 +71,10 @@ class Recorder:
         profile: str = "bpe-mav",
         metadata: dict[str, dict[str, Any]] | None = None,
         flush_interval_s: float = 1.0,
+        flush_phase: float = 0.0,
     ) -> None:
+        """``flush_phase`` in [0, 1): the first flush comes that share of the interval early,
+        so that the recorders of many vehicles in one process do not all compress at once."""
         self.path = Path(path)
         try:
             self.path.parent.mkdir(parents=True, exist_ok=True)
@@ -92,7 +95,7 @@ class Recorder:
         self._chunk_start = self._chunk_end = 0  # log times spanned by this chunk
         self._start = self._end = None  # log times spanned by the file
         self._flush_interval = flush_interval_s
-        self._last_flush = time.monotonic()
+        self._last_flush = time.monotonic() - (flush_phase % 1.0) * flush_interval_s
         self.messages = 0
         self.closed = False
         self._emit(MAGIC + _record(OP_HEADER, _string(profile) + _string("bpe-mav")))
