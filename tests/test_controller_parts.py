@@ -77,3 +77,76 @@ def test_a_clock_0_7_s_ahead_is_estimated_by_the_median_and_reported_once():
     assert clocks.offset_s[1] == pytest.approx(0.695, abs=0.003)  # 19 new samples: no estimate yet
     assert clocks.sample(1, 0.02 * 219 + 2.7, 0.02 * 219, (5_000_000, 7_700_000)) == pytest.approx(2.7)
     assert clocks.offset_s[1] == pytest.approx(2.7)
+
+
+def _state(mode, armed, rel=0.0, z=0.0, vz=0.0):
+    from bpe_mav.controller.bringup import VehicleState
+
+    return VehicleState(mode, armed, rel, z, vz)
+
+
+def test_ardupilot_bring_up_sends_guided_arm_takeoff_then_waits_for_the_takeoff_to_settle():
+    from bpe_mav.controller.bringup import BringUp
+    from bpe_mav.mavlink.autopilot import ARDUPILOT, ARDUPILOT_MODES
+
+    up = BringUp(ARDUPILOT, altitude_m=10.0, arm_timeout_s=120.0, takeoff=True)
+    stab, guided = ARDUPILOT_MODES["STABILIZE"], ARDUPILOT_MODES["GUIDED"]
+    assert up.step(0.0, _state(stab, False), {}) == ([], "engage")
+    up.entered("engage", 0.0)
+    cmds, phase = up.step(0.0, _state(stab, False), {})
+    assert [(c.command, c.params) for c in cmds] == [(176, (1.0, 4.0, 0.0))] and phase is None  # GUIDED
+    assert up.step(0.5, _state(guided, False), {}) == ([], None)  # a request a second at most
+    cmds, _ = up.step(1.0, _state(guided, False), {})
+    assert [(c.command, c.params) for c in cmds] == [(400, (1.0,))]  # arm
+    cmds, phase = up.step(2.0, _state(guided, True), {})
+    assert [c.command for c in cmds] == [22] and cmds[0].params[6] == 10.0 and phase == "takeoff"
+    up.entered("takeoff", 2.0)
+    # climbing, then at the altitude: nothing, and fly only after a second settled there
+    assert up.step(5.0, _state(guided, True, rel=5.0, z=5.0, vz=1.5), {}) == ([], None)
+    assert up.step(8.7, _state(guided, True, rel=9.9, z=9.9, vz=0.0), {}) == ([], None)
+    assert up.step(9.69, _state(guided, True, rel=9.9, z=9.9, vz=0.0), {}) == ([], None)
+    assert up.step(9.7, _state(guided, True, rel=9.9, z=9.9, vz=0.0), {}) == ([], "fly")
+
+
+def test_ardupilot_takeoff_that_did_not_start_is_asked_again_every_3_s():
+    from bpe_mav.controller.bringup import BringUp
+    from bpe_mav.mavlink.autopilot import ARDUPILOT, ARDUPILOT_MODES
+
+    up = BringUp(ARDUPILOT, altitude_m=10.0, arm_timeout_s=120.0, takeoff=True)
+    up.entered("takeoff", 10.0)
+    up.last_request = 10.0
+    guided = ARDUPILOT_MODES["GUIDED"]
+    asked = [t for t in (11.0, 12.0, 13.0, 13.1, 15.0, 16.2, 16.3) if up.step(t, _state(guided, True), {})[0]]
+    assert asked == [13.1, 16.2]
+    assert up.step(17.0, _state(guided, False), {}) == ([], "engage")  # disarmed meanwhile: engage again
+
+
+def test_px4_bring_up_lets_setpoints_flow_first_then_offboard_arm_and_climb():
+    from bpe_mav.controller.bringup import BringUp, BringUpError
+    from bpe_mav.mavlink.autopilot import PX4, PX4_MODES
+
+    up = BringUp(PX4, altitude_m=10.0, arm_timeout_s=30.0, takeoff=True)
+    loiter, offboard = PX4_MODES["AUTO.LOITER"], PX4_MODES["OFFBOARD"]
+    up.entered("engage", 100.0)
+    assert up.step(100.59, _state(loiter, False), {}) == ([], None)  # 0.6 s of setpoints before OFFBOARD
+    cmds, _ = up.step(100.61, _state(loiter, False), {})
+    assert [(c.command, c.params) for c in cmds] == [(176, (1.0, 6.0, 0.0))]
+    cmds, _ = up.step(101.61, _state(offboard, False), {})
+    assert [c.command for c in cmds] == [400]
+    assert up.step(102.61, _state(offboard, True), {}) == ([], "climb")
+    up.entered("climb", 102.6)
+    assert up.step(105.0, _state(offboard, True, rel=9.6, z=9.6), {}) == ([], None)
+    assert up.step(105.1, _state(offboard, True, rel=9.7, z=9.7), {}) == ([], "fly")
+    late = BringUp(PX4, altitude_m=10.0, arm_timeout_s=30.0, takeoff=True)
+    late.entered("engage", 0.0)
+    with pytest.raises(BringUpError, match="could not switch to OFFBOARD and arm within 30 s .last ACK results {400: 1}"):
+        late.step(30.01, _state(offboard, False), {400: 1})
+
+
+def test_a_vehicle_flying_offboard_is_flown_as_it_is_and_no_takeoff_leaves_the_others_alone():
+    from bpe_mav.controller.bringup import BringUp
+    from bpe_mav.mavlink.autopilot import PX4, PX4_MODES
+
+    up = BringUp(PX4, altitude_m=10.0, arm_timeout_s=30.0, takeoff=False)
+    assert up.step(0.0, _state(PX4_MODES["OFFBOARD"], True, rel=10.0, z=10.0), {}) == ([], "fly")
+    assert up.step(0.0, _state(PX4_MODES["AUTO.LOITER"], True, rel=10.0, z=10.0), {}) == ([], "passive")

@@ -46,6 +46,7 @@ from pathlib import Path
 
 import numpy as np
 
+from bpe_mav.controller.bringup import BringUp, BringUpError, VehicleState
 from bpe_mav.controller.cadence import Cadence
 from bpe_mav.controller.clocks import ClockOffsets
 from bpe_mav.controller.neighbours import REBOOT_STEP_MS, NeighbourTable
@@ -72,7 +73,6 @@ from bpe_mav.record.writer import Recorder
 
 log = logging.getLogger("bpe_mav.controller")
 
-MAV_CMD_NAV_TAKEOFF, MAV_CMD_DO_SET_MODE, MAV_CMD_COMPONENT_ARM_DISARM = 22, 176, 400
 MAV_CMD_SET_MESSAGE_INTERVAL = 511
 GLOBAL_POSITION_INT_ID, LOCAL_POSITION_NED_ID, SYSTEM_TIME_ID = 33, 32, 2
 # Real time: the longest wait for a neighbour's position of our instant (its controller
@@ -87,15 +87,10 @@ RELAYED = (SYSTEM_TIME_ID, LOCAL_POSITION_NED_ID, GLOBAL_POSITION_INT_ID)  # wha
 ALTITUDE_GAIN = 1.0  # 1/s, vertical hold of 2-D formations
 HOLD_REACH_M = 5.0  # before mission start, a vehicle this close to its initial position holds there
 RATE_BASELINE_MS = 1000  # vehicle time over which the vehicle's clock rate is measured against the wall clock
-TAKEOFF_DONE_M = 0.2  # ArduCopter's takeoff is taken as over this close to the altitude, settled
 
 
 class LinkTimeout(BpeMavError, TimeoutError):
     """The vehicle did not answer in time."""
-
-
-class BringUpError(BpeMavError, RuntimeError):
-    """The autopilot refused to be taken up (arming, mode, takeoff)."""
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -209,7 +204,6 @@ class Controller:
         # offset keeps converging, and following it would move the vehicle by its corrections
         self.ref_offset: np.ndarray | None = None
         self.no_local_reported = False
-        self.settled_since: float | None = None  # autopilot seconds since the takeoff looked done
         self.own_fix_wall = 0.0  # wall time our latest position arrived
         self.clocks = ClockOffsets(self.neighbours)
         self.table.clock_offset_s = self.clocks.offset_s  # the table re-times by them
@@ -222,8 +216,8 @@ class Controller:
         self.relative_alt_m = 0.0
         self.acks: dict[int, int] = {}
         # controller state
-        self.phase = "connect"
-        self.phase_wall = 0.0  # autopilot seconds when the phase began
+        self.bringup = BringUp(self.profile, altitude_m=self._target_altitude_enu(), arm_timeout_s=config.arm_timeout_s,
+                               takeoff=config.takeoff)  # the phase and its timers (controller/bringup.py)
         self.commanding = False
         # a step waiting for neighbours: (time_boot_ms, wall deadline, wall received, neighbours awaited)
         self.pending: tuple[int, float, float, set[int]] | None = None
@@ -232,7 +226,6 @@ class Controller:
         self.reordered = 0  # own positions older than one already had
         self.link_lost = False
         self.last_heartbeat_sent = 0.0
-        self.last_request = -1e9  # autopilot seconds of the last bring-up command
         self.last_stream_request = -1e9  # wall seconds
         self.streams_ok = False
         self.stale_reported: set[int] = set()
@@ -341,10 +334,14 @@ class Controller:
     def _command(self, command: int, *params: float) -> None:
         self._send(command_long(self.sysid, command, *params))
 
+    @property
+    def phase(self) -> str:
+        """connect, engage, takeoff, climb, fly, hold or passive (controller/bringup.py)."""
+        return self.bringup.phase
+
     def _set_phase(self, phase: str) -> None:
         if phase != self.phase:
-            self.phase = phase
-            self.phase_wall = self._autopilot_now()
+            self.bringup.entered(phase, self._autopilot_now())
             self.event(f"phase {phase}")
 
     # ------------------------------------------------------------ receiving
@@ -394,6 +391,7 @@ class Controller:
             if self.profile is None:
                 raise BringUpError(f"system {self.sysid} reports autopilot {msg.autopilot}, neither PX4 (12) nor ArduPilot (3); pass --autopilot")
             self.event(f"autopilot detected: {self.profile.name}")
+            self.bringup.profile = self.profile
             self._resolve_response()
         if self.link_lost:
             self.link_lost = False
@@ -879,7 +877,7 @@ class Controller:
             if self.own_fix is not None and self.clock.knows(self.sysid):
                 self.streams_ok = True
                 self.event("position and time streams flowing")
-                self.phase_wall = self._autopilot_now()
+                self.bringup.entered(self.phase, self._autopilot_now())  # its timers now on the vehicle's clock
             elif self.clock_s() - self.last_stream_request >= 1.0:
                 self.last_stream_request = self.clock_s()
                 interval_us = 1e6 / (self.cfg.telemetry_rate_hz or 1.0 / self.dt)
@@ -887,58 +885,23 @@ class Controller:
                 self._command(MAV_CMD_SET_MESSAGE_INTERVAL, LOCAL_POSITION_NED_ID, interval_us)
                 self._command(MAV_CMD_SET_MESSAGE_INTERVAL, SYSTEM_TIME_ID, 1e6)
             return
-        offboard = prof.is_offboard(self.custom_mode)
-        airborne = self.relative_alt_m > 0.5
-        if self.phase == "connect":
-            if self.armed and offboard and airborne:
-                self._fly()
-            elif not self.cfg.takeoff:
-                self._set_phase("passive")
-                self.event("vehicle not flying in offboard mode and --no-takeoff given: not commanding", logging.WARNING)
-            else:
-                self._set_phase("engage")
-            return
-        if self.phase == "engage":
-            if now - self.phase_wall > self.cfg.arm_timeout_s:
-                raise BringUpError(f"vehicle {self.sysid}: could not switch to {prof.offboard} and arm within {self.cfg.arm_timeout_s:.0f} s (last ACK results {self.acks})")
-            if prof.name == "px4" and now - self.phase_wall < 0.6:
-                return  # setpoints flow first (we answer every position with zero velocity)
-            if now - self.last_request < 1.0:
-                return
-            self.last_request = now
-            if not offboard:
-                self._command(MAV_CMD_DO_SET_MODE, *prof.set_mode_params(prof.offboard, armed=self.armed))
-            elif not self.armed:
-                self._command(MAV_CMD_COMPONENT_ARM_DISARM, 1.0)
-            elif airborne:
-                self._fly()
-            elif prof.needs_takeoff:
-                self._command(MAV_CMD_NAV_TAKEOFF, 0, 0, 0, float("nan"), 0, 0, self._target_altitude_enu())
-                self._set_phase("takeoff")
-            else:
-                self._set_phase("climb")
-            return
         fix = self.own_fix
-        if self.phase in ("takeoff", "climb") and fix is not None:
-            own_z = fix.enu_m[2]
-            if not self.armed:
-                self._set_phase("engage")
-            elif self.phase == "climb":
-                if own_z >= self._target_altitude_enu() - 0.3:
-                    self._fly()
-            else:
-                # ArduCopter: any target would cancel a takeoff still running, so wait until it
-                # is over: at the altitude and no longer climbing, for a second
-                settled = own_z >= self._target_altitude_enu() - TAKEOFF_DONE_M and abs(fix.velocity_enu_m_s[2]) < 0.1
-                if not settled:
-                    self.settled_since = None
-                elif self.settled_since is None:
-                    self.settled_since = now
-                elif now - self.settled_since >= 1.0:
-                    self._fly()
-                if now - self.last_request > 3.0 and self.relative_alt_m < 0.2:
-                    self.last_request = now
-                    self._command(MAV_CMD_NAV_TAKEOFF, 0, 0, 0, float("nan"), 0, 0, self._target_altitude_enu())
+        if fix is None:
+            return
+        was = self.phase
+        state = VehicleState(self.custom_mode, self.armed, self.relative_alt_m, float(fix.enu_m[2]), float(fix.velocity_enu_m_s[2]))
+        try:
+            commands, phase = self.bringup.step(now, state, self.acks)
+        except BringUpError as exc:
+            raise BringUpError(f"vehicle {self.sysid}: {exc}") from None
+        for c in commands:
+            self._command(c.command, *c.params)
+        if phase == "fly":
+            self._fly()
+        elif phase is not None:
+            self._set_phase(phase)
+            if phase == "passive" and was == "connect":
+                self.event("vehicle not flying in offboard mode and --no-takeoff given: not commanding", logging.WARNING)
 
     def _fly(self) -> None:
         self.commanding = True
