@@ -4,11 +4,13 @@ Vehicle i is MAVLink system i+1, component 1. Like a PX4 SITL instance it stream
 ``controller_host:base_port + i`` from a port of its own and answers whoever talks to
 it on that socket; a ground-station stream of every vehicle goes to ``gcs_port``.
 
-Clocks (sim/clock.py): in real time, frames are paced by the wall clock times a
-speed-up; in lockstep, frame k+1 starts only once every participating vehicle has
-answered frame k, i.e. sent a SET_POSITION_TARGET_LOCAL_NED whose time_boot_ms echoes
-the GLOBAL_POSITION_INT of frame k (bounded wait; a vehicle that stops answering is
-dropped from the wait until it answers again).
+Clocks: in real time, frames are paced by the wall clock times a speed-up; in lockstep,
+frame k+1 starts only once every participating vehicle has answered frame k, i.e. sent a
+SET_POSITION_TARGET_LOCAL_NED whose time_boot_ms echoes the GLOBAL_POSITION_INT of frame
+k (bounded wait; a vehicle that stops answering is dropped from the wait until it
+answers again: the gate in sim/clock.py). The fleet's physics is sim/physics.py, each
+vehicle's autopilot sim/vehicle.py, the streams sim/telemetry.py; this module moves the
+bytes, keeps the clocks and records.
 """
 
 from __future__ import annotations
@@ -41,6 +43,7 @@ from bpe_mav.record.writer import Recorder
 from sim import telemetry
 from sim.impairment import active, pipes
 from sim.telemetry import COLUMN, GLOBAL_POSITION_INT, HEARTBEAT, STREAMABLE, SYSTEM_TIME, Fleet, Streams
+from sim.clock import LockstepGate
 from sim.physics import FleetPhysics
 from sim.vehicle import ARDUPILOT_DEFAULT_HZ, GCS_DEFAULT_HZ, PX4_DEFAULT_HZ, Vehicle, VehicleSpec
 
@@ -251,13 +254,9 @@ class Simulator:
         self.location_topics = [f"/truth/vehicle_{i + 1}/location" for i in range(n)] if n <= PER_VEHICLE_TOPICS else ["/truth/locations"]
         self.run_wall_s = 0.0
         self.run_cpu_s = 0.0
-        self.participating: set[int] = set()
-        self.echo_ms: list[int | None] = [None] * len(self.vehicles)  # newest echo heard (before impairment)
-        self.newest_ms = np.full(len(self.vehicles), -1, dtype=np.int64)  # newest position time delivered to each vehicle
-        self.delivered_ms: list[set[int]] = [set() for _ in self.vehicles]  # GPI times delivered this frame
+        self.gate = LockstepGate(len(self.vehicles))  # who answered the frame (sim/clock.py)
         self.down, self.up = pipes(config.impairment, len(self.vehicles)) if active(config.impairment) else (None, None)
         self.now_s = 0.0
-        self.lockstep_timeouts = 0
         self.stop_requested = False
         self.frame = 0
         self.motion = scenario.motion()
@@ -370,7 +369,7 @@ class Simulator:
     def stats(self) -> dict:
         return {
             "frame": self.frame,
-            "lockstep_timeouts": self.lockstep_timeouts,
+            "lockstep_timeouts": self.gate.timeouts,
             "vehicles": [
                 {"sysid": v.sysid, "setpoints_applied": v.counters.setpoints_applied,
                  "setpoints_ignored": v.counters.setpoints_ignored, "setpoints_rejected": v.counters.setpoints_rejected,
@@ -451,7 +450,7 @@ class Simulator:
                 links = self.links
                 for i, data in zip(senders.tolist(), datagrams):  # the hot loop: one syscall per vehicle
                     links[i].send(data)
-                self.newest_ms[has_gpi] = np.maximum(self.newest_ms[has_gpi], gpi_ms)
+                self.gate.delivered_all(has_gpi, gpi_ms)
             else:
                 for i, data in zip(senders.tolist(), datagrams):
                     self._send_frames(self.vehicles[i], link_index, [data], gpi_ms if has_gpi[i] else None)
@@ -541,8 +540,7 @@ class Simulator:
         """Put a datagram on vehicle ``index``'s wire; note the position time it carries (lockstep)."""
         self.links[index].send(data)
         if gpi_ms is not None:
-            self.delivered_ms[index].add(gpi_ms)
-            self.newest_ms[index] = max(self.newest_ms[index], gpi_ms)
+            self.gate.delivered(index, gpi_ms)
 
     def _flush_downlink(self, t: float) -> None:
         if self.down is None:
@@ -579,16 +577,11 @@ class Simulator:
                     if self.recorder is not None:
                         self._record_mavlink("/mavlink/in", msg, v.index + 1)
                     if msg.get_msgId() == SET_POSITION_TARGET_LOCAL_NED and v.addressed(msg.target_system, msg.target_component):
-                        # the controller answered (lockstep counts it even if the network then loses it);
-                        # the newest position answered counts, and only one that was delivered
-                        echo, prev = msg.time_boot_ms, self.echo_ms[v.index]
-                        if echo <= self.newest_ms[v.index]:
-                            self.echo_ms[v.index] = echo if prev is None else max(prev, echo)
+                        echo = msg.time_boot_ms
+                        self.gate.echoed(v.index, echo, self.config.lockstep)
                         if echo > self.answered_ms[v.index] and echo in self.published_wall:
                             self.answered_ms[v.index] = echo
                             self.answer_latency.add(time.monotonic() - self.published_wall[echo])
-                        if self.config.lockstep:
-                            self.participating.add(v.index)
                     if self.up is not None:
                         self.up[v.index].push(msg, t)
                     else:
@@ -609,16 +602,6 @@ class Simulator:
 
     # ------------------------------------------------------------ clock
 
-    def _answered(self, t: float) -> set[int]:
-        """Vehicles that answered the positions delivered to them this frame."""
-        # an echo of the newest position delivered, or of a newer one (a position that the link
-        # reordered behind a newer one is not answered again)
-        return {i for i, (echo, got) in enumerate(zip(self.echo_ms, self.delivered_ms)) if echo is not None and got and echo >= max(got)}
-
-    def _awaited(self) -> set[int]:
-        """Participating vehicles that were delivered a position this frame (a lost one is not waited for)."""
-        return {i for i in self.participating if self.delivered_ms[i]}
-
     def _await_answers(self, t: float, first: bool) -> None:
         """Lockstep: block until every participating vehicle sent this frame's answer."""
         start = time.monotonic()
@@ -626,11 +609,11 @@ class Simulator:
             deadline = start + self.config.startup_timeout_s
             next_republish = start + 0.25
             while not self.stop_requested:
-                if len(self._answered(t)) == len(self.vehicles):
+                if len(self.gate.answered()) == len(self.vehicles):
                     return
                 now = time.monotonic()
                 if now >= deadline:
-                    missing = sorted(v.sysid for v in self.vehicles if v.index not in self._answered(t))
+                    missing = sorted(v.sysid for v in self.vehicles if v.index not in self.gate.answered())
                     log.warning("lockstep start: no answer from vehicles %s after %.0f s; going on without them", missing, self.config.startup_timeout_s)
                     return
                 if now >= next_republish:
@@ -640,14 +623,13 @@ class Simulator:
             return
         deadline = start + self.config.lockstep_timeout_s
         while not self.stop_requested:
-            waiting = self._awaited() - self._answered(t)
+            waiting = self.gate.waiting()
             if not waiting:
                 return
             now = time.monotonic()
             if now >= deadline:
-                self.lockstep_timeouts += 1
+                self.gate.leave_out(waiting)
                 for i in waiting:
-                    self.participating.discard(i)
                     self.vehicles[i].events.append("stopped answering: left out of lockstep until it answers again")
                 return
             self._poll(deadline - now, t)
@@ -687,8 +669,7 @@ class Simulator:
                 self.now_s = t
                 if not cfg.lockstep and self.frame:
                     self.lateness.add(time.monotonic() - (wall0 + self.frame * dt / cfg.speedup))
-                for delivered in self.delivered_ms:
-                    delivered.clear()
+                self.gate.new_frame()
                 if cfg.lockstep:
                     self._poll(0.0, t)  # whatever arrived meanwhile (it also applies the due uplink)
                 else:

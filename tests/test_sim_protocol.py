@@ -261,7 +261,7 @@ def test_lockstep_advances_exactly_one_frame_per_answer(configs):
     finally:
         for p in peers:
             p.close()
-    assert sim.frame == 50 and sim.lockstep_timeouts == 0
+    assert sim.frame == 50 and sim.gate.timeouts == 0
     for times in seen.values():
         uniq = sorted(set(times))
         assert uniq == list(range(0, 1001, 20))  # every frame, 20 ms apart, none skipped
@@ -466,3 +466,32 @@ def test_repeated_events_of_a_frame_are_one_line_each():
     events = [(i, "mode AUTO.LOITER") for i in range(1, 201)] + [(i, "offboard setpoints lost: Hold") for i in range(1, 201)] + [(9, "landed")]
     assert group_events(events) == ["vehicles 1-200 (200): mode AUTO.LOITER", "vehicles 1-200 (200): offboard setpoints lost: Hold",
                                     "vehicle 9: landed"]
+
+
+def test_the_lockstep_gate_waits_for_the_newest_position_delivered_and_leaves_out_who_misses():
+    from sim.clock import LockstepGate
+
+    gate = LockstepGate(3)
+    for i in range(3):
+        gate.delivered(i, 1000)
+    assert gate.waiting() == set()  # nobody takes part before answering once
+    for i in range(3):
+        gate.echoed(i, 1000, lockstep=True)
+    assert gate.answered() == {0, 1, 2} and gate.waiting() == set()
+    gate.new_frame()
+    gate.delivered(0, 1020)
+    gate.delivered(1, 1020)  # vehicle 3's position of this frame was lost: not waited for
+    gate.echoed(0, 1000, lockstep=True)  # a stale echo answers nothing
+    assert gate.waiting() == {0, 1}
+    gate.echoed(0, 1040, lockstep=True)  # an echo of a position never delivered does not count
+    assert gate.waiting() == {0, 1}
+    gate.echoed(0, 1020, lockstep=True)
+    assert gate.waiting() == {1}
+    gate.leave_out({1})
+    assert gate.timeouts == 1 and gate.participating == {0, 2}
+    gate.new_frame()
+    gate.delivered(0, 1040)
+    gate.delivered(1, 1040)
+    assert gate.waiting() == {0}  # vehicle 2 is not waited for until it answers again
+    gate.echoed(1, 1040, lockstep=True)
+    assert 1 in gate.participating and gate.waiting() == {0}
