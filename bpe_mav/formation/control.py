@@ -18,7 +18,7 @@ UNIT_TOLERANCE = 1e-6
 
 def _require_unit(g: np.ndarray) -> None:
     sq = np.einsum("...i,...i->...", g, g)
-    if g.size and np.max(np.abs(sq - 1.0)) > 2 * UNIT_TOLERANCE:
+    if g.size and not ((sq > 1.0 - 2 * UNIT_TOLERANCE) & (sq < 1.0 + 2 * UNIT_TOLERANCE)).all():
         worst = float(np.sqrt(sq.flat[np.argmax(np.abs(sq - 1.0))]))
         raise ValueError(f"the control law takes unit bearings only; got a vector of norm {worst:.6g}")
 

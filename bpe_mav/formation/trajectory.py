@@ -55,6 +55,14 @@ class SimilarityMotion:
     rotation_rate_rad_s: float = 0.0
     axis: np.ndarray = field(default_factory=lambda: np.array([0.0, 0.0, 1.0]))
     scale_rate_per_s: float = 0.0
+    # R(a) (q_i - c) = rel + sin(a) rel K^T + (1 - cos a) rel (K^2)^T (Rodrigues), the three
+    # terms fixed per motion: p*(t) is then broadcasting, with no matrix per instant
+    _terms: tuple[np.ndarray, np.ndarray, np.ndarray] = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        k = self.generator
+        rel = self.shape_m - self.center_m
+        object.__setattr__(self, "_terms", (rel, rel @ k.T, rel @ (k @ k).T))
 
     @property
     def n(self) -> int:
@@ -72,11 +80,12 @@ class SimilarityMotion:
     def positions(self, t_s: float | np.ndarray) -> np.ndarray:
         """p*(t): (n, d) for a scalar time, (N, n, d) for an array of N times (m)."""
         t = np.asarray(t_s, dtype=float)
-        r = rotation(self.generator, self.rotation_rate_rad_s * t)  # (..., d, d)
-        s = np.exp(self.scale_rate_per_s * t)[..., None, None]
-        rel = self.shape_m - self.center_m  # (n, d)
-        rotated = rel @ np.swapaxes(r, -1, -2)  # row i is R (q_i - c)
-        return self.center_m + self.velocity_m_s * t[..., None, None] + s * rotated
+        a = (self.rotation_rate_rad_s * t)[..., None, None]
+        rel, rel_k, rel_k2 = self._terms
+        rotated = rel + np.sin(a) * rel_k + (1.0 - np.cos(a)) * rel_k2  # row i is R (q_i - c)
+        if self.scale_rate_per_s:
+            rotated = np.exp(self.scale_rate_per_s * t)[..., None, None] * rotated
+        return self.center_m + self.velocity_m_s * t[..., None, None] + rotated
 
     def velocities(self, t_s: float | np.ndarray) -> np.ndarray:
         """v*(t): (n, d) or (N, n, d) (m/s), the exact time derivative of positions()."""
