@@ -120,9 +120,17 @@ _PACKAGE_ROOT = str(Path(__file__).resolve().parent.parent)
 PYTHON = [sys.executable, "-P", "-m", "bpe_mav.cli"]
 
 
+# One BLAS thread per child unless the user says otherwise: with tens of processes on a few
+# cores, OpenBLAS's thread pools spin against each other (a 200 x 200 eigvalsh at a
+# controller's start took 40 ms instead of 2, and 100 packed vehicles missed PX4's 1 s
+# setpoint timeout at the start: 12% of frames on time for 8 of them, 96-98% with one thread).
+BLAS_THREAD_VARS = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
+
+
 def _python_env() -> dict[str, str]:
     path = os.environ.get("PYTHONPATH")
-    return {"PYTHONPATH": _PACKAGE_ROOT + (os.pathsep + path if path else "")}
+    return {"PYTHONPATH": _PACKAGE_ROOT + (os.pathsep + path if path else ""),
+            **{k: os.environ.get(k, "1") for k in BLAS_THREAD_VARS}}
 
 
 def _spawn(args: list[str], log_path: Path, *, stdout_pipe: bool = False, cwd: Path | None = None,
