@@ -118,7 +118,8 @@ def cmd_check(args: argparse.Namespace) -> int:
 def print_summary(summary: Summary, predicted_rate: float, *, file=None) -> None:
     s, file = summary, file or sys.stdout
     print(f"  |p~|    {s.p_tilde_norm[0]:.4g} -> {s.p_tilde_norm[-1]:.4g} m", file=file)
-    print(f"  |delta| {s.delta_norm[0]:.4g} -> {s.delta_norm[-1]:.4g} m", file=file)
+    moved = math.sqrt(max(s.delta_norm[-1] ** 2 - s.shape_error_m ** 2, 0.0))
+    print(f"  |delta| {s.delta_norm[0]:.4g} -> {s.delta_norm[-1]:.4g} m (translation {moved:.3g}, shape {s.shape_error_m:.3g})", file=file)
     ttd = "not reached" if s.time_to_delta is None else f"{s.time_to_delta:.2f} s"
     rate = "n/a" if s.decay_rate_per_s is None else f"{s.decay_rate_per_s:.4f} /s"
     print(f"  time to |delta| < 1e-2: {ttd}; fitted rate {rate} (linearised {predicted_rate:.4f} /s)", file=file)

@@ -137,6 +137,10 @@ class Summary:
 
     t_s, p_tilde_norm, delta_norm: series (s, m, m). centroid: (d,) centroid of
     p_tilde at the end (m); centroid_drift_m: its largest change from t = 0.
+    shape_error_m: |p_tilde - its centroid| at the end, the part of |delta| that bearings
+    see: |delta|^2 = n |centroid - centroid(0)|^2 + shape_error^2. The ideal law keeps the
+    centroid (it is in the null space of the bearings); a real swarm can move it (a drift
+    the vehicles' estimates share, say), and no bearing-only law brings it back.
     min_distance_m, min_distance_time_s, min_distance_pair: Assumption 3.
     time_to_delta_1e-2_s (time_to_delta): s or None. decay_rate_per_s: 1/s or None.
     saturated_fraction: share of agent-steps whose command was saturated.
@@ -153,6 +157,7 @@ class Summary:
     time_to_delta: float | None
     decay_rate_per_s: float | None
     saturated_fraction: float
+    shape_error_m: float
 
     def to_json(self, every_s: float = 0.1) -> dict:
         """A JSON-ready dict; agents 1-based, as in scenario files. The series keep one
@@ -166,6 +171,7 @@ class Summary:
             "final_delta_norm": float(self.delta_norm[-1]),
             "centroid": self.centroid.tolist(),
             "centroid_drift_m": self.centroid_drift_m,
+            "final_shape_error_m": self.shape_error_m,
             "min_distance_m": self.min_distance_m,
             "min_distance_time_s": self.min_distance_time_s,
             "min_distance_pair": [self.min_distance_pair[0] + 1, self.min_distance_pair[1] + 1],
@@ -202,4 +208,5 @@ def summarize(t_s: np.ndarray, positions_m: np.ndarray, desired_m: np.ndarray, s
         time_to_delta=time_below(t_s, delta, DELTA_THRESHOLD),
         decay_rate_per_s=decay_rate(t_s, delta),
         saturated_fraction=float(saturated.mean()) if saturated.size else 0.0,
+        shape_error_m=float(np.linalg.norm(p_tilde[-1] - centroids[-1])),
     )
