@@ -88,3 +88,24 @@ def test_projector_properties():
     assert np.allclose(p @ p, p, atol=1e-12)  # idempotent
     assert np.abs(np.einsum("kij,kj->ki", p, g)).max() < 1e-12  # kills its own direction
     assert np.allclose(np.trace(p, axis1=1, axis2=2), 2.0)  # rank d - 1
+
+
+def test_delta_is_the_formations_translation_and_its_shape():
+    """|delta|^2 = n |c - c(0)|^2 + shape^2 (metrics.summarize): a translation of the whole
+    formation, which bearings cannot see, and the shape error, which they can."""
+    from bpe_mav.formation.metrics import summarize
+
+    rng = np.random.default_rng(5)
+    desired = rng.normal(size=(50, 6, 2))
+    flown = desired + rng.normal(scale=0.1, size=desired.shape)
+    flown[-1] = desired[-1] + [0.3, -0.4]  # at the end: the right shape, moved by 0.5 m
+    s = summarize(np.arange(50) * 0.1, flown, desired, np.zeros(0))
+    c0 = (flown[0] - desired[0]).mean(axis=0)
+    moved = np.linalg.norm((flown[-1] - desired[-1]).mean(axis=0) - c0)
+    assert s.shape_error_m < 1e-12
+    assert s.delta_norm[-1] == pytest.approx(np.sqrt(6) * moved)
+    flown[-1, 0] += [0.2, 0.0]  # one agent out of shape as well
+    s = summarize(np.arange(50) * 0.1, flown, desired, np.zeros(0))
+    moved = np.linalg.norm((flown[-1] - desired[-1]).mean(axis=0) - c0)
+    assert s.delta_norm[-1] ** 2 == pytest.approx(6 * moved ** 2 + s.shape_error_m ** 2)
+    assert s.shape_error_m == pytest.approx(0.2 * np.sqrt(5 / 6))
