@@ -1,5 +1,7 @@
 """The controller's small parts, each with plain inputs and outputs: pacing, the
-separation monitor, the neighbours' clock offsets."""
+separation monitor, the neighbours' clock offsets, the bring-up, the relay policy."""
+
+import collections
 
 import numpy as np
 import pytest
@@ -150,3 +152,32 @@ def test_a_vehicle_flying_offboard_is_flown_as_it_is_and_no_takeoff_leaves_the_o
     up = BringUp(PX4, altitude_m=10.0, arm_timeout_s=30.0, takeoff=False)
     assert up.step(0.0, _state(PX4_MODES["OFFBOARD"], True, rel=10.0, z=10.0), {}) == ([], "fly")
     assert up.step(0.0, _state(PX4_MODES["AUTO.LOITER"], True, rel=10.0, z=10.0), {}) == ([], "passive")
+
+
+def test_relay_policy_passes_its_own_vehicle_at_the_control_rate_in_real_time_and_all_in_lockstep():
+    from bpe_mav.controller.relay import RelayPolicy
+    from bpe_mav.mavlink.codec import Codec, mavlink
+
+    own, other = Codec(3, 1), Codec(4, 1)
+    rx = Codec(200, 0)
+
+    def frame(boot_ms):
+        msgs = [mavlink.MAVLink_global_position_int_message(boot_ms, 0, 0, 0, 0, 0, 0, 0, 0),
+                mavlink.MAVLink_local_position_ned_message(boot_ms, 0, 0, 0, 0, 0, 0),
+                mavlink.MAVLink_attitude_message(boot_ms, 0, 0, 0, 0, 0, 0)]
+        data = b"".join(own.encode(m) for m in msgs) + other.encode(msgs[0])  # another vehicle's position too
+        if boot_ms % 1000 == 0:
+            data += own.encode(mavlink.MAVLink_system_time_message(1_800_000_000_000_000 + boot_ms * 1000, boot_ms))
+        return rx.decode(data)
+
+    real_time = RelayPolicy(3, 50.0, lockstep=False)  # 20 Hz control, 50 Hz positions
+    lockstep = RelayPolicy(3, 50.0, lockstep=True)
+    sent_rt, sent_ls = [], []
+    for k in range(100):  # 2 s
+        msgs = frame(1000 + 20 * k)
+        sent_rt += real_time.select(msgs)
+        sent_ls += lockstep.select(msgs)
+    kinds = lambda sent: collections.Counter(m.get_type() for m in sent)  # noqa: E731
+    assert kinds(sent_rt) == {"GLOBAL_POSITION_INT": 40, "LOCAL_POSITION_NED": 40, "SYSTEM_TIME": 2}  # 20 Hz; the time always
+    assert kinds(sent_ls) == {"GLOBAL_POSITION_INT": 100, "LOCAL_POSITION_NED": 100, "SYSTEM_TIME": 2}
+    assert {m.get_srcSystem() for m in sent_rt + sent_ls} == {3}  # never another vehicle's, never its attitude

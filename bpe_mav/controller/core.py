@@ -51,6 +51,7 @@ from bpe_mav.controller.cadence import Cadence
 from bpe_mav.controller.clocks import ClockOffsets
 from bpe_mav.controller.neighbours import REBOOT_STEP_MS, NeighbourTable
 from bpe_mav.controller.pacing import PaceRecord
+from bpe_mav.controller.relay import RelayPolicy
 from bpe_mav.controller.separation import SeparationMonitor
 from bpe_mav.errors import BpeMavError
 from bpe_mav.formation import response as plant
@@ -83,7 +84,6 @@ LEAD_SAMPLES = 5  # command lags kept; the median is used
 MAX_LEAD_S = 2.0  # a longer lag is a stale reply, not a link
 QUIET_MARGIN_S = 0.002  # real time: wake this long before the next position is due (see _plan_quiet)
 MAX_QUIET_S = 0.2
-RELAYED = (SYSTEM_TIME_ID, LOCAL_POSITION_NED_ID, GLOBAL_POSITION_INT_ID)  # what neighbours need of our vehicle
 ALTITUDE_GAIN = 1.0  # 1/s, vertical hold of 2-D formations
 HOLD_REACH_M = 5.0  # before mission start, a vehicle this close to its initial position holds there
 RATE_BASELINE_MS = 1000  # vehicle time over which the vehicle's clock rate is measured against the wall clock
@@ -238,7 +238,7 @@ class Controller:
         self.fix_wall: dict[int, float] = {}  # wall time each neighbour's latest position arrived
         self.last_step_ms: int | None = None
         self.step_cadence = Cadence(1000.0 * self.dt)  # real time: positions faster than the control rate
-        self.relay_cadence = Cadence(1000.0 * self.dt)  # neighbours need our vehicle no faster than they step
+        self.relay = RelayPolicy(self.sysid, 1000.0 * self.dt, lockstep=config.lockstep)
         self.quiet_until = 0.0  # real time: sleep until then (the next position due is not here before)
         self.step_wall: tuple[float, int] | None = None  # (wall arrival, time_boot_ms) of the clock rate's baseline
         self.clock_rate: float | None = None  # vehicle seconds per wall second (1 in real time, K at --speedup K)
@@ -966,18 +966,9 @@ class Controller:
             self._on_vehicle(msg, step=k == last)
 
     def _relay(self, msgs: list) -> None:
-        """Our vehicle's time and position to the neighbours' controllers, in one datagram each.
-
-        In real time at the control rate (a neighbour steps no faster), in lockstep all of it.
-        """
-        ours = [msg for msg in msgs if msg.get_msgId() in RELAYED
-                and msg.get_srcSystem() == self.sysid and msg.get_srcComponent() == MAV_COMP_ID_AUTOPILOT1]
-        if not ours:
-            return
-        if not self.cfg.lockstep:
-            gpi = [msg for msg in ours if msg.get_msgId() == GLOBAL_POSITION_INT_ID]
-            if gpi and not self.relay_cadence.due(gpi[-1].time_boot_ms):
-                ours = [msg for msg in ours if msg.get_msgId() == SYSTEM_TIME_ID]  # positions between control instants stay here
+        """What the relay policy chooses of our vehicle's messages (controller/relay.py), in
+        one datagram to each neighbour's controller."""
+        ours = self.relay.select(msgs)
         if ours:
             batch = b"".join(msg.get_msgbuf() for msg in ours)
             for peer in self.peers:

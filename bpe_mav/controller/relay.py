@@ -1,0 +1,35 @@
+"""What a controller relays of its own vehicle to its neighbours' controllers.
+
+Its vehicle's SYSTEM_TIME, LOCAL_POSITION_NED and GLOBAL_POSITION_INT (as the autopilot
+sent them, sysid kept): what the neighbours need for bearings timed on its clock and for
+position fusion. In lockstep all of them; in real time the positions at the control rate
+only (a neighbour steps no faster), the time always. The caller sends what is chosen in
+one datagram to each neighbour.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from bpe_mav.controller.cadence import Cadence
+
+SYSTEM_TIME_ID, LOCAL_POSITION_NED_ID, GLOBAL_POSITION_INT_ID = 2, 32, 33
+RELAYED = (SYSTEM_TIME_ID, LOCAL_POSITION_NED_ID, GLOBAL_POSITION_INT_ID)
+AUTOPILOT_COMPID = 1
+
+
+class RelayPolicy:
+    def __init__(self, sysid: int, control_period_ms: float, *, lockstep: bool) -> None:
+        self.sysid, self.lockstep = sysid, lockstep
+        self.cadence = Cadence(control_period_ms)
+
+    def select(self, msgs: list[Any]) -> list[Any]:
+        """Of the pymavlink messages just read from our vehicle's link, those to relay now."""
+        ours = [m for m in msgs if m.get_msgId() in RELAYED
+                and m.get_srcSystem() == self.sysid and m.get_srcComponent() == AUTOPILOT_COMPID]
+        if not ours or self.lockstep:
+            return ours
+        gpi = [m for m in ours if m.get_msgId() == GLOBAL_POSITION_INT_ID]
+        if gpi and not self.cadence.due(gpi[-1].time_boot_ms):
+            return [m for m in ours if m.get_msgId() == SYSTEM_TIME_ID]  # positions between control instants stay here
+        return ours
