@@ -179,7 +179,7 @@ class Vehicle:
     @property
     def cruising(self) -> bool:
         """Armed and flying in OFFBOARD / GUIDED, neither taking off nor landing: the state in
-        which the server steps the vehicle with the rest of the fleet at once."""
+        which the fleet (sim/physics.py) decides for it with the others at once."""
         return self.armed and self.airborne and self.takeoff_alt is None and self.profile.is_offboard(self.custom_mode)
 
     @property

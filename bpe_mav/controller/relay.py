@@ -12,10 +12,10 @@ from __future__ import annotations
 from typing import Any
 
 from bpe_mav.controller.cadence import Cadence
+from bpe_mav.mavlink.codec import MAV_COMP_ID_AUTOPILOT1, mavlink
 
-SYSTEM_TIME_ID, LOCAL_POSITION_NED_ID, GLOBAL_POSITION_INT_ID = 2, 32, 33
-RELAYED = (SYSTEM_TIME_ID, LOCAL_POSITION_NED_ID, GLOBAL_POSITION_INT_ID)
-AUTOPILOT_COMPID = 1
+SYSTEM_TIME_ID, GLOBAL_POSITION_INT_ID = mavlink.MAVLINK_MSG_ID_SYSTEM_TIME, mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT
+RELAYED = (SYSTEM_TIME_ID, mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, GLOBAL_POSITION_INT_ID)
 
 
 class RelayPolicy:
@@ -26,7 +26,7 @@ class RelayPolicy:
     def select(self, msgs: list[Any]) -> list[Any]:
         """Of the pymavlink messages just read from our vehicle's link, those to relay now."""
         ours = [m for m in msgs if m.get_msgId() in RELAYED
-                and m.get_srcSystem() == self.sysid and m.get_srcComponent() == AUTOPILOT_COMPID]
+                and m.get_srcSystem() == self.sysid and m.get_srcComponent() == MAV_COMP_ID_AUTOPILOT1]
         if not ours or self.lockstep:
             return ours
         gpi = [m for m in ours if m.get_msgId() == GLOBAL_POSITION_INT_ID]
