@@ -236,26 +236,34 @@ def test_feedback_fade_in_is_smooth_and_keeps_the_reference_flyable(configs):
     assert abs(out[None][2] - out[0.0][2]) < 0.01 and out[None][2] < 0.03
 
 
-def test_tracking_integral_takes_out_fixed_and_turning_offsets(configs):
-    """command.TrackingIntegral on a vehicle that sits off its target by b + R(t) b_r (a fixed
-    offset and one turning with the formation, as real ArduCopter did): the correction
-    converges to -(b + R(t) b_r) at the rate 1/tau, waits for its start, and is clipped."""
+def test_tracking_correction_takes_out_fixed_and_turning_offsets(configs):
+    """command.TrackingCorrection on a vehicle that sits off its target by b + R(t) b_r (a
+    fixed offset and one turning with the formation, as real ArduCopter did): the
+    correction converges to -(b + R(t) b_r) at the rate 1/tau, waits for its start, answers
+    a fresh error at once with -k e, and each part is clipped."""
     from bpe_mav.config import load_scenario
-    from bpe_mav.formation.command import TRACKING_TAU_S, TrackingIntegral
+    from bpe_mav.formation.command import TRACKING_CLIP_M, TRACKING_GAIN, TRACKING_TAU_S, TrackingCorrection, tracking_gain
     from bpe_mav.formation.trajectory import rotation
 
     motion = load_scenario(configs / "paper_2d_square.toml").motion()
     b, b_r = np.array([0.027, -0.017]), np.array([0.012, 0.004])
-    integral = TrackingIntegral(motion, start_s=10.0)
+    tracking = TrackingCorrection(motion, start_s=10.0)
     dt, corr = 0.02, np.zeros(2)
     for k in range(int(round(10 * TRACKING_TAU_S / dt))):
         t = k * dt
         offset = b + rotation(motion.generator, motion.rotation_rate_rad_s * t) @ b_r
-        corr = integral.update(t, corr + offset, dt)  # the vehicle sits at target + offset: e = corr + offset
+        corr = tracking.update(t, corr + offset, dt)  # the vehicle sits at target + offset: e = corr + offset
         if t < 10.0:
             assert np.all(corr == 0.0)
     assert np.abs(corr + offset).max() < 2e-4  # 10 tau after (less the start): e^-9.5 of 3 cm
-    big = TrackingIntegral(motion, start_s=0.0)
+    fresh = TrackingCorrection(motion, start_s=0.0)
+    e = np.array([0.08, -0.05])
+    # one step in: -k e, and each integral has taken dt / tau of e (the turning one through R and back)
+    assert np.allclose(fresh.update(0.02, e, dt), -(TRACKING_GAIN + 2 * dt / TRACKING_TAU_S) * e)
+    # the proportional part is for a drifting velocity estimate: PX4 SIH's model has one, ArduCopter's not
+    assert tracking_gain(PX4_SIH.drift.rms_m_s) == TRACKING_GAIN and tracking_gain(ARDUCOPTER.drift.rms_m_s) == 0.0
+    big = TrackingCorrection(motion, start_s=0.0)
     for k in range(5000):
         c = big.update(k * dt, np.array([5.0, 0.0]), dt)
-    assert np.abs(big.fixed).max() <= 0.3 + 1e-12 and np.abs(big.turning).max() <= 0.3 + 1e-12 and np.abs(c).max() <= 0.6 + 1e-12
+    clip = TRACKING_CLIP_M + 1e-12
+    assert np.abs(big.fixed).max() <= clip and np.abs(big.turning).max() <= clip and np.abs(c).max() <= 3 * clip

@@ -56,8 +56,8 @@ from bpe_mav.controller.separation import SeparationMonitor
 from bpe_mav.errors import BpeMavError
 from bpe_mav.formation import response as plant
 from bpe_mav.formation.bearing import bearings as desired_bearings
-from bpe_mav.formation.command import (FADE_IN_S, POSITION, FeedbackRate, TrackingIntegral, choose, feedback_weight,
-                                      position_gain, position_target)
+from bpe_mav.formation.command import (FADE_IN_S, POSITION, FeedbackRate, TrackingCorrection, choose, feedback_weight,
+                                      position_gain, position_target, tracking_gain)
 from bpe_mav.formation.control import agent_velocity, fastest_rate, saturate
 from bpe_mav.formation.drift import VelocityDrift
 from bpe_mav.formation.scenario import Scenario
@@ -194,7 +194,8 @@ class Controller:
         self.response: plant.ResponseModel | None = None  # known once the autopilot is (see _resolve_response)
         self.response_lead_s = 0.0
         self.fade_in_s = 0.0  # the bearing feedback's fade-in on the position path (command.py)
-        self.tracking: TrackingIntegral | None = None  # the position path's tracking integral (command.py)
+        self.tracking: TrackingCorrection | None = None  # the position path's tracking correction (command.py)
+        self.tracking_m: np.ndarray | None = None  # its latest correction to the position target
         self.sigma: np.ndarray | None = None  # the integral of the law's feedback: the reference is p*_i + sigma
         self.fb_rate = FeedbackRate()
         self.last_fb: tuple[float, np.ndarray] | None = None  # (mission time, feedback) of the previous step
@@ -707,6 +708,8 @@ class Controller:
                 "target_enu_m": None if target.position is None else target.position.tolist(),
                 "response_lead_s": self.response_lead_s,
                 "velocity_drift_enu_m_s": None if (d := self.drift.drift()) is None or self.command_path != POSITION else d.tolist(),
+                "sigma_m": None if self.sigma is None or self.command_path != POSITION else self.sigma.tolist(),
+                "tracking_m": None if self.tracking_m is None or self.command_path != POSITION else self.tracking_m.tolist(),
                 "bearings": [{"vehicle": b.index + 1, "g": b.g.tolist(), "age_s": b.age_s} for b in bearings],
                 "stale": [j + 1 for j in stale],
             })
@@ -728,7 +731,8 @@ class Controller:
             self.fb_rate = FeedbackRate()
             self.ref_offset = None
             assert self.response is not None  # resolved with the autopilot
-            self.tracking = None if self.response.ideal else TrackingIntegral(self.motion, start_s=self.fade_in_s)
+            self.tracking = None if self.response.ideal else TrackingCorrection(
+                self.motion, start_s=self.fade_in_s, gain=tracking_gain(self.response.drift.rms_m_s))
             step = 0.0
         else:
             step = t - self.last_fb[0]
@@ -738,8 +742,10 @@ class Controller:
         a_star = (p_lead[2] - 2 * p_lead[1] + p_lead[0]) / (dt * dt)
         ff_lead = (p_lead[2] - p_lead[1]) / dt
         r, u, a = position_target(self.sigma, fb, rate, p_lead[1], ff_lead, a_star, self.lead_s + self.response_lead_s)
+        self.tracking_m = None
         if self.tracking is not None:  # how far the vehicle sits from its reference rho = p*_i + sigma
-            r = r + self.tracking.update(t, p_tilde - self.sigma, step)
+            self.tracking_m = self.tracking.update(t, p_tilde - self.sigma, step)
+            r = r + self.tracking_m
         return Target(self._pad(u), self.scenario.to_enu(r), self._pad(a))
 
     def _no_local(self) -> None:

@@ -23,8 +23,8 @@
 
   The feedback is faded in over the first FADE_IN_S of the mission (``feedback_weight``),
   so that the reference starts as a path the autopilot can fly; after it, an integral of
-  how far the vehicle sits from rho (``TrackingIntegral``) takes out the autopilot's
-  steady tracking errors.
+  how far the vehicle sits from rho (``TrackingCorrection``) takes out the autopilot's
+  tracking errors.
 
   The feedback's rate matters: left out of the acceleration, a feedback of 0.3 m/s
   turning with the formation leaves ArduCopter's cascade 8 cm behind rho. (It does not
@@ -43,8 +43,9 @@ from bpe_mav.formation.trajectory import rotation
 
 VELOCITY, POSITION, AUTO = "velocity", "position", "auto"
 FADE_IN_S = 10.0  # the bearing feedback's fade-in from mission start (see feedback_weight)
-TRACKING_TAU_S = 20.0  # time constant of the tracking integral (see TrackingIntegral)
-TRACKING_CLIP_M = 0.3  # the most either part of the tracking integral may move a target
+TRACKING_GAIN = 0.5  # the tracking correction's proportional gain, for a drifting estimate (see TrackingCorrection)
+TRACKING_TAU_S = 20.0  # time constant of its integrals
+TRACKING_CLIP_M = 0.3  # the most any one part of the correction may move a target
 FEEDBACK_HORIZON = 0.8  # the share of the lead over which the feedback is extrapolated (see above)
 PHASE_BUDGET_RAD = 0.5  # the most phase the fastest mode may lose to the autopilot's lag (see position_gain)
 PATHS = (VELOCITY, POSITION)
@@ -99,9 +100,9 @@ def position_gain(kp: float, fastest_rate: float, lag_s: float) -> float:
     return min(kp, PHASE_BUDGET_RAD / (fastest_rate * lag_s))
 
 
-class TrackingIntegral:
-    """Integral action on how far the vehicle sits from its reference, e = p - rho, added to
-    the position target: the autopilot's steady tracking errors taken out.
+class TrackingCorrection:
+    """Proportional and integral action on how far the vehicle sits from its reference,
+    e = p - rho, added to the position target: the autopilot's tracking errors taken out.
 
     A real autopilot does not put the vehicle exactly on a moving target. ArduCopter SITL
     flying the paper's square sat 2-3 cm off its targets, in the same direction on every
@@ -111,20 +112,39 @@ class TrackingIntegral:
     at 0.098 m, as flown. Two integrators, the internal model of both kinds of error:
     one of e itself (constant offsets), one of e in the frame turning with the desired
     formation, R(t)^T e (errors that turn with it: a wrong radius, a residual lag), each
-    with time constant TRACKING_TAU_S and clipped to TRACKING_CLIP_M:
+    with time constant TRACKING_TAU_S; and a proportional part, for the errors that come
+    and go faster than the integrals follow:
 
-        c(t) = -(1/tau) int e dt - R(t) (1/tau) int R^T e dt
+        c(t) = -k e - (1/tau) int e dt - R(t) (1/tau) int R^T e dt,    k = TRACKING_GAIN
 
-    Offline with the two errors: 0.0073 m at 100 s (0.098 without); with 20 ms more delay
-    as well, 0.0092 m (0.151); the models as identified: ArduCopter 0.0064 m (0.023), PX4
-    SIH 0.053 m (0.045), PX4 with a 0.1 m offset and a 5% radius error 0.025 m (0.28). It
-    starts after ``start_s`` (the feedback's fade-in: the transient is no steady error).
+    each part clipped to TRACKING_CLIP_M.
+
+    The integrals, offline with the two errors: 0.0073 m at 100 s (0.098 without); with 20
+    ms more delay as well, 0.0092 m (0.151); the models as identified: ArduCopter 0.0064
+    m (0.023), PX4 SIH 0.053 m (0.045), PX4 with a 0.1 m offset and a 5% radius error
+    0.025 m (0.28).
+
+    The proportional part: on real PX4 SIH the vehicles sat off rho by up to 0.13 m, all
+    four alike, moving with the velocity estimate's drift about 1.2 s earlier (the
+    compensation of drift.py reaches the vehicle that late; correlation 0.7, 0.19 m per
+    m/s), and the formation's translation, which bearings cannot see, was most of
+    |delta(100 s)| = 0.25-0.29 m. With k = 0.5 the common part of e fell from 0.066 to
+    0.041 m RMS and |delta| averaged 0.124 m over 60-100 s (0.149-0.154 without); k = 1.0:
+    0.119 m, for a loop closer to its margin through PX4's 0.9 s (the autopilot's own
+    position gain is 0.67-0.95 /s). Offline, the px4-sih model 0.080 -> 0.073 m,
+    arducopter 0.0063 -> 0.0066 m. It is for the drift: ``tracking_gain`` gives k only to a
+    response whose model carries one (PX4 SIH). ArduCopter's estimate drifts 0.02 m/s and
+    its error is the formation's shape; one real run with k = 0.5 ended at 0.047 m (mean
+    0.052 m over 60-100 s, against 0.042-0.046 m in four runs without), so it keeps k = 0.
+
+    It starts after ``start_s`` (the feedback's fade-in: the transient is no steady error).
     Pure: the caller feeds e per step, per vehicle (rows)."""
 
-    def __init__(self, motion, start_s: float, tau_s: float = TRACKING_TAU_S, clip_m: float = TRACKING_CLIP_M) -> None:
+    def __init__(self, motion, start_s: float, tau_s: float = TRACKING_TAU_S, clip_m: float = TRACKING_CLIP_M,
+                 gain: float = TRACKING_GAIN) -> None:
         self._generator = motion.generator
         self.rate = float(motion.rotation_rate_rad_s)
-        self.start_s, self.tau_s, self.clip_m = start_s, tau_s, clip_m
+        self.start_s, self.tau_s, self.clip_m, self.gain = start_s, tau_s, clip_m, gain
         self.fixed: np.ndarray | None = None
         self.turning: np.ndarray | None = None
 
@@ -135,12 +155,20 @@ class TrackingIntegral:
             self.fixed = np.zeros_like(error, dtype=float)
             self.turning = np.zeros_like(error, dtype=float)
         r = rotation(self._generator, self.rate * t_s)
-        if t_s > self.start_s and dt > 0:
+        if t_s <= self.start_s:
+            return self.fixed + self.turning @ r.T
+        if dt > 0:
             k = dt / self.tau_s
             self.fixed = np.clip(self.fixed - k * error, -self.clip_m, self.clip_m)
             if self.rate != 0.0:  # without a rotation the turning frame is the fixed one
                 self.turning = np.clip(self.turning - k * (error @ r), -self.clip_m, self.clip_m)
-        return self.fixed + self.turning @ r.T
+        return np.clip(-self.gain * error, -self.clip_m, self.clip_m) + self.fixed + self.turning @ r.T
+
+
+def tracking_gain(drift_rms_m_s: float) -> float:
+    """The proportional gain of the tracking correction for a response whose velocity
+    estimate drifts this much (its model's RMS): TRACKING_GAIN if it drifts at all, else 0."""
+    return TRACKING_GAIN if drift_rms_m_s > 0 else 0.0
 
 
 def position_target(sigma: np.ndarray, feedback: np.ndarray, feedback_rate: np.ndarray, p_star_lead: np.ndarray,

@@ -21,8 +21,8 @@ import numpy as np
 
 from bpe_mav.formation import response as plant
 from bpe_mav.formation.bearing import bearings, edge_vectors
-from bpe_mav.formation.command import (POSITION, VELOCITY, FADE_IN_S, FeedbackRate, TrackingIntegral, feedback_weight,
-                                      position_gain, position_target)
+from bpe_mav.formation.command import (POSITION, VELOCITY, FADE_IN_S, FeedbackRate, TrackingCorrection, feedback_weight,
+                                      position_gain, position_target, tracking_gain)
 from bpe_mav.formation.control import fastest_rate, formation_velocity, saturate
 from bpe_mav.formation.drift import DriftProcess, VelocityDrift
 from bpe_mav.formation.graph import Graph
@@ -119,7 +119,7 @@ def simulate_sampled(
             a_lead = (p_next - 2 * p_lead + motion.positions(t_lead - dt)) / (dt * dt)
             fb_rate = FeedbackRate()
             fade_s = fade_in_s if fade_in_s is not None else (0.0 if response.ideal else FADE_IN_S)
-            tracking = None if response.ideal else TrackingIntegral(motion, start_s=fade_s)
+            tracking = None if response.ideal else TrackingCorrection(motion, start_s=fade_s, gain=tracking_gain(response.drift.rms_m_s))
             compensate = None if response.ideal else VelocityDrift()  # as the controllers measure b
         drift = DriftProcess(response.drift, n, seed=drift_seed) if response.drift.rms_m_s > 0 else None
         b = np.zeros((n, d))

@@ -49,6 +49,8 @@ STEP_SCHEMA = {
         "command_lead_s": {"type": "number", "description": "measured lag from the position's time to the command taking effect (TIMESYNC); the feedforward is taken that much later"},
         "target_enu_m": {"type": ["array", "null"], "items": {"type": "number"}, "description": "position target in the shared ENU frame (position command path), or null"},
         "response_lead_s": {"type": "number", "description": "how far ahead the position target is taken for the vehicle's response (position command path)"},
+        "sigma_m": {"type": ["array", "null"], "items": {"type": "number"}, "description": "the integral of the law's bearing feedback: the reference is rho = p*_i + sigma (position command path)"},
+        "tracking_m": {"type": ["array", "null"], "items": {"type": "number"}, "description": "the tracking correction added to the position target (position command path, after the fade-in; command.py)"},
         "velocity_drift_enu_m_s": {"type": ["array", "null"], "items": {"type": "number"}, "description": "the autopilot's velocity estimate less its position estimate's rate, added to the velocity target (position command path)"},
         "bearings": {"type": "array", "items": {"type": "object"}},
         "stale": {"type": "array", "items": {"type": "integer"}},
