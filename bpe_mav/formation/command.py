@@ -129,7 +129,7 @@ class TrackingCorrection:
     compensation of drift.py reaches the vehicle that late; correlation 0.7, 0.19 m per
     m/s), and the formation's translation, which bearings cannot see, was most of
     |delta(100 s)| = 0.25-0.29 m. With k = 0.5 the common part of e fell from 0.066 to
-    0.041 m RMS and |delta| averaged 0.124-0.128 m over 60-100 s in two runs (0.149-0.154 without); k = 1.0:
+    0.041 m RMS and |delta| averaged 0.124-0.128 m over 60-100 s in three runs (0.149-0.154 without); k = 1.0:
     0.119 m, for a loop closer to its margin through PX4's 0.9 s (the autopilot's own
     position gain is 0.67-0.95 /s). Offline, the px4-sih model 0.080 -> 0.073 m,
     arducopter 0.0063 -> 0.0066 m. It is for the drift: ``tracking_gain`` gives k only to a
