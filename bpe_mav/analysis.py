@@ -267,9 +267,42 @@ def analyze(paths: list[Path], *, window_s: float = 10.0, every_s: float = 0.1,
         arrays["excitation_grid"] = grid
         if truth is not None and truth.frames and not missing_edges:
             report["observer"], arrays["observer"] = _observer(scenario, steps, measured, grid, truth, dt)
+    tracking = _tracking(steps, grid)
+    if tracking is not None:
+        report["tracking"] = tracking
     if run.controllers:
         report["response"], arrays["response"] = _responses(run)
     return report, arrays
+
+
+def _tracking(steps: dict[int, list[dict]], grid: np.ndarray) -> dict | None:
+    """How far each vehicle sat off its reference rho = p*_i + sigma on the position
+    command path, e = p - rho, from the fade-in's end (FADE_IN_S) on; and the part of it
+    common to every vehicle (the mean over them at each instant), which moves the whole
+    formation where bearings cannot see it, against each vehicle's own. None without a
+    position path (the ideal vehicle flies velocity targets, with no reference)."""
+    from bpe_mav.formation.command import FADE_IN_S
+
+    t_grid = grid[grid >= FADE_IN_S]
+    errors = {}
+    for v, st in sorted(steps.items()):
+        rows = [s for s in st if s.get("sigma_m") is not None and s["t_s"] >= FADE_IN_S]
+        if len(rows) < 2:
+            continue
+        t = np.array([s["t_s"] for s in rows])
+        e = np.array([np.subtract(np.subtract(s["position_m"], s["desired_position_m"]), s["sigma_m"]) for s in rows])
+        inside = (t_grid >= t[0]) & (t_grid <= t[-1])
+        errors[v] = (inside, np.stack([np.interp(t_grid, t, e[:, k]) for k in range(e.shape[1])], axis=1))
+    if not errors or t_grid.size < 2:
+        return None
+    both = np.all([inside for inside, _ in errors.values()], axis=0)  # instants every vehicle covers
+    e = np.array([x[both] for _, x in errors.values()])  # (vehicles, instants, d)
+    if e.shape[1] < 2:
+        return None
+    common = e.mean(axis=0)
+    rms = lambda x: float(np.sqrt(np.mean(np.sum(x * x, axis=-1))))  # noqa: E731
+    return {"from_s": FADE_IN_S, "common_rms_m": rms(common),
+            "vehicles": [{"vehicle": v, "rms_m": rms(x), "own_rms_m": rms(x - common)} for v, x in zip(errors, e)]}
 
 
 RESPONSE_VEHICLES = 16  # vehicles whose response analyze fits (a few seconds each)

@@ -665,6 +665,11 @@ def cmd_analyze(args: argparse.Namespace) -> int:
     if "observer" in report:
         ob = report["observer"]
         print(f"  observer (Theorem 1) from bearings and commands alone: error {ob['initial_error_m']:.3g} -> {ob['final_error_m']:.3g} m")
+    if "tracking" in report:
+        tk = report["tracking"]
+        own = [x["own_rms_m"] for x in tk["vehicles"]]
+        print(f"  off their references after {tk['from_s']:g} s: {tk['common_rms_m']:.3f} m RMS common to all (moves the formation, "
+              f"which bearings cannot see), {min(own):.3f}-{max(own):.3f} m RMS each its own")
     from bpe_mav.identify import KINDS
 
     for f in report.get("response", []):

@@ -94,7 +94,16 @@ def test_the_controller_flies_the_identified_responses(configs, tmp_path, flavou
         proc = bpe_mav("analyze", str(out), "--json", str(out / "report.json"), "--plots", str(out / "plots"))
         assert "response to position + velocity + acceleration targets" in proc.stdout
         assert proc.stdout.count("velocity estimate drifts 0.") == 4
-        fits = json.loads((out / "report.json").read_text())["response"]
+        report = json.loads((out / "report.json").read_text())
+        # how far the vehicles sat off their references, split as the formation's translation
+        # (common to all four) and each vehicle's own: the simulated drift is independent per
+        # vehicle, so its common part is small (real PX4 SIH, whose instances draw the same
+        # noise: 0.046 m common, 0.041-0.051 m each)
+        tracking = report["tracking"]
+        assert "off their references after 10 s" in proc.stdout
+        assert tracking["common_rms_m"] < 0.03 and sorted(v["vehicle"] for v in tracking["vehicles"]) == [1, 2, 3, 4]
+        assert all(0.01 < v["own_rms_m"] < 0.06 and v["own_rms_m"] <= v["rms_m"] + 0.01 for v in tracking["vehicles"])
+        fits = report["response"]
         assert sorted(f["sysid"] for f in fits) == [1, 2, 3, 4]
         for f in fits:
             assert f["kind"] == "posvelacc" and f["cascade"]["delay_s"] == pytest.approx(PX4_SIH.position.delay_s, abs=0.03)
