@@ -2,14 +2,15 @@
 
 from __future__ import annotations
 
-import json
 import struct
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Iterable, Iterator
+from typing import Any, BinaryIO, Iterable, Iterator
+
+import orjson
 
 from mcap.exceptions import McapError
-from mcap.reader import make_reader
+from mcap.reader import SeekingReader, make_reader
 from mcap.records import Channel, Message, Metadata
 from mcap.stream_reader import StreamReader
 
@@ -37,15 +38,39 @@ def _stream_records(path: Path) -> Iterator[Any]:
             return
 
 
+def _summary_reader(f: BinaryIO) -> SeekingReader | None:
+    """A seeking reader on a cleanly closed file (one with its summary and chunk indexes), or
+    None for a file cut short, which only the stream reader reads."""
+    try:
+        reader = SeekingReader(f)
+        summary = reader.get_summary()
+    except (McapError, EOFError, ValueError, KeyError, OSError, RuntimeError, struct.error):
+        return None
+    return reader if summary is not None and summary.chunk_indexes else None
+
+
 def read_messages(path: str | Path, topics: Iterable[str] | None = None) -> Iterator[RecordedMessage]:
     """Decoded JSON messages of one file in file order (``log_time`` order within a process).
 
-    Works on files cut short by a crash: everything before the damage is returned.
+    A complete file asked for some topics is read through its index: only the chunks that
+    hold them are decompressed (a run's /sim/stats sits in the last one). Works on files
+    cut short by a crash: everything before the damage is returned.
     """
     p = Path(path)
     if not p.exists():
         raise RecordingReadError(f"{p}: no such recording")
     wanted = set(topics) if topics is not None else None
+    if wanted is not None:
+        with open(p, "rb") as f:
+            reader = _summary_reader(f)
+            if reader is not None:
+                for _, channel, message in reader.iter_messages(topics=list(wanted), log_time_order=False):
+                    try:
+                        data = orjson.loads(message.data)
+                    except ValueError:
+                        continue
+                    yield RecordedMessage(channel.topic, message.log_time, data)
+                return
     channels: dict[int, str] = {}
     for rec in _stream_records(p):
         if isinstance(rec, Channel):
@@ -55,16 +80,27 @@ def read_messages(path: str | Path, topics: Iterable[str] | None = None) -> Iter
             if topic is None or (wanted is not None and topic not in wanted):
                 continue
             try:
-                data = json.loads(rec.data)
+                data = orjson.loads(rec.data)
             except ValueError:
                 continue
             yield RecordedMessage(topic, rec.log_time, data)
 
 
 def read_metadata(path: str | Path) -> dict[str, dict[str, str]]:
-    """All metadata records of a file (name -> key/value)."""
+    """All metadata records of a file (name -> key/value): through the summary's metadata
+    index when the file is complete, else by reading it through."""
     out = {}
-    for rec in _stream_records(Path(path)):
+    p = Path(path)
+    with open(p, "rb") as f:
+        reader = _summary_reader(f)
+        if reader is not None:
+            try:
+                for rec in reader.iter_metadata():
+                    out[rec.name] = dict(rec.metadata)
+                return out
+            except (McapError, EOFError, ValueError, KeyError, OSError, RuntimeError, struct.error):
+                out = {}
+    for rec in _stream_records(p):
         if isinstance(rec, Metadata):
             out[rec.name] = dict(rec.metadata)
     return out
