@@ -61,10 +61,6 @@ class VehicleFlight:
     command: str
     lead_s: float
 
-    def kwargs(self) -> dict[str, object]:
-        """As simulate_sampled takes them."""
-        return {"response": self.model, "command": self.command, "lead_s": self.lead_s}
-
     def describe(self) -> str:
         return f"{self.model.name} response, {self.command} targets" + (f" led {self.lead_s:.3g} s" if self.command == "position" else "")
 

@@ -174,7 +174,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         flown = vehicle_flight(scenario, args, args.flavour, rate)
         run = simulate_sampled(
             graph, motion, p0, kp=kp, rate_hz=rate, duration_s=duration,
-            delay_s=args.delay, stamp_bearings=not args.naive_delay, max_speed_m_s=vmax, **flown.kwargs(),
+            delay_s=args.delay, stamp_bearings=not args.naive_delay, max_speed_m_s=vmax, response=flown.model, command=flown.command, lead_s=flown.lead_s,
         )
         mode = f"sampled {rate:g} Hz, {flown.describe()}" + (f", bearing delay {args.delay:g} s" if args.delay else "")
         if args.delay:

@@ -7,12 +7,16 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from bpe_mav.errors import ConfigError
 from bpe_mav.formation.metrics import Summary, linearised_rate, summarize
 from bpe_mav.formation.scenario import LinkImpairment, Scenario
 from bpe_mav.formation.simulate import simulate_sampled
+
+if TYPE_CHECKING:  # both import this module's neighbours at run time
+    from bpe_mav.analysis import Truth
+    from bpe_mav.api import VehicleFlight
 
 
 def summary_json(scenario: Scenario, summary: Summary, *, mode: str, extra: dict[str, Any] | None = None) -> dict[str, Any]:
@@ -55,14 +59,14 @@ class RunReport:
     """A flight's ground truth (``truth``), its errors (``summary``), the offline prediction
     for the same plant and round trip (``predicted``, ``delay_s``) and summary.json (``data``)."""
 
-    truth: Any  # analysis.Truth
+    truth: Truth
     summary: Summary
     predicted: Summary
     delay_s: float
     data: dict[str, Any]
 
 
-def report_run(scenario: Scenario, out: Path, truth_path: Path, *, duration_s: float, flown: Any, link: LinkImpairment,
+def report_run(scenario: Scenario, out: Path, truth_path: Path, *, duration_s: float, flown: VehicleFlight, link: LinkImpairment,
                stamp_bearings: bool, mode: str, extra: dict[str, Any], source: str = "the simulator", log_hint: str = "sim.log") -> RunReport:
     """The report of a flight recorded in ``out`` (ground truth in ``truth_path``). ``flown``:
     the response, command path and lead (api.VehicleFlight). ConfigError when the truth is
@@ -80,7 +84,7 @@ def report_run(scenario: Scenario, out: Path, truth_path: Path, *, duration_s: f
     delay = round_trip_s(link, rate)
     offline = simulate_sampled(scenario.graph(), scenario.motion(), scenario.initial_positions(), kp=scenario.control.kp,
                                rate_hz=rate, duration_s=duration_s, max_speed_m_s=scenario.control.max_speed_m_s,
-                               delay_s=delay, stamp_bearings=stamp_bearings, **flown.kwargs())
+                               delay_s=delay, stamp_bearings=stamp_bearings, response=flown.model, command=flown.command, lead_s=flown.lead_s)
     predicted = summarize(offline.t_s, offline.positions_m, offline.desired_m, offline.saturated)
     data = summary_json(scenario, summary, mode=mode, extra={
         **extra, "offline_delay_s": delay, "naive_bearings": not stamp_bearings,

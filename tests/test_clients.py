@@ -109,6 +109,9 @@ def test_mavproxy_sees_the_swarm_switches_to_guided_and_arms(configs, tmp_path):
     tlog = tmp_path / "mav.tlog"
     con = Console([sys.executable, str(mavproxy), f"--master=udpin:127.0.0.1:{gcs}", f"--logfile={tlog}", "--target-system=1"], tmp_path)
     try:
+        # MAVProxy buffers its telemetry log and writes the tail only on a clean exit, which a
+        # loaded machine does not always give it within close()'s 15 s: flush every packet
+        con.send("set flushlogs True")
         detected = set()
         while len(detected) < 4:  # the whole swarm on one ground-station port, in any order
             line = con.expect("Detected vehicle ")
