@@ -182,6 +182,40 @@ def test_a_killed_controller_is_reported_restarted_and_rejoins(configs, tmp_path
     assert np.all(np.diff(shape[k::50]) < 0)  # falling, second by second
 
 
+def test_a_killed_packed_host_restarts_every_vehicle_it_flew(configs, tmp_path):
+    """Real time, `run --pack 2 --restart`: SIGKILL the process flying vehicles 1 and 2 at
+    about t = 5 s; the death is reported for both, one new process takes both up again
+    with a recording each, and the simulator applies their setpoints again."""
+    cfg = configs / "paper_2d_square.toml"
+    out = tmp_path / "run"
+    base = free_port_block()
+    launcher = subprocess.Popen([sys.executable, "-m", "bpe_mav.cli", "run", str(cfg), "--speedup", "1", "--duration", "16",
+                                 "--pack", "2", "--restart", "--out", str(out), *run_args(base)],
+                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        _wait_for(out / "sim.mcap")
+        time.sleep(5.0)
+        os.kill(pid_of("controller", f"udpin:127.0.0.1:{base}", f"udpin:127.0.0.1:{base + 1}"), signal.SIGKILL)
+        stdout, stderr = launcher.communicate(timeout=120)
+    finally:
+        if launcher.poll() is None:
+            launcher.kill()
+    assert launcher.returncode == 0, stderr
+    assert "controller of vehicles 1-2 was killed by SIGKILL; restarting it in 2 s" in stdout
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["controller_restarts"] == [1, 1, 0, 0] and summary["controller_processes"] == 2
+    answered = {v: np.sort([r.data["fields"]["time_boot_ms"] / 1000 for r in read_messages(out / "sim.mcap", ["/mavlink/in"])
+                            if r.data["vehicle"] == v and r.data["type"] == "SET_POSITION_TARGET_LOCAL_NED"]) for v in (1, 2, 3)}
+    for v in (1, 2):
+        assert not is_complete(out / f"controller_{v}.mcap")  # cut short by the kill, read up to it
+        after = [r.data["t_s"] for r in read_messages(out / f"controller_{v}.r1.mcap", ["/controller/step"])]
+        gap = int(np.argmax(np.diff(answered[v])))
+        assert answered[v][gap + 1] - answered[v][gap] > 2.0  # the outage: the 2 s restart delay and more
+        assert 3.0 < answered[v][gap] < 9.0 and after and after[-1] > 15.0  # back, and flying to the end
+        assert len(answered[v][answered[v] > answered[v][gap + 1]]) > 50 * (15.0 - answered[v][gap + 1]) * 0.8
+    assert np.max(np.diff(answered[3])) < 0.5  # the other process flew on throughout
+
+
 def test_controllers_ride_out_a_simulator_killed_and_restarted(configs, tmp_path):
     """Real time: the simulator dies (SIGKILL) 5 s in and a new one starts 4 s later. The
     controllers report the lost link, keep running and recording, and fly the new
