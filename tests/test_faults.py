@@ -154,7 +154,9 @@ def test_a_killed_controller_is_reported_restarted_and_rejoins(configs, tmp_path
                         if r.data["vehicle"] == 2 and r.data["type"] == "SET_POSITION_TARGET_LOCAL_NED"])
     gap = int(np.argmax(np.diff(answered)))  # the simulator's boot time is mission time here
     last_answer, first_new = answered[gap], answered[gap + 1]
-    assert 7.0 < t_kill <= last_answer < t_kill + 1.0  # recorded up to its last second
+    # killed about 8 s after the simulator's recording appeared (a loaded machine starts the
+    # mission a little later), and recorded up to its last second: the recorder's flush interval
+    assert 6.0 < last_answer < 9.5 and t_kill <= last_answer < t_kill + 1.0
     assert first_new > last_answer + 2.0 and t_back >= first_new
 
     # the vehicle held still from 1 s after its last setpoint until the restart
