@@ -23,7 +23,7 @@ import numpy as np
 
 from bpe_mav.errors import ConfigError
 from bpe_mav.formation.drift import DriftModel, VelocityDrift, correlation_time_constant
-from bpe_mav.formation.identification import Fit, fit_position, fit_velocity
+from bpe_mav.formation.identification import Fit, fit_drift_gain, fit_position, fit_velocity
 from bpe_mav.formation.response import Response, ResponseModel
 
 SETPOINT, LOCAL, GLOBAL = "SET_POSITION_TARGET_LOCAL_NED", "LOCAL_POSITION_NED", "GLOBAL_POSITION_INT"
@@ -240,17 +240,27 @@ def response_model(tracks: dict[int, Track], fits: list[SegmentFit], name: str =
     velocity = Response(statistics.median(r.delay_s for r in vel), statistics.median(r.tau_s for r in vel), 0.0) if vel \
         else Response(position_gain_per_s=0.0)
     position = Response()
+    gain = 1.0
     if pos:
         sysid = max({f.sysid for f in pos}, key=lambda s: sum(f.end_s - f.start_s for f in pos if f.sysid == s))
         tr = tracks[sysid]
         order = np.argsort(tr.cmd_t, kind="stable")
         t_cmd, cmd = np.array(tr.cmd_t)[order], np.array(tr.cmd)[order]
+        masks = np.array(tr.cmd_mask)[order]
+        windows = [(f.start_s, f.end_s) for f in pos if f.sysid == sysid]
         t_meas, p_meas, v_meas, removed, _ = _local(tr)
-        cmd[:, 2:4] -= _at(t_meas, removed, t_cmd)
-        position = fit_position(t_cmd, _targets(cmd, np.array(tr.cmd_mask)[order]), t_meas, p_meas, v_meas,
-                                [(f.start_s, f.end_s) for f in pos if f.sysid == sysid]).response
+        b_cmd = _at(t_meas, removed, t_cmd)
+        sent = _targets(cmd, masks)
+        cmd[:, 2:4] -= b_cmd
+        position = fit_position(t_cmd, _targets(cmd, masks), t_meas, p_meas, v_meas, windows).response
+        if removed.any():  # how much of b the position follows, with that cascade; then the cascade again, flown with it
+            b_sent = b_cmd * (masks & 0x38 != 0x38)[:, None]
+            gain = fit_drift_gain(position, t_cmd, sent, b_sent, t_meas, p_meas, v_meas, windows)
+            flown = sent.copy()
+            flown[:, 1] -= gain * b_sent
+            position = fit_position(t_cmd, flown, t_meas, p_meas, v_meas, windows).response
     drifts = [f for f in fits if f.drift_rms_m_s is not None and f.drift_time_constant_s is not None]
     drift = DriftModel()
     if drifts and statistics.median(f.drift_rms_m_s for f in drifts) >= DRIFT_MODELLED_M_S:
-        drift = DriftModel(statistics.median(f.drift_rms_m_s for f in drifts), statistics.median(f.drift_time_constant_s for f in drifts))
+        drift = DriftModel(statistics.median(f.drift_rms_m_s for f in drifts), statistics.median(f.drift_time_constant_s for f in drifts), gain)
     return ResponseModel(name, velocity, position, drift)

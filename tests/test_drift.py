@@ -3,7 +3,8 @@
 import numpy as np
 import pytest
 
-from bpe_mav.formation.drift import DRIFT_WINDOW_S, MAX_DRIFT_M_S, DriftModel, DriftProcess, VelocityDrift, correlation_time_constant
+from bpe_mav.formation.drift import (DRIFT_WINDOW_S, MAX_DRIFT_M_S, DriftModel, DriftProcess, VelocityDrift, compensation,
+                                     correlation_time_constant)
 
 W = np.pi / 6  # the paper's rotation rate
 
@@ -89,3 +90,14 @@ def test_the_drift_model_has_the_statistics_of_real_px4_sih():
     again = DriftProcess(model, 40, seed=3)
     assert np.array_equal(again.step(0.02), b[0])  # seeded: the simulator and the offline law fly the same drift
     assert not DriftProcess(DriftModel(), 3).step(0.02).any()
+
+
+def test_the_compensation_is_the_drift_times_the_gain_that_moves_the_vehicle():
+    """A vehicle pushed by g b (DriftModel.gain; PX4 SIH 1.057) gets g b added to its velocity
+    target and g b' to its acceleration target; nothing before b is measured."""
+    b, rate = np.array([0.2, -0.1, 0.0]), np.array([0.05, 0.0, 0.0])
+    dv, da = compensation(b, rate, 1.057)
+    assert np.allclose(dv, 1.057 * b) and np.allclose(da, 1.057 * rate)
+    assert compensation(None, None, 1.057) == (0.0, 0.0)
+    dv, da = compensation(b, None, 1.0)
+    assert np.array_equal(dv, b) and da == 0.0

@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from bpe_mav.formation.drift import DriftModel, DriftProcess
 from bpe_mav.formation.response import ARDUCOPTER, PX4_SIH, Response, resolve, simulate
 from bpe_mav.identify import identify, read_tracks, response_model, target_kind
 from bpe_mav.mavlink.codec import mavlink
@@ -103,6 +104,7 @@ def test_the_shipped_models_are_what_identify_gives_on_the_recordings(formations
     drift = response_model(*px4_formation).drift
     assert drift.rms_m_s == pytest.approx(PX4_SIH.drift.rms_m_s, abs=2e-3)
     assert drift.time_constant_s == pytest.approx(PX4_SIH.drift.time_constant_s, abs=2e-3)
+    assert drift.gain == pytest.approx(PX4_SIH.drift.gain, abs=2e-3)
     assert response_model(*ardupilot_flight).drift.rms_m_s == 0.0
 
 
@@ -125,9 +127,11 @@ def test_target_kinds_by_type_mask():
     assert target_kind(0x0C00) == "posvelacc" and target_kind(0x0DF8) == "position"
 
 
-def _synthetic_tlog(path: Path, velocity: Response, position: Response) -> None:
+def _synthetic_tlog(path: Path, velocity: Response, position: Response, drift: DriftModel | None = None) -> None:
     """A vehicle of known response: velocity steps then a circle of full targets, 50 Hz
-    commands and LOCAL_POSITION_NED at 50 Hz, as a tlog of real frames."""
+    commands and LOCAL_POSITION_NED at 50 Hz, as a tlog of real frames. ``drift``: over the
+    circle, the velocity estimate reads b more than the velocity, and the position moves
+    at the demand less gain x b (formation/drift.py)."""
     dt = 0.02
     t = np.arange(0.0, 60.0, dt)
     targets = np.zeros((len(t), 3, 2))
@@ -138,9 +142,16 @@ def _synthetic_tlog(path: Path, velocity: Response, position: Response) -> None:
     targets[~steps, 0] = np.column_stack([np.cos(w * tc), np.sin(w * tc)]) + [5.0, 0.0]
     targets[~steps, 1] = w * np.column_stack([-np.sin(w * tc), np.cos(w * tc)])
     targets[~steps, 2] = -w * w * np.column_stack([np.cos(w * tc), np.sin(w * tc)])
+    b = np.zeros((len(t), 2))
+    if drift is not None:
+        process = DriftProcess(drift, 1, seed=3)
+        b[~steps] = [process.step(dt)[0] for _ in range(int((~steps).sum()))]
+    flown = targets.copy()
+    flown[:, 1] -= (drift.gain if drift is not None else 1.0) * b
     g1, p1, v1 = simulate(velocity, False, t[steps], targets[steps], 0.0, 30.0 - dt, np.zeros(2), np.zeros(2), 0.005)
-    g2, p2, v2 = simulate(position, True, t, targets, 30.0, 60.0, p1[-1], v1[-1], 0.005)
+    g2, p2, v2 = simulate(position, True, t, flown, 30.0, 60.0, p1[-1], v1[-1], 0.005)
     g, p, v = np.concatenate([g1, g2]), np.concatenate([p1, p2]), np.concatenate([v1, v2])
+    v = v + np.stack([np.interp(g, t, b[:, k]) for k in range(2)], axis=1)  # what the estimate reads
     gcs = mavlink.MAVLink(None, srcSystem=255, srcComponent=190)
     ap = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
     records = []
@@ -174,6 +185,22 @@ def test_identify_recovers_a_known_response_from_real_bytes(tmp_path):
     got = model.position
     assert got.delay_s == pytest.approx(0.06, abs=0.01) and got.accel_gain == pytest.approx(0.85, abs=0.05)
     assert got.tau_s == pytest.approx(0.5, rel=0.1) and got.position_gain_per_s == pytest.approx(0.9, rel=0.1)
+
+
+def test_identify_recovers_how_much_of_the_drift_moves_the_vehicle(tmp_path):
+    """A vehicle whose position follows the demand less 1.3 b while its estimates disagree by
+    b (PX4 SIH: 1.04-1.14 in five formation flights): the model gets the gain and the drift's
+    size, and the cascade its delay and feedforward as without a drift."""
+    velocity = Response(delay_s=0.2, tau_s=0.45, position_gain_per_s=0.0)
+    position = Response(delay_s=0.06, tau_s=0.5, position_gain_per_s=0.9, accel_gain=0.85)
+    log = tmp_path / "drifting.tlog"
+    _synthetic_tlog(log, velocity, position, DriftModel(rms_m_s=0.3, time_constant_s=1.6, gain=1.3))
+    bpe_mav("identify", str(log), "--model", str(tmp_path / "model.json"))
+    model = resolve(str(tmp_path / "model.json"))
+    assert model.drift.gain == pytest.approx(1.3, abs=0.05)
+    assert 0.15 <= model.drift.rms_m_s <= 0.35  # measured over both segments, the first without
+    got = model.position
+    assert got.delay_s == pytest.approx(0.06, abs=0.02) and got.accel_gain == pytest.approx(0.85, abs=0.1)
 
 
 def test_a_hold_is_not_fitted():

@@ -59,7 +59,7 @@ from bpe_mav.formation.bearing import bearings as desired_bearings
 from bpe_mav.formation.command import (FADE_IN_S, POSITION, FeedbackRate, TrackingCorrection, choose, feedback_weight,
                                       position_gain, position_target, tracking_gain)
 from bpe_mav.formation.control import agent_velocity, fastest_rate, saturate
-from bpe_mav.formation.drift import VelocityDrift
+from bpe_mav.formation.drift import VelocityDrift, compensation
 from bpe_mav.formation.scenario import Scenario
 from bpe_mav.mavlink.autopilot import PROFILES, AutopilotProfile, profile_for
 from bpe_mav.mavlink.clock import MissionClock
@@ -775,11 +775,9 @@ class Controller:
             self.ref_offset = fused.offset.copy()
         local = target.position - self.ref_offset
         acc = target.acceleration if target.acceleration is not None else np.zeros(3)
-        drift, rate = self.drift.drift(), self.drift.rate()  # the velocity loop tracks the estimate: the position moves at v - b
-        velocity = target.velocity if drift is None else target.velocity + drift
-        if rate is not None:
-            acc = acc + rate
-        return full_target(local, velocity, acc, boot_ms, self.sysid)
+        assert self.response is not None  # known before any position target
+        dv, da = compensation(self.drift.drift(), self.drift.rate(), self.response.drift.gain)  # the position moves at v - gain x b
+        return full_target(local, target.velocity + dv, acc + da, boot_ms, self.sysid)
 
     def _remember(self, t: float, p: np.ndarray) -> None:
         """Keep our own recent track (mission time, scenario position) for _own_at."""

@@ -107,16 +107,27 @@ class VelocityDrift:
         return (b1 - b0) / (t1 - t0) if t1 - t0 >= 0.5 * self.window_s else None
 
 
+def compensation(drift: np.ndarray | None, rate: np.ndarray | None, gain: float) -> tuple[np.ndarray | float, np.ndarray | float]:
+    """What to add to the velocity and the acceleration targets for a measured drift b and
+    its rate b' (None: not yet measured): gain x b and gain x b', ``gain`` the model's
+    (``DriftModel.gain``): the velocity loop flies the estimate, so the position moves at
+    the demand less gain x b, and this cancels it once the autopilot has answered."""
+    return (0.0 if drift is None else gain * drift), (0.0 if rate is None else gain * rate)
+
+
 @dataclass(frozen=True, slots=True)
 class DriftModel:
     """b as a random process: rms_m_s, the RMS of the horizontal drift vector (0: none);
-    time_constant_s, T of each of its two lags (see the module docstring)."""
+    time_constant_s, T of each of its two lags (see the module docstring); gain, how much
+    of b moves the vehicle: its position moves at the demand less gain x b, while its
+    estimates disagree by b (``identify`` fits it with the position cascade)."""
 
     rms_m_s: float = 0.0
     time_constant_s: float = 1.8
+    gain: float = 1.0
 
     def to_dict(self) -> dict:
-        return {"rms_m_s": self.rms_m_s, "time_constant_s": self.time_constant_s}
+        return {"rms_m_s": self.rms_m_s, "time_constant_s": self.time_constant_s, "gain": self.gain}
 
 
 def correlation_time_constant(b: np.ndarray, dt_s: float) -> float | None:

@@ -142,3 +142,38 @@ def fit_position(t_cmd: np.ndarray, targets: np.ndarray, t_meas: np.ndarray, p_m
                           np.array([0.0, np.log(0.01), 0.0, 0.0]), np.array([max_delay_s, np.log(5.0), 10.0, 3.0]), iters=300)
     resp = Response(delay_s=float(x[0]), tau_s=float(np.exp(x[1])), position_gain_per_s=float(x[2]), accel_gain=float(x[3]))
     return Fit(resp, val, sum(len(p[0]) for p in parts))
+
+
+DRIFT_GAINS = np.arange(0.7, 1.81, 0.1)  # the grid the drift's gain is refined from
+
+
+def fit_drift_gain(resp: Response, t_cmd: np.ndarray, targets: np.ndarray, drift_at_cmd: np.ndarray, t_meas: np.ndarray,
+                   p_meas: np.ndarray, v_meas: np.ndarray, windows: list[tuple[float, float]]) -> float:
+    """How much of the velocity estimate's drift b moves the vehicle (``DriftModel.gain``):
+    the g for which the cascade ``resp``, flown with the velocity targets less g b, best
+    explains the positions over ``windows`` (as ``fit_position`` scores them, from each
+    window's measured state). targets: the targets as sent (b not taken out);
+    drift_at_cmd: (M, c) b at the targets' times. The cost is scanned over DRIFT_GAINS and
+    its minimum refined by a parabola through the three best neighbours."""
+    parts = []
+    for t0, t1 in windows:
+        sel = _window(t_meas, t0, t1)
+        parts.append((t_meas[sel], p_meas[sel], v_meas[sel][0]))
+
+    def cost(g: float) -> float:
+        flown = targets.copy()
+        flown[:, 1] -= g * drift_at_cmd
+        total, count = 0.0, 0
+        for tm, pm, v0 in parts:
+            grid, p, _ = simulate(resp, True, t_cmd, flown, tm[0], tm[-1], pm[0], v0, GRID_S)
+            total += _detrended_rms(_at(grid, p, tm) - pm, tm) ** 2 * len(tm)
+            count += len(tm)
+        return total / count
+
+    costs = np.array([cost(float(g)) for g in DRIFT_GAINS])
+    k = int(np.clip(np.argmin(costs), 1, len(costs) - 2))
+    c0, c1, c2 = costs[k - 1:k + 2]
+    h = float(DRIFT_GAINS[1] - DRIFT_GAINS[0])
+    curv = c0 - 2 * c1 + c2
+    shift = 0.5 * h * (c0 - c2) / curv if curv > 0 else 0.0
+    return float(np.clip(DRIFT_GAINS[k] + shift, DRIFT_GAINS[0], DRIFT_GAINS[-1]))

@@ -54,7 +54,8 @@ class Response:
 class ResponseModel:
     """A vehicle's response to velocity-only targets and to targets with a position, and
     the drift of its velocity estimate from its position's rate (formation/drift.py),
-    which its velocity loop flies: the position moves at the demand less the drift."""
+    which its velocity loop flies: the position moves at the demand less the drift times
+    its gain."""
 
     name: str = "ideal"
     velocity: Response = field(default_factory=Response)
@@ -86,7 +87,8 @@ IDEAL = ResponseModel()
 # Velocity-only figures: the median over the four vehicles of a formation flight;
 # targets with a position: one cascade fitted over an identification flight's segments
 # (ArduCopter) or over a formation flight's (PX4: its identification flight is too short
-# to tell the cascade apart); the drift: the median over a formation flight's vehicles.
+# to tell the cascade apart); the drift: the median over a formation flight's vehicles, its
+# gain fitted with that cascade (which is then fitted again, flown with it).
 ARDUCOPTER = ResponseModel(
     "arducopter",
     velocity=Response(delay_s=0.161, tau_s=0.407, position_gain_per_s=0.0),
@@ -95,8 +97,8 @@ ARDUCOPTER = ResponseModel(
 PX4_SIH = ResponseModel(
     "px4-sih",
     velocity=Response(delay_s=0.0, tau_s=1.144, position_gain_per_s=0.0),
-    position=Response(delay_s=0.458, tau_s=0.457, position_gain_per_s=0.671, accel_gain=0.870),
-    drift=DriftModel(rms_m_s=0.317, time_constant_s=1.626),
+    position=Response(delay_s=0.508, tau_s=0.492, position_gain_per_s=0.740, accel_gain=0.993),
+    drift=DriftModel(rms_m_s=0.317, time_constant_s=1.626, gain=1.057),
 )
 MODELS = {m.name: m for m in (IDEAL, ARDUCOPTER, PX4_SIH)}
 
@@ -148,6 +150,8 @@ def resolve(name_or_path: str) -> ResponseModel:
         raise ValueError(f"{path}: drift rms_m_s = {drift.rms_m_s!r} is out of range (0 to 5 m/s)")
     if not (np.isfinite(drift.time_constant_s) and 0.05 <= drift.time_constant_s <= 1000):
         raise ValueError(f"{path}: drift time_constant_s = {drift.time_constant_s!r} is out of range (0.05 to 1000 s)")
+    if not (np.isfinite(drift.gain) and 0 <= drift.gain <= 3):
+        raise ValueError(f"{path}: drift gain = {drift.gain!r} is out of range (0 to 3)")
     return model
 
 

@@ -24,7 +24,7 @@ from bpe_mav.formation.bearing import bearings, edge_vectors
 from bpe_mav.formation.command import (POSITION, VELOCITY, FADE_IN_S, FeedbackRate, TrackingCorrection, feedback_weight,
                                       position_gain, position_target, tracking_gain)
 from bpe_mav.formation.control import fastest_rate, formation_velocity, saturate
-from bpe_mav.formation.drift import DriftProcess, VelocityDrift
+from bpe_mav.formation.drift import DriftProcess, VelocityDrift, compensation
 from bpe_mav.formation.graph import Graph
 from bpe_mav.formation.response import IDEAL, ResponseModel
 from bpe_mav.formation.trajectory import SimilarityMotion
@@ -123,6 +123,7 @@ def simulate_sampled(
             compensate = None if response.ideal else VelocityDrift()  # as the controllers measure b
         drift = DriftProcess(response.drift, n, seed=drift_seed) if response.drift.rms_m_s > 0 else None
         b = np.zeros((n, d))
+        push = b
         nan = np.full((n, d), np.nan)
     for k in range(steps):
         if lag == 0.0:
@@ -152,10 +153,8 @@ def simulate_sampled(
                 r = r + tracking.update(t[k], p_meas - (desired[k] + sigma), dt)
             if compensate is not None:  # the velocity estimate's drift, measured and added (drift.py)
                 compensate.update(t[k], positions[k], vel + b)
-                if (bk := compensate.drift()) is not None:
-                    uu = uu + bk
-                if (bk := compensate.rate()) is not None:
-                    aa = aa + bk
+                dv, da = compensation(compensate.drift(), compensate.rate(), response.drift.gain)
+                uu, aa = uu + dv, aa + da
             sent.append((r, uu, aa))
             sigma = sigma + dt * fb
         else:
@@ -163,11 +162,12 @@ def simulate_sampled(
         j = k - delay_k
         if j >= 0:
             r, uu, aa = sent[j]
-            positions[k + 1], vel = plant.step(positions[k], vel, r, uu - b, aa, has_pos, response, dt)
+            positions[k + 1], vel = plant.step(positions[k], vel, r, uu - push, aa, has_pos, response, dt)
         else:  # nothing has taken effect yet: the vehicle hovers
-            positions[k + 1], vel = plant.step(positions[k], vel, nan, -b, nan, np.zeros(n, dtype=bool), response, dt)
-        if drift is not None:  # the velocity loop flies the estimate, v + b: the position moves at the demand less b
+            positions[k + 1], vel = plant.step(positions[k], vel, nan, -push, nan, np.zeros(n, dtype=bool), response, dt)
+        if drift is not None:  # the velocity loop flies the estimate, v + b: the position moves at the demand less gain x b
             b[:, :2] = drift.step(dt)
+            push = response.drift.gain * b
     used[steps] = bearings(positions[steps], tails, heads)
     return Run(t, positions, desired, commands, saturated, used)
 
