@@ -36,9 +36,8 @@ class FleetPhysics:
         self.setpoint = np.zeros((n, SETPOINT_WIDTH))  # Vehicle.setpoint rows
         self.frames = np.zeros((n, 2), dtype=np.int64)  # Vehicle.frames rows
         self.drift = np.zeros((n, 3))  # Vehicle.drift rows: the velocity estimate less the velocity
-        self.push = np.zeros((n, 3))  # Vehicle.push rows: what of it moves the vehicle (gain x drift)
         for i, v in enumerate(vehicles):
-            v.bind(self.pos[i], self.vel[i], self.setpoint[i], self.frames[i], self.drift[i], self.push[i])
+            v.bind(self.pos[i], self.vel[i], self.setpoint[i], self.frames[i], self.drift[i], response.drift.gain)
         self.homes = np.array([v.home for v in vehicles]).reshape(n, 3)
         self.drift_process = DriftProcess(response.drift, n, seed=drift_seed) if response.drift.rms_m_s > 0 else None
         self.drift_start_s = drift_start_s  # simulation time of mission time 0
@@ -66,7 +65,7 @@ class FleetPhysics:
         flown = fresh & bulk
         r, u, a, has_pos = self._r, self._u, self._a, self._has_pos
         r[:] = sp[:, 3:6]
-        np.copyto(u, sp[:, 0:3] - self.push)  # the velocity loop drives the estimate v + b to the demand
+        np.copyto(u, sp[:, 0:3] - self.response.drift.gain * self.drift)  # the velocity loop drives the estimate v + b to the demand
         np.copyto(a, sp[:, 7:10])
         u[~flown] = 0.0
         a[~flown] = 0.0
@@ -84,4 +83,3 @@ class FleetPhysics:
             vs[i].settle(t)
         if self.drift_process is not None and t >= self.drift_start_s - 1e-9:
             self.drift[:, :2] = self.drift_process.step(dt)
-            self.push[:, :2] = self.response.drift.gain * self.drift[:, :2]

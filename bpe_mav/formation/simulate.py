@@ -123,7 +123,7 @@ def simulate_sampled(
             compensate = None if response.ideal else VelocityDrift()  # as the controllers measure b
         drift = DriftProcess(response.drift, n, seed=drift_seed) if response.drift.rms_m_s > 0 else None
         b = np.zeros((n, d))
-        push = b
+        gain = response.drift.gain  # the position moves at the demand less gain x b
         nan = np.full((n, d), np.nan)
     for k in range(steps):
         if lag == 0.0:
@@ -153,7 +153,7 @@ def simulate_sampled(
                 r = r + tracking.update(t[k], p_meas - (desired[k] + sigma), dt)
             if compensate is not None:  # the velocity estimate's drift, measured and added (drift.py)
                 compensate.update(t[k], positions[k], vel + b)
-                dv, da = compensation(compensate.drift(), compensate.rate(), response.drift.gain)
+                dv, da = compensation(compensate.drift(), compensate.rate(), gain)
                 uu, aa = uu + dv, aa + da
             sent.append((r, uu, aa))
             sigma = sigma + dt * fb
@@ -162,12 +162,11 @@ def simulate_sampled(
         j = k - delay_k
         if j >= 0:
             r, uu, aa = sent[j]
-            positions[k + 1], vel = plant.step(positions[k], vel, r, uu - push, aa, has_pos, response, dt)
+            positions[k + 1], vel = plant.step(positions[k], vel, r, uu - gain * b, aa, has_pos, response, dt)
         else:  # nothing has taken effect yet: the vehicle hovers
-            positions[k + 1], vel = plant.step(positions[k], vel, nan, -push, nan, np.zeros(n, dtype=bool), response, dt)
+            positions[k + 1], vel = plant.step(positions[k], vel, nan, -gain * b, nan, np.zeros(n, dtype=bool), response, dt)
         if drift is not None:  # the velocity loop flies the estimate, v + b: the position moves at the demand less gain x b
             b[:, :2] = drift.step(dt)
-            push = response.drift.gain * b
     used[steps] = bearings(positions[steps], tails, heads)
     return Run(t, positions, desired, commands, saturated, used)
 
