@@ -122,6 +122,24 @@ def _wait_for(path: Path, timeout_s: float = 20.0) -> None:
         time.sleep(0.1)
 
 
+def _run_killing_a_controller(cfg, out: Path, base: int, flags: list[str], after_s: float, *links: str) -> str:
+    """``run CONFIG --speedup 1 --restart FLAGS`` with the controller process on ``links``
+    killed by SIGKILL ``after_s`` wall seconds after the simulator's recording appears;
+    the run's stdout, once it has exited 0."""
+    launcher = subprocess.Popen([sys.executable, "-m", "bpe_mav.cli", "run", str(cfg), "--speedup", "1", *flags,
+                                 "--restart", "--out", str(out), *run_args(base)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        _wait_for(out / "sim.mcap")
+        time.sleep(after_s)
+        os.kill(pid_of("controller", *links), signal.SIGKILL)
+        stdout, stderr = launcher.communicate(timeout=120)
+    finally:
+        if launcher.poll() is None:
+            launcher.kill()
+    assert launcher.returncode == 0, stderr
+    return stdout
+
+
 def test_a_killed_controller_is_reported_restarted_and_rejoins(configs, tmp_path):
     """Real time, PX4 flavour: SIGKILL controller 2 at about t = 8 s; its vehicle goes to
     Hold when the setpoints stop (1 s), its neighbours leave it out once its position is
@@ -130,17 +148,7 @@ def test_a_killed_controller_is_reported_restarted_and_rejoins(configs, tmp_path
     sc = load_scenario(cfg)
     out = tmp_path / "run"
     base = free_port_block()
-    launcher = subprocess.Popen([sys.executable, "-m", "bpe_mav.cli", "run", str(cfg), "--speedup", "1", "--duration", "30",
-                                 "--restart", "--out", str(out), *run_args(base)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    try:
-        _wait_for(out / "sim.mcap")
-        time.sleep(8.0)
-        os.kill(pid_of("controller", f"udpin:127.0.0.1:{base + 1}"), signal.SIGKILL)
-        stdout, stderr = launcher.communicate(timeout=120)
-    finally:
-        if launcher.poll() is None:
-            launcher.kill()
-    assert launcher.returncode == 0, stderr
+    stdout = _run_killing_a_controller(cfg, out, base, ["--duration", "30"], 8.0, f"udpin:127.0.0.1:{base + 1}")
     assert "controller 2 was killed by SIGKILL; restarting it in 2 s" in stdout
     summary = json.loads((out / "summary.json").read_text())
     assert summary["controller_restarts"] == [0, 1, 0, 0] and summary["deaths"] == ["controller 2 was killed by SIGKILL"]
@@ -191,18 +199,8 @@ def test_a_killed_packed_host_restarts_every_vehicle_it_flew(configs, tmp_path):
     cfg = configs / "paper_2d_square.toml"
     out = tmp_path / "run"
     base = free_port_block()
-    launcher = subprocess.Popen([sys.executable, "-m", "bpe_mav.cli", "run", str(cfg), "--speedup", "1", "--duration", "16",
-                                 "--pack", "2", "--restart", "--out", str(out), *run_args(base)],
-                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    try:
-        _wait_for(out / "sim.mcap")
-        time.sleep(5.0)
-        os.kill(pid_of("controller", f"udpin:127.0.0.1:{base}", f"udpin:127.0.0.1:{base + 1}"), signal.SIGKILL)
-        stdout, stderr = launcher.communicate(timeout=120)
-    finally:
-        if launcher.poll() is None:
-            launcher.kill()
-    assert launcher.returncode == 0, stderr
+    stdout = _run_killing_a_controller(cfg, out, base, ["--duration", "16", "--pack", "2"], 5.0,
+                                       f"udpin:127.0.0.1:{base}", f"udpin:127.0.0.1:{base + 1}")
     assert "controller of vehicles 1-2 was killed by SIGKILL; restarting it in 2 s" in stdout
     summary = json.loads((out / "summary.json").read_text())
     assert summary["controller_restarts"] == [1, 1, 0, 0] and summary["controller_processes"] == 2
