@@ -112,6 +112,26 @@ def _detrended_rms(err: np.ndarray, t: np.ndarray) -> float:
     return float(np.sqrt(np.mean((err - basis @ coef) ** 2)))
 
 
+def _parts(t_meas: np.ndarray, p_meas: np.ndarray, v_meas: np.ndarray, windows: list[tuple[float, float]]) -> list[tuple]:
+    """Each window's measured times, positions and starting velocity."""
+    parts = []
+    for t0, t1 in windows:
+        sel = _window(t_meas, t0, t1)
+        parts.append((t_meas[sel], p_meas[sel], v_meas[sel][0]))
+    return parts
+
+
+def _position_error(resp: Response, t_cmd: np.ndarray, targets: np.ndarray, parts: list[tuple], h: float) -> float:
+    """Mean square of the position error of ``resp`` flown with ``targets`` over the windows
+    (``_parts``), each from its measured state and less its best straight line in time."""
+    total, count = 0.0, 0
+    for tm, pm, v0 in parts:
+        grid, p, _ = simulate(resp, True, t_cmd, targets, tm[0], tm[-1], pm[0], v0, h)
+        total += _detrended_rms(_at(grid, p, tm) - pm, tm) ** 2 * len(tm)
+        count += len(tm)
+    return total / count
+
+
 def fit_position(t_cmd: np.ndarray, targets: np.ndarray, t_meas: np.ndarray, p_meas: np.ndarray, v_meas: np.ndarray,
                  windows: list[tuple[float, float]], *, max_delay_s: float = 1.0) -> Fit:
     """The cascade's d, tau, K and gamma for targets with a position, jointly over ``windows``.
@@ -122,19 +142,11 @@ def fit_position(t_cmd: np.ndarray, targets: np.ndarray, t_meas: np.ndarray, p_m
     straight line in time, so that a slowly drifting estimate (PX4's EKF wanders by
     0.3 m/s) is not fitted as a response.
     """
-    parts = []
-    for t0, t1 in windows:
-        sel = _window(t_meas, t0, t1)
-        parts.append((t_meas[sel], p_meas[sel], v_meas[sel][0]))
+    parts = _parts(t_meas, p_meas, v_meas, windows)
 
     def cost(x: np.ndarray, h: float = GRID_S) -> float:
         resp = Response(delay_s=float(x[0]), tau_s=float(np.exp(x[1])), position_gain_per_s=float(x[2]), accel_gain=float(x[3]))
-        total, count = 0.0, 0
-        for tm, pm, v0 in parts:
-            grid, p, _ = simulate(resp, True, t_cmd, targets, tm[0], tm[-1], pm[0], v0, h)
-            total += _detrended_rms(_at(grid, p, tm) - pm, tm) ** 2 * len(tm)
-            count += len(tm)
-        return float(np.sqrt(total / count))
+        return float(np.sqrt(_position_error(resp, t_cmd, targets, parts, h)))
 
     best = min((cost(np.array([d, lt, k, 1.0]), COARSE_S), d, lt, k) for d in np.arange(0.0, max_delay_s + 1e-9, 0.1)
                for lt in np.log([0.1, 0.3, 0.6, 1.2]) for k in (0.5, 1.0, 2.0))
@@ -155,20 +167,12 @@ def fit_drift_gain(resp: Response, t_cmd: np.ndarray, targets: np.ndarray, drift
     window's measured state). targets: the targets as sent (b not taken out);
     drift_at_cmd: (M, c) b at the targets' times. The cost is scanned over DRIFT_GAINS and
     its minimum refined by a parabola through the three best neighbours."""
-    parts = []
-    for t0, t1 in windows:
-        sel = _window(t_meas, t0, t1)
-        parts.append((t_meas[sel], p_meas[sel], v_meas[sel][0]))
+    parts = _parts(t_meas, p_meas, v_meas, windows)
 
     def cost(g: float) -> float:
         flown = targets.copy()
         flown[:, 1] -= g * drift_at_cmd
-        total, count = 0.0, 0
-        for tm, pm, v0 in parts:
-            grid, p, _ = simulate(resp, True, t_cmd, flown, tm[0], tm[-1], pm[0], v0, GRID_S)
-            total += _detrended_rms(_at(grid, p, tm) - pm, tm) ** 2 * len(tm)
-            count += len(tm)
-        return total / count
+        return _position_error(resp, t_cmd, flown, parts, GRID_S)
 
     costs = np.array([cost(float(g)) for g in DRIFT_GAINS])
     k = int(np.clip(np.argmin(costs), 1, len(costs) - 2))
