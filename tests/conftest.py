@@ -20,10 +20,14 @@ import sys
 _next_block = itertools.count()
 
 
+_WORKER = int(os.environ.get("PYTEST_XDIST_WORKER", "gw0")[2:] or 0)  # the suite runs on both cores (pytest-xdist)
+
+
 def free_port_block(size: int = 40) -> int:
-    """A base port with ``size`` consecutive free UDP ports (tests never share ports)."""
+    """A base port with ``size`` consecutive free UDP ports (tests never share ports): each
+    xdist worker (up to four) draws from its own range of 10,000, so two never probe the same block."""
     for _ in range(200):
-        base = 20000 + ((os.getpid() * 7 + next(_next_block) * 97) % 300) * 100
+        base = 20000 + (_WORKER % 4) * 10000 + ((os.getpid() * 7 + next(_next_block) * 97) % 100) * 100
         socks = []
         try:
             for p in range(base, base + size):

@@ -23,7 +23,7 @@ import pytest
 from bpe_mav.record.tlog import read_tlog
 from conftest import CONFIGS, free_port_block
 
-pytestmark = [pytest.mark.firmware, pytest.mark.timeout(1200)]
+pytestmark = [pytest.mark.firmware, pytest.mark.timeout(1200), pytest.mark.xdist_group("firmware")]  # one firmware swarm at a time
 
 FLIGHTS = [  # autopilot, environment variable, abs(delta(100 s)) at most (m)
     ("ardupilot", "BPE_MAV_ARDUCOPTER", 0.05),
