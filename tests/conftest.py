@@ -77,3 +77,22 @@ def pid_of(*needles: str, wait_s: float = 20.0) -> int:
         time.sleep(0.05)
     assert len(found) == 1, f"{needles}: {found}"
     return found[0]
+
+
+@pytest.fixture(autouse=True)
+def _machine_share(request, tmp_path_factory):
+    """Tests marked ``alone`` run while no other test runs: they assert how a real-time
+    swarm keeps its 5 ms waits and 20 ms frames, which the other worker's lockstep swarm
+    (1.5 cores) would take from it. Every other test holds a shared lock, an ``alone`` one
+    the exclusive lock; a turnstile taken first by both keeps the exclusive one from
+    waiting behind a stream of shared ones."""
+    import fcntl
+
+    root = tmp_path_factory.getbasetemp().parent if os.environ.get("PYTEST_XDIST_WORKER") else tmp_path_factory.getbasetemp()
+    alone = request.node.get_closest_marker("alone") is not None
+    with open(root / "bpe-mav-turnstile.lock", "a") as gate, open(root / "bpe-mav-machine.lock", "a") as machine:
+        fcntl.flock(gate, fcntl.LOCK_EX)
+        fcntl.flock(machine, fcntl.LOCK_EX if alone else fcntl.LOCK_SH)
+        if not alone:
+            fcntl.flock(gate, fcntl.LOCK_UN)
+        yield

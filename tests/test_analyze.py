@@ -117,6 +117,7 @@ def test_a_simulator_killed_with_sigkill_leaves_a_readable_recording(configs, tm
     assert np.all(np.diff(truth.t_s) > 0)
 
 
+@pytest.mark.alone  # times the controllers' 5 ms waits in real time
 def test_a_pymavlink_telemetry_log_is_converted_and_analysed(configs, tmp_path):
     """pymavlink records the ground-station stream of a real-time run; `convert` turns the
     tlog into MCAP with the swarm's positions, and `analyze` finds the run's |delta|."""

@@ -108,6 +108,7 @@ def _fly(hosts: Hosts, cfg, out, duration_s: float, *, lockstep: bool) -> tuple[
     return summary.delta_norm, {"controllers": stats, "vehicles": sim_stats["vehicles"], "timing": sim_stats["timing"]}
 
 
+@pytest.mark.alone  # real time through a shaper: the frames kept fresh depend on the CPU it gets
 def test_swarm_flies_across_separate_hosts_through_a_shaped_network(configs, tmp_path, hosts):
     cfg = configs / "paper_2d_square.toml"
     sc = load_scenario(cfg)
