@@ -69,7 +69,7 @@ class VelocityDrift:
             if dt <= 0:
                 return  # a repeat or a reordered sample
             step = p - last[1] - 0.5 * dt * (v + last[2])
-            if dt > MAX_GAP_S or float(np.max(np.abs(step))) > RESET_JUMP_M:
+            if dt > MAX_GAP_S or float(np.abs(step).max()) > RESET_JUMP_M:
                 self.samples.clear()
                 self.history.clear()
                 self._drift = None
@@ -86,7 +86,9 @@ class VelocityDrift:
             self.samples.popleft()
         t0, q0 = self.samples[0]
         span = t_s - t0
-        self._drift = np.clip((q - q0) / span, -MAX_DRIFT_M_S, MAX_DRIFT_M_S) if span >= 0.5 * self.window_s else None
+        # (np.minimum / np.maximum: np.clip's Python dispatch costs more than the rest of a
+        # sample, taken 50 times a second per vehicle)
+        self._drift = np.minimum(np.maximum((q - q0) / span, -MAX_DRIFT_M_S), MAX_DRIFT_M_S) if span >= 0.5 * self.window_s else None
         if self._drift is not None:  # an average over [t0, t_s]: it stands for the middle of that span
             mid = 0.5 * (t0 + t_s)
             self.history.append((mid, self._drift))

@@ -50,7 +50,8 @@ class SharedPosition:
             return enu_m
         local_now = p_local + v_local * (gap_ms / 1000.0)
         sample = enu_m - local_now
-        if self.samples >= 10 and float(np.linalg.norm(sample - self.offset)) > RESET_JUMP_M:
+        jump = sample - self.offset
+        if self.samples >= 10 and float(np.sqrt(jump @ jump)) > RESET_JUMP_M:
             self.samples = 0
             self.resets += 1
             self.last_cell = None
