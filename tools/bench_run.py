@@ -3,6 +3,10 @@
     python tools/bench_run.py lockstep            # the paper's 2-D run, 100 s at 50 Hz
     python tools/bench_run.py swarm [--counts 20,50,100] [--seconds 20] [--pack K]
 
+Each figure comes after the floor's (tools/bench_floor.py: the same processes-and-UDP
+pattern with no work in it) measured in the same run, so that runs on different machines
+compare.
+
 lockstep: multiples of real time of ``bpe-mav run configs/paper_2d_square.toml`` with one
 controller process per vehicle, with the four packed into one process (``--pack 4``) and
 with the simulator and controllers in one process (``--in-process``); start-up excluded:
@@ -30,9 +34,11 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "tools"))
 
 import numpy as np  # noqa: E402
 
+import bench_floor  # noqa: E402  (tools/bench_floor.py: the same pattern with no work in it)
 from bpe_mav.formation.scenario import grid_scenario_toml  # noqa: E402
 from bpe_mav.launcher import RunOptions, launch  # noqa: E402
 from bpe_mav.record.reader import read_messages, read_metadata  # noqa: E402
@@ -103,10 +109,14 @@ def main() -> None:
     ap.add_argument("--base-port", type=int, default=40000)
     ap.add_argument("--pack", type=int, default=1, help="swarm: vehicles per controller process")
     args = ap.parse_args()
+    # first the floor (tools/bench_floor.py) on this machine as it is now: the figures below
+    # are worth reading only beside it
     if args.what == "lockstep":
+        bench_floor.lockstep(5000, args.base_port + 900)
         lockstep(args.base_port)
     else:
         for n in (int(c) for c in args.counts.split(",")):
+            bench_floor.swarm(n, args.seconds, args.base_port + 5000, batched=True)
             swarm(n, args.seconds, args.base_port, args.pack)
 
 
