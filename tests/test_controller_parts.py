@@ -181,3 +181,92 @@ def test_relay_policy_passes_its_own_vehicle_at_the_control_rate_in_real_time_an
     assert kinds(sent_rt) == {"GLOBAL_POSITION_INT": 40, "LOCAL_POSITION_NED": 40, "SYSTEM_TIME": 2}  # 20 Hz; the time always
     assert kinds(sent_ls) == {"GLOBAL_POSITION_INT": 100, "LOCAL_POSITION_NED": 100, "SYSTEM_TIME": 2}
     assert {m.get_srcSystem() for m in sent_rt + sent_ls} == {3}  # never another vehicle's, never its attitude
+
+
+def _square():
+    from bpe_mav.config import load_scenario
+    from conftest import CONFIGS
+
+    return load_scenario(CONFIGS / "paper_2d_square.toml")
+
+
+def _bearing(index, p_i, p_j, t_neighbour, t_own):
+    from bpe_mav.controller.neighbours import Bearing
+
+    rel = np.asarray(p_j, float) - np.asarray(p_i, float)
+    return Bearing(index, rel / np.linalg.norm(rel), t_neighbour, t_own, min(t_neighbour, t_own))
+
+
+def test_the_law_step_is_the_stacked_law_of_the_same_instant_plus_the_exact_increment():
+    """Agent 2 of the paper's square at t = 7.3 s, its neighbours' positions of the same
+    instant: the velocity is row 2 of the stacked law (eq. ui) with p*_ij(t), its
+    feedforward the exact increment of p*_2 over the period; at the desired formation
+    itself the feedback vanishes and the velocity is the feedforward."""
+    from bpe_mav.controller.law import Law
+    from bpe_mav.formation.bearing import bearings, edge_vectors
+    from bpe_mav.formation.control import formation_velocity
+
+    sc = _square()
+    graph, motion, dt, t = sc.graph(), sc.motion(), 0.02, 7.3
+    law = Law(motion, 1, kp=1.0, dt_s=dt)
+    rng = np.random.default_rng(3)
+    p = motion.positions(t) + rng.normal(0.0, 0.4, (4, 2))
+    step = law.step(t, [_bearing(j, p[1], p[j], t, t) for j in graph.neighbours(1)])
+    ff = (motion.positions(t + dt)[1] - motion.positions(t)[1]) / dt
+    stacked = formation_velocity(4, graph.tails, graph.heads, bearings(p, graph.tails, graph.heads),
+                                 edge_vectors(motion.positions(t), graph.tails, graph.heads), np.tile(ff, (4, 1)), kp=1.0)
+    assert np.allclose(step.feedforward, ff, atol=1e-12) and np.allclose(step.velocity, stacked[1], atol=1e-12)
+    assert not step.saturated and np.allclose(step.desired, motion.positions(t)[1], atol=1e-12)
+    at_rest = law.step(t, [_bearing(j, motion.positions(t)[1], motion.positions(t)[j], t, t) for j in graph.neighbours(1)])
+    assert np.allclose(at_rest.velocity, ff, atol=1e-9)
+    # no fresh neighbour: a hold
+    assert np.array_equal(law.step(t, []).velocity, np.zeros(2))
+
+
+def test_a_late_bearing_is_paired_with_p_star_of_its_own_instant():
+    """A neighbour position 0.2 s old, on a formation that sits exactly on p*: stamped, the
+    bearing agrees with p*_ij of its instant and the feedback is zero; unstamped (the
+    naive law), it is paired with p*_ij now and the command is off by k_p |pi p*_ij|."""
+    from bpe_mav.controller.law import Law
+
+    sc = _square()
+    motion, t, late = sc.motion(), 30.0, 29.8
+    own_then, own_now = motion.positions(late)[0], motion.positions(t)[0]
+    b = _bearing(1, own_then, motion.positions(late)[1], late, t)
+    stamped = Law(motion, 0, kp=1.0, dt_s=0.02).step(t, [b])
+    naive = Law(motion, 0, kp=1.0, dt_s=0.02, stamp_bearings=False).step(t, [b])
+    assert np.allclose(stamped.velocity, stamped.feedforward, atol=1e-9)
+    off = float(np.linalg.norm(naive.velocity - naive.feedforward))
+    assert 0.05 < off < 1.0  # the square turns at 0.5236 rad/s: 0.2 s is 6 degrees of p*_12
+
+
+def test_the_law_step_is_saturated_at_the_speed_limit_keeping_its_direction():
+    from bpe_mav.controller.law import Law
+
+    sc = _square()
+    motion, t = sc.motion(), 0.0
+    p = motion.positions(t).copy()
+    p[1] += (3.0, -4.0)  # far off: a large feedback
+    free = Law(motion, 0, kp=5.0, dt_s=0.02).step(t, [_bearing(1, p[0], p[1], t, t)])
+    capped = Law(motion, 0, kp=5.0, dt_s=0.02, max_speed_m_s=0.2).step(t, [_bearing(1, p[0], p[1], t, t)])
+    assert np.linalg.norm(free.velocity) > 0.4 and capped.saturated
+    assert np.isclose(np.linalg.norm(capped.velocity), 0.2) and np.allclose(capped.velocity / 0.2, free.velocity / np.linalg.norm(free.velocity))
+
+
+def test_the_position_reference_integrates_the_feedback_and_leads_it():
+    """rho = p* + sigma: sigma starts at p~ and integrates the feedback step by step; the
+    targets lead it by 0.8 L (formation/command.py): for a feedback rising at 0.5 m/s^2,
+    r = p*_lead + sigma + 0.8 L fb + (0.8 L)^2 / 2 fb', u = v*_lead + fb + 0.8 L fb', a = a* + fb'."""
+    from bpe_mav.formation.command import FEEDBACK_HORIZON, PositionReference
+
+    ref = PositionReference()
+    p0, lead, zero = np.array([0.3, -0.2]), 0.5, np.zeros(2)
+    fbs = [np.array([0.1, 0.0]) + np.array([0.5, 0.0]) * 0.02 * k for k in range(4)]
+    for k, fb in enumerate(fbs):
+        r, u, a = ref.targets(0.02 * k, p0, fb, 0.02 if k else 0.0, zero, zero, zero, lead)
+    sigma = p0 + 0.02 * sum(fbs[:3])
+    c = FEEDBACK_HORIZON * lead
+    assert np.allclose(ref.sigma, sigma, atol=1e-12)
+    assert np.allclose(r, sigma + c * fbs[3] + 0.5 * c * c * np.array([0.5, 0.0]), atol=1e-12)
+    assert np.allclose(u, fbs[3] + c * np.array([0.5, 0.0]), atol=1e-12) and np.allclose(a, [0.5, 0.0], atol=1e-12)
+    assert ref.tracking_m is None

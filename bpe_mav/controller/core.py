@@ -19,8 +19,9 @@ HEARTBEAT, and
 4. on every own GLOBAL_POSITION_INT: relays it (and SYSTEM_TIME) to the controllers of
    its neighbours, makes bearings from the latest neighbour positions, runs the law
    (eq. ui) with p*_ij at the bearings' measurement times and the exact desired
-   increment as feedforward, saturates, and sends one SET_POSITION_TARGET_LOCAL_NED
-   whose time_boot_ms echoes the position it answers (the simulator's lockstep);
+   increment as feedforward, saturates (controller/law.py), and sends one
+   SET_POSITION_TARGET_LOCAL_NED (on the position path with the reference of
+   formation/command.py) whose time_boot_ms echoes the position it answers (the simulator's lockstep);
 5. once a second, just before a command, sends TIMESYNC with ts1 = the boot time of the
    position that command answers; the autopilot's reply carries in tc1 its boot time
    when the message arrived, so tc1 - ts1 is the lag from a position to the moment its
@@ -35,6 +36,7 @@ controller keeps listening and recording but sends no more setpoints.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import logging
 import statistics
@@ -49,6 +51,7 @@ import numpy as np
 from bpe_mav.controller.bringup import BringUp, BringUpError, VehicleState
 from bpe_mav.controller.cadence import Cadence
 from bpe_mav.controller.clocks import ClockOffsets
+from bpe_mav.controller.law import Law
 from bpe_mav.controller.neighbours import REBOOT_STEP_MS, NeighbourTable
 from bpe_mav.controller.pacing import PaceRecord
 from bpe_mav.controller.relay import RelayPolicy
@@ -56,9 +59,9 @@ from bpe_mav.controller.separation import SeparationMonitor
 from bpe_mav.errors import BpeMavError
 from bpe_mav.formation import response as plant
 from bpe_mav.formation.bearing import bearings as desired_bearings
-from bpe_mav.formation.command import (FADE_IN_S, POSITION, FeedbackRate, TrackingCorrection, choose, feedback_weight,
-                                      position_gain, position_target, tracking_gain)
-from bpe_mav.formation.control import agent_velocity, fastest_rate, saturate
+from bpe_mav.formation.command import (FADE_IN_S, POSITION, PositionReference, TrackingCorrection, choose, feedback_weight,
+                                      position_gain, tracking_gain)
+from bpe_mav.formation.control import fastest_rate
 from bpe_mav.formation.drift import VelocityDrift, compensation
 from bpe_mav.formation.scenario import Scenario
 from bpe_mav.mavlink.autopilot import PROFILES, AutopilotProfile, profile_for
@@ -194,11 +197,11 @@ class Controller:
         self.response: plant.ResponseModel | None = None  # known once the autopilot is (see _resolve_response)
         self.response_lead_s = 0.0
         self.fade_in_s = 0.0  # the bearing feedback's fade-in on the position path (command.py)
-        self.tracking: TrackingCorrection | None = None  # the position path's tracking correction (command.py)
-        self.tracking_m: np.ndarray | None = None  # its latest correction to the position target
-        self.sigma: np.ndarray | None = None  # the integral of the law's feedback: the reference is p*_i + sigma
-        self.fb_rate = FeedbackRate()
-        self.last_fb: tuple[float, np.ndarray] | None = None  # (mission time, feedback) of the previous step
+        # the position path's reference p*_i + sigma (command.py; None: it (re)starts at the
+        # next step, where the vehicle is) and the mission time of its latest step
+        self.reference: PositionReference | None = None
+        self.reference_t: float | None = None
+        self.law = Law(self.motion, self.index, self.kp, self.dt, scenario.control.max_speed_m_s, config.stamp_bearings)
         self.hold_enu: np.ndarray | None = None  # the point held before the mission and after a breach
         self.drift = VelocityDrift()  # the autopilot's velocity estimate against its position's (formation/drift.py)
         # shared -> local frame offset frozen when the reference (or the hold) starts: the fused
@@ -273,6 +276,7 @@ class Controller:
         if self.command_path == POSITION and not self.response.ideal:
             g = desired_bearings(self.motion.positions(0.0), self.graph.tails, self.graph.heads)
             self.kp = position_gain(kp, fastest_rate(self.graph, g), lead)
+            self.law = dataclasses.replace(self.law, kp=self.kp)
         self.event(f"flying {self.command_path} targets for the {self.response.name} response"
                    + (f", led {lead:.3f} s" if self.command_path == POSITION else "")
                    + (f", gain k_p {self.kp:.3g} (the scenario's {kp:g}, capped against the lag)" if self.kp < kp else ""))
@@ -665,51 +669,28 @@ class Controller:
             if j in fresh:
                 self.stale_reported.discard(j)
                 self.event(f"neighbour {j + 1} back")
-        i = self.index
-        t_apply = t + self.lead_s  # when this command takes effect on the vehicle
-        t_lead = t_apply + self.response_lead_s  # when the vehicle's position answers it (position path)
-        dt = self.dt
-        # p* at every instant this step needs, in one evaluation: now, when the command applies
-        # and one period later (the exact increment as feedforward), about the lead (position
-        # path), and each bearing's two ends
-        ends = [(b.t_neighbour_s, b.t_self_s) for b in bearings] if self.cfg.stamp_bearings else []
-        p_star = self.motion.positions(np.array([t, t_apply, t_apply + dt, t_lead - dt, t_lead, t_lead + dt,
-                                                 *(x for pair in ends for x in pair)]))
-        p_star_i = p_star[0, i]
-        feedforward = (p_star[2, i] - p_star[1, i]) / dt
-        if bearings:
-            g = np.array([b.g for b in bearings])
-            js = np.array([b.index for b in bearings])
-            if self.cfg.stamp_bearings:  # p*_ij at the instants of the bearing's two ends
-                k = 6 + 2 * np.arange(len(bearings))
-                rel = p_star[k, js] - p_star[k + 1, i]
-            else:
-                rel = p_star[1, js] - p_star[1, i]
-            v = agent_velocity(g, rel, feedforward, kp=self.kp)
-        else:
-            v = np.zeros(self.scenario.dimension)  # no fresh neighbour: hold
-        v_sat, sat = saturate(v[None, :], self.scenario.control.max_speed_m_s)
-        v = v_sat[0]
+        law = self.law.step(t, bearings, lead_s=self.lead_s, response_lead_s=self.response_lead_s)
+        v, feedforward, p_star_i = law.velocity, law.feedforward, law.desired
         self.steps += 1
-        self.saturated_steps += int(sat[0])
-        if bool(sat[0]) != self.saturated:
-            self.saturated = bool(sat[0])
+        self.saturated_steps += int(law.saturated)
+        if law.saturated != self.saturated:
+            self.saturated = law.saturated
             self.event(f"speed limit {'reached: command saturated' if self.saturated else 'no longer reached'}", logging.DEBUG)
         if self.command_path == POSITION:
             v = feedforward + feedback_weight(t, self.fade_in_s) * (v - feedforward)  # faded in from mission start
-            target = self._position_target(t, p_i - p_star_i, v, feedforward, p_star[3:6, i], fix)
+            target = self._position_target(t, p_i - p_star_i, v, feedforward, law.desired_lead, fix)
         else:
             target = Target(self._to_enu_velocity(v, fix))
         if self.recorder:
             self.recorder.write("/controller/step", self._log_ns(), {
                 "t_s": t, "time_boot_ms": fix.time_boot_ms, "position_m": p_i.tolist(),
                 "desired_position_m": p_star_i.tolist(), "feedforward_m_s": feedforward.tolist(),
-                "command_enu_m_s": target.velocity.tolist(), "saturated": bool(sat[0]), "command_lead_s": self.lead_s,
+                "command_enu_m_s": target.velocity.tolist(), "saturated": law.saturated, "command_lead_s": self.lead_s,
                 "target_enu_m": None if target.position is None else target.position.tolist(),
                 "response_lead_s": self.response_lead_s,
                 "velocity_drift_enu_m_s": None if (d := self.drift.drift()) is None or self.command_path != POSITION else d.tolist(),
-                "sigma_m": None if self.sigma is None or self.command_path != POSITION else self.sigma.tolist(),
-                "tracking_m": None if self.tracking_m is None or self.command_path != POSITION else self.tracking_m.tolist(),
+                "sigma_m": None if (ref := self.reference) is None or ref.sigma is None or self.command_path != POSITION else ref.sigma.tolist(),
+                "tracking_m": None if ref is None or ref.tracking_m is None or self.command_path != POSITION else ref.tracking_m.tolist(),
                 "bearings": [{"vehicle": b.index + 1, "g": b.g.tolist(), "age_s": b.age_s} for b in bearings],
                 "stale": [j + 1 for j in stale],
             })
@@ -723,29 +704,21 @@ class Controller:
         dt = self.dt
         if self.fused[self.index].samples == 0:
             self._no_local()
-            self.sigma = None  # started once the local frame is known, from a fused position
+            self.reference = None  # started once the local frame is known, from a fused position
             return Target(self._to_enu_velocity(v, fix))
-        fb = v - feedforward
-        if self.sigma is None or self.last_fb is None or not 0 < t - self.last_fb[0] <= 1.0:
-            self.sigma = p_tilde  # (re)start the reference where the vehicle is
-            self.fb_rate = FeedbackRate()
-            self.ref_offset = None
+        ref, last = self.reference, self.reference_t
+        if ref is None or last is None or not 0 < t - last <= 1.0:
             assert self.response is not None  # resolved with the autopilot
-            self.tracking = None if self.response.ideal else TrackingCorrection(
-                self.motion, start_s=self.fade_in_s, gain=tracking_gain(self.response.drift.rms_m_s))
+            ref = self.reference = PositionReference(None if self.response.ideal else TrackingCorrection(
+                self.motion, start_s=self.fade_in_s, gain=tracking_gain(self.response.drift.rms_m_s)))
+            self.ref_offset = None  # (re)start the reference where the vehicle is
             step = 0.0
         else:
-            step = t - self.last_fb[0]
-            self.sigma = self.sigma + step * self.last_fb[1]
-        self.last_fb = (t, fb)
-        rate = self.fb_rate.update(fb, step)
+            step = t - last
+        self.reference_t = t
         a_star = (p_lead[2] - 2 * p_lead[1] + p_lead[0]) / (dt * dt)
         ff_lead = (p_lead[2] - p_lead[1]) / dt
-        r, u, a = position_target(self.sigma, fb, rate, p_lead[1], ff_lead, a_star, self.lead_s + self.response_lead_s)
-        self.tracking_m = None
-        if self.tracking is not None:  # how far the vehicle sits from its reference rho = p*_i + sigma
-            self.tracking_m = self.tracking.update(t, p_tilde - self.sigma, step)
-            r = r + self.tracking_m
+        r, u, a = ref.targets(t, p_tilde, v - feedforward, step, p_lead[1], ff_lead, a_star, self.lead_s + self.response_lead_s)
         return Target(self._pad(u), self.scenario.to_enu(r), self._pad(a))
 
     def _no_local(self) -> None:
@@ -849,7 +822,7 @@ class Controller:
                     self.hold_enu = np.array(start, dtype=float)
             if self.scenario.dimension == 2:
                 self.hold_enu[2] = self.scenario.site.altitude_m
-        self.sigma = None  # the reference restarts where the vehicle is when the mission (re)starts
+        self.reference = None  # the reference restarts where the vehicle is when the mission (re)starts
         return Target(np.zeros(3), self.hold_enu.copy(), np.zeros(3))
 
     # ------------------------------------------------------------ bring-up

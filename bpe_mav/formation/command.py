@@ -191,6 +191,41 @@ def position_target(sigma: np.ndarray, feedback: np.ndarray, feedback_rate: np.n
             ff_lead + feedback + lead * feedback_rate, a_star_lead + feedback_rate)
 
 
+class PositionReference:
+    """The position path's reference rho = p*_i + sigma and its targets, for one vehicle
+    (d,) or rows of vehicles (n, d): sigma starts at the vehicle's p~ = p - p* and then
+    integrates the law's feedback fb = v - v*_ff (the velocity each step asked for beyond
+    the feedforward); fb' is its difference between steps; ``position_target`` gives the
+    targets, ``tracking`` (None: none) adds its correction for how far the vehicle sits
+    from rho, e = p~ - sigma. The controllers and the offline ``simulate`` fly this one
+    reference."""
+
+    def __init__(self, tracking: TrackingCorrection | None = None) -> None:
+        self.tracking = tracking
+        self.sigma: np.ndarray | None = None
+        self.tracking_m: np.ndarray | None = None  # the latest correction
+        self._feedback: np.ndarray | None = None
+        self._rate = FeedbackRate()
+
+    def targets(self, t_s: float, p_tilde: np.ndarray, feedback: np.ndarray, step_s: float, p_star_lead: np.ndarray,
+                ff_lead: np.ndarray, a_star_lead: np.ndarray, lead_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(position, velocity, acceleration) targets at mission time t_s, ``step_s`` after
+        the previous call (the first starts sigma at ``p_tilde``), taken L = ``lead_s``
+        ahead; p_star_lead, ff_lead, a_star_lead: p*_i, the feedforward and a*_i at t + L."""
+        if self.sigma is None or self._feedback is None:
+            self.sigma, step_s = p_tilde, 0.0
+        else:
+            self.sigma = self.sigma + step_s * self._feedback
+        self._feedback = feedback
+        rate = self._rate.update(feedback, step_s)
+        r, u, a = position_target(self.sigma, feedback, rate, p_star_lead, ff_lead, a_star_lead, lead_s)
+        self.tracking_m = None
+        if self.tracking is not None:
+            self.tracking_m = self.tracking.update(t_s, p_tilde - self.sigma, step_s)
+            r = r + self.tracking_m
+        return r, u, a
+
+
 class FeedbackRate:
     """The rate of change of the law's bearing feedback: the difference between steps.
     (Smoothing it with a 0.1 s first-order filter left PX4's run at 0.66 m instead of 0.09 m.)"""

@@ -21,8 +21,8 @@ import numpy as np
 
 from bpe_mav.formation import response as plant
 from bpe_mav.formation.bearing import bearings, edge_vectors
-from bpe_mav.formation.command import (POSITION, VELOCITY, FADE_IN_S, FeedbackRate, TrackingCorrection, feedback_weight,
-                                      position_gain, position_target, tracking_gain)
+from bpe_mav.formation.command import (POSITION, VELOCITY, FADE_IN_S, PositionReference, TrackingCorrection, feedback_weight,
+                                      position_gain, tracking_gain)
 from bpe_mav.formation.control import fastest_rate, formation_velocity, saturate
 from bpe_mav.formation.drift import DriftProcess, VelocityDrift, compensation
 from bpe_mav.formation.graph import Graph
@@ -105,7 +105,6 @@ def simulate_sampled(
     flown = not (response.ideal and command == VELOCITY)
     if flown:
         vel = np.zeros((n, d))
-        sigma = np.zeros((n, d))  # the integral of the feedback: rho = p* + sigma
         sent: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
         has_pos = np.full(n, command == POSITION)
         delay_k = plant.delay_steps(response.for_kind(command == POSITION), dt)
@@ -117,9 +116,9 @@ def simulate_sampled(
             p_next = motion.positions(t_lead + dt)
             v_lead = (p_next - p_lead) / dt  # the exact increment, as the feedforward
             a_lead = (p_next - 2 * p_lead + motion.positions(t_lead - dt)) / (dt * dt)
-            fb_rate = FeedbackRate()
             fade_s = fade_in_s if fade_in_s is not None else (0.0 if response.ideal else FADE_IN_S)
-            tracking = None if response.ideal else TrackingCorrection(motion, start_s=fade_s, gain=tracking_gain(response.drift.rms_m_s))
+            reference = PositionReference(  # rho = p* + sigma, as the controllers fly it
+                None if response.ideal else TrackingCorrection(motion, start_s=fade_s, gain=tracking_gain(response.drift.rms_m_s)))
             compensate = None if response.ideal else VelocityDrift()  # as the controllers measure b
         drift = DriftProcess(response.drift, n, seed=drift_seed) if response.drift.rms_m_s > 0 else None
         b = np.zeros((n, d))
@@ -144,19 +143,13 @@ def simulate_sampled(
             positions[k + 1] = positions[k] + dt * u
             continue
         if command == POSITION:
-            if k == 0:
-                sigma = positions[0] - desired[0]
-            fb = u - feedforward[k]
-            rate = fb_rate.update(fb, dt)
-            r, uu, aa = position_target(sigma, fb, rate, p_lead[k], v_lead[k], a_lead[k], lead_s)
-            if tracking is not None:  # how far the (measured) vehicle sits from rho = p* + sigma
-                r = r + tracking.update(t[k], p_meas - (desired[k] + sigma), dt)
+            r, uu, aa = reference.targets(t[k], p_meas - desired[k], u - feedforward[k], dt if k else 0.0, p_lead[k], v_lead[k],
+                                          a_lead[k], lead_s)
             if compensate is not None:  # the velocity estimate's drift, measured and added (drift.py)
                 compensate.update(t[k], positions[k], vel + b)
                 dv, da = compensation(compensate.drift(), compensate.rate(), gain)
                 uu, aa = uu + dv, aa + da
             sent.append((r, uu, aa))
-            sigma = sigma + dt * fb
         else:
             sent.append((nan, u, nan))
         j = k - delay_k
