@@ -26,9 +26,15 @@ def test_lockstep_waits_for_a_neighbour_in_pace_99_of_100_steps():
     pace.add(4, True)  # one left: 99 of 100
     assert pace.waited_in_lockstep(4, here=True) and pace.count[4] == 99
     young = PaceRecord((1,))
-    for ok in (True, False, False):
-        young.add(1, ok)
-    assert young.waited_in_lockstep(1, here=True)  # three steps say little
+    assert young.waited_in_lockstep(1, here=True)  # nothing known yet: wait
+    young.add(1, True)
+    young.add(1, False)  # a lost datagram: not waited for again until 99 of 100 steps are in pace
+    assert not young.waited_in_lockstep(1, here=True)
+    for _ in range(97):
+        young.add(1, True)
+    assert not young.waited_in_lockstep(1, here=True)  # 98 of 99
+    young.add(1, True)
+    assert young.waited_in_lockstep(1, here=True)  # 99 of 100
 
 
 def test_real_time_waits_for_a_neighbour_in_pace_from_the_start_or_90_of_100_steps():

@@ -248,6 +248,7 @@ class Controller:
         self.clock_rate: float | None = None  # vehicle seconds per wall second (1 in real time, K at --speedup K)
         self.wait_timeouts = 0  # steps that went on without a neighbour waited for (lockstep, and real time)
         self.pace = PaceRecord(self.neighbours)  # was j's position of our instant here in time? (controller/pacing.py)
+        self.arrived: dict[int, deque[int]] = {j: deque(maxlen=8) for j in self.neighbours}  # boot ms of j's latest positions
         self.instant: tuple[int, float, float] | None = None  # real time: (boot ms, wall, wait) of our latest step
         self.instant_heard: dict[int, float | None] = {}  # neighbour -> how late its position of that instant came
         self.lead_s = 0.0  # measured lag from a position's time to its command taking effect
@@ -468,6 +469,8 @@ class Controller:
             self.fused[src].on_local(msg.time_boot_ms, (msg.x, msg.y, msg.z), (msg.vx, msg.vy, msg.vz))
         elif kind == "GLOBAL_POSITION_INT":
             fix = self._fused_fix(src, msg)
+            if src in self.arrived:
+                self.arrived[src].append(fix.time_boot_ms)
             if src not in self.neighbours:
                 t_src = self.clock.mission_time_s(src + 1, fix.time_boot_ms)
                 if t_src is not None:
@@ -520,7 +523,7 @@ class Controller:
             # latest position there is, stamped with its time, is used.
             if self.cfg.lockstep:
                 for j in self.neighbours:
-                    ok = self._heard_since(j, ms_prev)
+                    ok = ms_prev in self.arrived[j]  # its position of that instant came (a newer one does not say so)
                     self.pace.add(j, ok)
                     if self.pace.waited_in_lockstep(j, ok):
                         expected.add(j)

@@ -1,7 +1,8 @@
 """Which neighbours a step waits for: each one's pace over the last steps.
 
-A neighbour is in pace at a step when its position of our previous instant (lockstep) or
-of our current instant within the wait (real time) was here in time. Waiting for one that
+A neighbour is in pace at a step when its position of our previous instant came at all
+(lockstep: it is late only when lost) or its position of our current instant came within
+the wait (real time). Waiting for one that
 is not in pace would only stall the swarm: over a lossy or jittery link, or from a SITL
 instance whose boot times say nothing about ours, the latest position there is, stamped
 with its time, is used instead.
@@ -16,7 +17,7 @@ LOCKSTEP_SHARE = 0.99  # lockstep: waited for when in pace this often
 # real time: a busy machine makes a neighbour late now and then (two late steps dropped it
 # from the wait for up to 2 s at 0.99); a SITL instance is late nearly always
 REALTIME_SHARE = 0.9
-YOUNG = 20  # a record this short says little: the first steps are judged by themselves
+YOUNG = 20  # real time: a record this short says little, the first steps are judged by themselves
 
 
 class PaceRecord:
@@ -35,9 +36,18 @@ class PaceRecord:
 
     def waited_in_lockstep(self, j: int, here: bool) -> bool:
         """Lockstep: j's position of our previous instant is ``here``; wait for its next one
-        when it is and j was in pace in 99% of the record (any young record)."""
+        when it is and j was in pace in 99% of the record: from the start until it is late
+        once, then again once 99 of its last 100 steps were in pace.
+
+        In lockstep a neighbour's position of an instant always comes on a clean link (it
+        relays it before it answers, and the simulator waits for the answers), however
+        loaded the machine: a miss is a lost datagram, and waiting for that neighbour again
+        would wait 0.25 s at its next loss. The paper's square, 30 s at 10% loss: with
+        misses forgiven in the first 20 steps, and a newer position taken for the one
+        missed, 16 such waits and 9.0-9.2 s of wall time; now 6, one per neighbour pair,
+        and 6.1-7.2 s (5.2-6.4 s without loss)."""
         q = self.record[j]
-        return here and (len(q) < YOUNG or self.count[j] >= LOCKSTEP_SHARE * len(q))
+        return here and self.count[j] >= LOCKSTEP_SHARE * len(q)
 
     def waited_in_real_time(self, j: int) -> bool:
         """Real time: wait for j when it was in pace in 90% of the record, or, while the
