@@ -163,8 +163,10 @@ def test_a_killed_controller_is_reported_restarted_and_rejoins(configs, tmp_path
     gap = int(np.argmax(np.diff(answered)))  # the simulator's boot time is mission time here
     last_answer, first_new = answered[gap], answered[gap + 1]
     # killed about 8 s after the simulator's recording appeared (a loaded machine starts the
-    # mission a little later), and recorded up to its last second: the recorder's flush interval
-    assert 6.0 < last_answer < 9.5 and t_kill <= last_answer < t_kill + 1.0
+    # mission a little later), and recorded up to its last second: the recorder flushes at
+    # the first write 1 s of wall time after the last flush (a run beside the other xdist
+    # worker lost exactly 1.00 s of mission time: 0.1 s is left for the write that flushes)
+    assert 6.0 < last_answer < 9.5 and t_kill <= last_answer < t_kill + 1.1
     assert first_new > last_answer + 2.0 and t_back >= first_new
 
     # the vehicle held still from 1 s after its last setpoint until the restart
