@@ -131,6 +131,18 @@ def test_a_lockstep_step_answers_once_every_neighbour_of_its_instant_is_in(confi
     rig.deliver()
     assert [s.time_boot_ms for s in _setpoints(rig.sent())] == [BOOT_AT_START_MS + 20] and rig.ctl.wait_timeouts == 1
 
+    # its position of that instant never came (lost): a newer one does not stand for it, and
+    # it is not waited for again until it keeps pace (over a lossy link every wait for it
+    # would end in a timeout at its next loss)
+    rig.position(1, 2 * dt, rig.desired_enu(2 * dt)[1])
+    rig.deliver()
+    rig.position(0, 2 * dt, rig.desired_enu(2 * dt)[0])
+    rig.deliver()
+    assert [s.time_boot_ms for s in _setpoints(rig.sent())] == [BOOT_AT_START_MS + 40]
+    rig.position(0, 3 * dt, rig.desired_enu(3 * dt)[0])  # and its next one is lost too
+    rig.deliver()
+    assert [s.time_boot_ms for s in _setpoints(rig.sent())] == [BOOT_AT_START_MS + 60] and rig.ctl.wait_timeouts == 1
+
 
 def test_a_relayed_position_from_the_wrong_controller_is_dropped_and_counted(configs):
     rig = _flying_px4(configs)
