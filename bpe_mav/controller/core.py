@@ -167,7 +167,6 @@ class Controller:
         self.index = config.vehicle
         self.sysid = config.vehicle + 1
         self.motion = scenario.motion()
-        self.kp = scenario.control.kp
         self.dt = 1.0 / scenario.control.rate_hz
         self.frame = EnuFrame(GeodeticOrigin(scenario.site.origin_lat_deg, scenario.site.origin_lon_deg, scenario.site.origin_alt_m))
         self.graph = scenario.graph()
@@ -201,7 +200,8 @@ class Controller:
         # next step, where the vehicle is) and the mission time of its latest step
         self.reference: PositionReference | None = None
         self.reference_t: float | None = None
-        self.law = Law(self.motion, self.index, self.kp, self.dt, scenario.control.max_speed_m_s, config.stamp_bearings)
+        self.law = Law(self.motion, self.index, kp=scenario.control.kp, dt_s=self.dt, max_speed_m_s=scenario.control.max_speed_m_s,
+                       stamp_bearings=config.stamp_bearings)  # its gain capped once the response is known
         self.hold_enu: np.ndarray | None = None  # the point held before the mission and after a breach
         self.drift = VelocityDrift()  # the autopilot's velocity estimate against its position's (formation/drift.py)
         # shared -> local frame offset frozen when the reference (or the hold) starts: the fused
@@ -276,11 +276,10 @@ class Controller:
         kp = self.scenario.control.kp
         if self.command_path == POSITION and not self.response.ideal:
             g = desired_bearings(self.motion.positions(0.0), self.graph.tails, self.graph.heads)
-            self.kp = position_gain(kp, fastest_rate(self.graph, g), lead)
-            self.law = dataclasses.replace(self.law, kp=self.kp)
+            self.law = dataclasses.replace(self.law, kp=position_gain(kp, fastest_rate(self.graph, g), lead))
         self.event(f"flying {self.command_path} targets for the {self.response.name} response"
                    + (f", led {lead:.3f} s" if self.command_path == POSITION else "")
-                   + (f", gain k_p {self.kp:.3g} (the scenario's {kp:g}, capped against the lag)" if self.kp < kp else ""))
+                   + (f", gain k_p {self.law.kp:.3g} (the scenario's {kp:g}, capped against the lag)" if self.law.kp < kp else ""))
 
     # ------------------------------------------------------------ recording
 
