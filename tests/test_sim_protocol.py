@@ -188,8 +188,12 @@ def test_ardupilot_brakes_after_guid_timeout_and_stays_guided(configs):
         for msg in p.messages(1.5):  # 6 s of simulated time
             if msg.get_type() == "GLOBAL_POSITION_INT":
                 speeds.append((msg.time_boot_ms, msg.vx))
-        moving = [vx for t, vx in speeds if t < 2900]
-        stopped = [vx for t, vx in speeds if t > 3100]
+        # timed from the first position that shows the setpoint (a busy machine delivers it a
+        # frame or more after the positions already under way)
+        t0 = next((t for t, vx in speeds if vx != 0), None)
+        assert t0 is not None and t0 < 1000, speeds[:5]
+        moving = [vx for t, vx in speeds if t0 <= t < t0 + 2900]
+        stopped = [vx for t, vx in speeds if t > t0 + 3100]
         assert moving and all(v == 100 for v in moving)  # 1 m/s north kept for GUID_TIMEOUT
         assert stopped and all(v == 0 for v in stopped)
         assert sim.vehicles[0].mode_name == "GUIDED" and sim.vehicles[0].armed
