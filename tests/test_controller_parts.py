@@ -276,3 +276,26 @@ def test_the_position_reference_integrates_the_feedback_and_leads_it():
     assert np.allclose(r, sigma + c * fbs[3] + 0.5 * c * c * np.array([0.5, 0.0]), atol=1e-12)
     assert np.allclose(u, fbs[3] + c * np.array([0.5, 0.0]), atol=1e-12) and np.allclose(a, [0.5, 0.0], atol=1e-12)
     assert ref.tracking_m is None
+
+
+def test_real_time_sleep_is_planned_from_the_vehicle_clock_rate_measured_over_a_second():
+    """50 Hz positions at --speedup 2 (vehicle time runs twice as fast as the wall clock),
+    stepped at 20 Hz: no sleep until a second of vehicle time gives the rate, then each
+    step sleeps until 2 ms before the next position due (25 ms of wall for 50 ms of
+    vehicle time); a wakeup read 10 ms late does not push the plan later, a gap of 10 s
+    (a lost stream) starts a new baseline."""
+    from bpe_mav.controller.sleep import QUIET_MARGIN_S, SleepPlan
+
+    plan = SleepPlan()
+    for k in range(20):  # 0.95 s of vehicle time: not yet a baseline
+        boot, wall = 1000 + 50 * k, 100.0 + 0.025 * k
+        plan.stepped(boot, wall, boot + 50)
+        assert plan.quiet_until == 0.0 and plan.clock_rate is None
+    plan.stepped(2000, 100.5, 2050)  # a second of vehicle time in 0.5 s of wall
+    assert plan.clock_rate == pytest.approx(2.0)
+    assert plan.quiet_until == pytest.approx(100.5 + 0.025 - QUIET_MARGIN_S)
+    planned = plan.quiet_until
+    plan.stepped(2050, planned + QUIET_MARGIN_S + 0.010, 2100)  # the timer woke us 10 ms late
+    assert plan.quiet_until == pytest.approx(planned + QUIET_MARGIN_S + 0.025 - QUIET_MARGIN_S)
+    plan.stepped(12050, 200.0, 12100)  # 10 s later: a new baseline, the rate kept
+    assert plan.clock_rate == pytest.approx(2.0) and plan.quiet_until == pytest.approx(200.0 + 0.025 - QUIET_MARGIN_S)

@@ -56,6 +56,7 @@ from bpe_mav.controller.neighbours import REBOOT_STEP_MS, NeighbourTable
 from bpe_mav.controller.pacing import PaceRecord
 from bpe_mav.controller.relay import RelayPolicy
 from bpe_mav.controller.separation import SeparationMonitor
+from bpe_mav.controller.sleep import SleepPlan
 from bpe_mav.errors import BpeMavError
 from bpe_mav.formation import response as plant
 from bpe_mav.formation.bearing import bearings as desired_bearings
@@ -85,11 +86,8 @@ REALTIME_WAIT_S, REALTIME_WAIT_SHARE = 0.005, 0.25
 TRACK_STEPS = 64  # own positions kept to pair with late neighbour fixes (over a second at 50 Hz)
 LEAD_SAMPLES = 5  # command lags kept; the median is used
 MAX_LEAD_S = 2.0  # a longer lag is a stale reply, not a link
-QUIET_MARGIN_S = 0.002  # real time: wake this long before the next position is due (see _plan_quiet)
-MAX_QUIET_S = 0.2
 ALTITUDE_GAIN = 1.0  # 1/s, vertical hold of 2-D formations
 HOLD_REACH_M = 5.0  # before mission start, a vehicle this close to its initial position holds there
-RATE_BASELINE_MS = 1000  # vehicle time over which the vehicle's clock rate is measured against the wall clock
 
 
 class LinkTimeout(BpeMavError, TimeoutError):
@@ -243,9 +241,7 @@ class Controller:
         self.last_step_ms: int | None = None
         self.step_cadence = Cadence(1000.0 * self.dt)  # real time: positions faster than the control rate
         self.relay = RelayPolicy(self.sysid, 1000.0 * self.dt, lockstep=config.lockstep)
-        self.quiet_until = 0.0  # real time: sleep until then (the next position due is not here before)
-        self.step_wall: tuple[float, int] | None = None  # (wall arrival, time_boot_ms) of the clock rate's baseline
-        self.clock_rate: float | None = None  # vehicle seconds per wall second (1 in real time, K at --speedup K)
+        self.sleep = SleepPlan()  # real time: asleep until the next position is due (controller/sleep.py)
         self.wait_timeouts = 0  # steps that went on without a neighbour waited for (lockstep, and real time)
         self.pace = PaceRecord(self.neighbours)  # was j's position of our instant here in time? (controller/pacing.py)
         self.arrived: dict[int, deque[int]] = {j: deque(maxlen=8) for j in self.neighbours}  # boot ms of j's latest positions
@@ -494,7 +490,7 @@ class Controller:
             return
         now = self.own_time_s
         if not self.cfg.lockstep:  # in lockstep our vehicle waits at its latest position
-            now += (self.clock_s() - self.own_fix_wall) * (self.clock_rate or 1.0)
+            now += (self.clock_s() - self.own_fix_wall) * (self.sleep.clock_rate or 1.0)
         offset = self.clocks.sample(j, t_j, now, (ours, theirs))
         if offset is not None:
             self.event(f"clock disagreement: vehicle {j + 1}'s GPS clock runs {abs(offset):.2f} s "
@@ -614,31 +610,7 @@ class Controller:
             newest = max([received_wall, *(self.fix_wall.get(j, 0.0) for j in self.neighbours)])
             self.latencies.append(self.clock_s() - newest)
             if not self.cfg.lockstep and self.phase == "fly":
-                self._plan_quiet(boot_ms, received_wall)
-
-    def _plan_quiet(self, boot_ms: int, wall: float) -> None:
-        """Real time: sleep until shortly before the next position due at the control rate.
-
-        What arrives meanwhile (the positions in between, the neighbours' relays) waits in
-        the socket and is read in one go: one wakeup per control step instead of one per
-        datagram. Waking a process is what costs here (cold caches: about 0.2 ms on this
-        machine's VM after a 15 ms sleep, against 10 us of work for a decode and a record).
-        """
-        planned = self.quiet_until + QUIET_MARGIN_S  # when this position was expected
-        if 0.0 <= wall - planned <= 0.05:
-            wall = planned  # read late (the timer woke us late): time the next sleep from its arrival, or lateness adds up
-        anchor = self.step_wall
-        if anchor is None or not 0 < boot_ms - anchor[1] <= RATE_BASELINE_MS * 5 or wall <= anchor[0]:
-            self.step_wall = (wall, boot_ms)  # a new baseline (start, reboot, gap)
-        elif boot_ms - anchor[1] >= RATE_BASELINE_MS:  # over a second: a late wakeup is a few % of it, not 100%
-            rate = (boot_ms - anchor[1]) / 1000.0 / (wall - anchor[0])
-            self.clock_rate = rate if self.clock_rate is None else 0.5 * self.clock_rate + 0.5 * rate
-            self.step_wall = (wall, boot_ms)
-        if self.clock_rate is None:
-            return
-        due_ms = self.step_cadence.next_ms
-        if due_ms is not None:
-            self.quiet_until = wall + min(MAX_QUIET_S, (due_ms - boot_ms) / 1000.0 / self.clock_rate - QUIET_MARGIN_S)
+                self.sleep.stepped(boot_ms, received_wall, self.step_cadence.next_ms)
 
     def _target(self) -> Target | None:
         """What to send for the latest own position, or None to send nothing."""
@@ -905,7 +877,7 @@ class Controller:
     def wake_plan(self, now: float) -> tuple[float, float]:
         """(sleep until, then wait for input at most this long) for the host.
 
-        Real time: asleep until shortly before the next position is due (_plan_quiet), unless
+        Real time: asleep until shortly before the next position is due (controller/sleep.py), unless
         neighbours' positions of our instant are still due (their arrival is timed when it
         happens); then awake until a step's wait for neighbours ends, at most 0.2 s.
         """
@@ -915,7 +887,7 @@ class Controller:
             timeout = max(0.0, min(timeout, self.pending[1] - now))
         if window is not None:
             timeout = min(timeout, window)
-        return (self.quiet_until if window is None else now), timeout
+        return (self.sleep.quiet_until if window is None else now), timeout
 
     def on_swarm(self, datagrams: list[tuple[bytes, Address | None]]) -> None:
         """Neighbours' messages, relayed by their controllers."""

@@ -140,7 +140,7 @@ class Host:
                 for c in ctls:
                     # lockstep: own first, as the pace of each neighbour is judged by whether
                     # its position was here before our next one; real time: neighbours first, so
-                    # a position of theirs that waited with ours (core: _plan_quiet) is used now
+                    # a position of theirs that waited with ours (controller/sleep.py) is used now
                     own, swarm = c.link.fileno(), c.swarm.fileno()
                     if c.cfg.lockstep:
                         if own in ready:
