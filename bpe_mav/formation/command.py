@@ -38,6 +38,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from bpe_mav.formation.drift import clip_symmetric
 from bpe_mav.formation.trajectory import rotation
 
 
@@ -159,16 +160,11 @@ class TrackingCorrection:
             return self.fixed + self.turning @ r.T
         if dt > 0:
             k = dt / self.tau_s
-            self.fixed = _clip(self.fixed - k * error, self.clip_m)
+            self.fixed = clip_symmetric(self.fixed - k * error, self.clip_m)
             if self.rate != 0.0:  # without a rotation the turning frame is the fixed one
-                self.turning = _clip(self.turning - k * (error @ r), self.clip_m)
-        return _clip(-self.gain * error, self.clip_m) + self.fixed + self.turning @ r.T
+                self.turning = clip_symmetric(self.turning - k * (error @ r), self.clip_m)
+        return clip_symmetric(-self.gain * error, self.clip_m) + self.fixed + self.turning @ r.T
 
-
-def _clip(x: np.ndarray, limit: float) -> np.ndarray:
-    """x clipped to [-limit, limit], as np.clip, whose Python dispatch costs more than the
-    arithmetic on a vehicle's few coordinates."""
-    return np.minimum(np.maximum(x, -limit), limit)
 
 
 def tracking_gain(drift_rms_m_s: float) -> float:
