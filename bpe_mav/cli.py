@@ -748,7 +748,7 @@ def cmd_identify(args: argparse.Namespace) -> int:
     print("drift: RMS of the velocity estimate less its position's rate (m/s), taken out of the targets before fitting")
     print(f"model: velocity targets delay {vel.delay_s:.3f} s, lag {vel.tau_s:.3f} s; targets with a position "
           f"delay {pos.delay_s:.3f} s, tau {pos.tau_s:.3f} s, K {pos.position_gain_per_s:.3f} /s, gamma {pos.accel_gain:.3f}"
-          + (f"; drift b {model.drift.rms_m_s:.3f} m/s RMS, T {model.drift.time_constant_s:.2f} s, the vehicle moving against {model.drift.gain:.3f} b" if model.drift.rms_m_s > 0 else ""))
+          + (f"; drift b {model.drift.rms_m_s:.3f} m/s RMS, T {model.drift.time_constant_s:.2f} s, the vehicle moving against {model.drift.gain:.3f} b of {model.drift.lag_s:.3f} s before" if model.drift.rms_m_s > 0 else ""))
     data = {"logs": [str(p) for p in args.logs], "segments": [f.to_dict() for f in fits], "model": model.to_dict()}
     if args.json:
         _write_json(args.json, data)

@@ -23,7 +23,7 @@ import numpy as np
 
 from bpe_mav.errors import ConfigError
 from bpe_mav.formation.drift import DriftModel, VelocityDrift, correlation_time_constant
-from bpe_mav.formation.identification import Fit, fit_drift_gain, fit_position, fit_velocity
+from bpe_mav.formation.identification import Fit, fit_drift, fit_position, fit_velocity, unseen_push
 from bpe_mav.formation.response import Response, ResponseModel
 
 SETPOINT, LOCAL, GLOBAL = "SET_POSITION_TARGET_LOCAL_NED", "LOCAL_POSITION_NED", "GLOBAL_POSITION_INT"
@@ -35,6 +35,7 @@ STILL_M_S = 0.02  # a stretch whose commanded velocity varies less than this (st
 DRIFT_GRID_S = 0.02  # the drift series is resampled at this step for its correlation
 DRIFT_FIT_WINDOW_S = 0.2  # the drift's averaging window in a fit (centred: no lag after the flight)
 DRIFT_MODELLED_M_S = 0.1  # a drift under this (RMS) is left out of the model
+DRIFT_ROUNDS = 3  # the drift and the cascade fitted in turn, this many times
 
 
 def target_kind(type_mask: int) -> str:
@@ -240,7 +241,7 @@ def response_model(tracks: dict[int, Track], fits: list[SegmentFit], name: str =
     velocity = Response(statistics.median(r.delay_s for r in vel), statistics.median(r.tau_s for r in vel), 0.0) if vel \
         else Response(position_gain_per_s=0.0)
     position = Response()
-    gain = 1.0
+    gain, lag, unseen = 1.0, 0.0, 0.0
     if pos:
         sysid = max({f.sysid for f in pos}, key=lambda s: sum(f.end_s - f.start_s for f in pos if f.sysid == s))
         tr = tracks[sysid]
@@ -253,14 +254,16 @@ def response_model(tracks: dict[int, Track], fits: list[SegmentFit], name: str =
         sent = _targets(cmd, masks)
         cmd[:, 2:4] -= b_cmd
         position = fit_position(t_cmd, _targets(cmd, masks), t_meas, p_meas, v_meas, windows).response
-        if removed.any():  # how much of b the position follows, with that cascade; then the cascade again, flown with it
-            b_sent = b_cmd * (masks & 0x38 != 0x38)[:, None]
-            gain = fit_drift_gain(position, t_cmd, sent, b_sent, t_meas, p_meas, v_meas, windows)
+        given = masks & 0x38 != 0x38
+        for _ in range(DRIFT_ROUNDS if removed.any() else 0):  # how b moves the position, with that cascade; then the cascade again, flown with it
+            gain, lag = fit_drift(position, t_cmd, sent, given, t_meas, removed, t_meas, p_meas, v_meas, windows)
             flown = sent.copy()
-            flown[:, 1] -= gain * b_sent
+            flown[:, 1] -= gain * _at(t_meas, removed, t_cmd + position.delay_s - lag) * given[:, None]
             position = fit_position(t_cmd, flown, t_meas, p_meas, v_meas, windows).response
+        if removed.any():  # and what moved it beyond that, which no estimate shows
+            unseen = unseen_push(position, t_cmd, flown, t_meas, p_meas, v_meas, windows)
     drifts = [f for f in fits if f.drift_rms_m_s is not None and f.drift_time_constant_s is not None]
     drift = DriftModel()
     if drifts and statistics.median(f.drift_rms_m_s for f in drifts) >= DRIFT_MODELLED_M_S:
-        drift = DriftModel(statistics.median(f.drift_rms_m_s for f in drifts), statistics.median(f.drift_time_constant_s for f in drifts), gain)
+        drift = DriftModel(statistics.median(f.drift_rms_m_s for f in drifts), statistics.median(f.drift_time_constant_s for f in drifts), gain, lag, unseen)
     return ResponseModel(name, velocity, position, drift)

@@ -8,7 +8,8 @@ handled for the few vehicles near it or in the autopilot's own modes.
 
 The velocity estimate's drift b (formation/drift.py) is a process of the fleet too: from
 mission time 0 on, the autopilot reports v + b and its velocity loop flies a setpoint's
-velocity less b, as the offline law (formation/simulate.py) does with the same seed.
+velocity less the push (gain x b of lag_s before, and the unseen part: ``DriftModel``), as
+the offline law (formation/simulate.py) does with the same seed.
 """
 
 from __future__ import annotations
@@ -35,11 +36,12 @@ class FleetPhysics:
         self.pos, self.vel = np.zeros((n, 3)), np.zeros((n, 3))
         self.setpoint = np.zeros((n, SETPOINT_WIDTH))  # Vehicle.setpoint rows
         self.frames = np.zeros((n, 2), dtype=np.int64)  # Vehicle.frames rows
-        self.drift = np.zeros((n, 3))  # Vehicle.drift rows: the velocity estimate less the velocity
+        self.drift = np.zeros((n, 3))  # Vehicle.drift rows: the push, taken off each vehicle's velocity demand
+        self.shown = np.zeros((n, 3))  # what the velocity estimate is off by: b
         for i, v in enumerate(vehicles):
-            v.bind(self.pos[i], self.vel[i], self.setpoint[i], self.frames[i], self.drift[i], response.drift.gain)
+            v.bind(self.pos[i], self.vel[i], self.setpoint[i], self.frames[i], self.drift[i])
         self.homes = np.array([v.home for v in vehicles]).reshape(n, 3)
-        self.drift_process = DriftProcess(response.drift, n, seed=drift_seed) if response.drift.rms_m_s > 0 else None
+        self.drift_process = DriftProcess(response.drift, n, seed=drift_seed) if response.drift.moves else None
         self.drift_start_s = drift_start_s  # simulation time of mission time 0
         self.vectorise = vectorise  # False: every vehicle's autopilot decides for itself (the reference the tests hold it to)
         self._r, self._u, self._a = np.empty((n, 3)), np.empty((n, 3)), np.empty((n, 3))
@@ -47,7 +49,7 @@ class FleetPhysics:
 
     def velocity_estimate(self) -> np.ndarray:
         """What the autopilots report as their velocity: v + b."""
-        return self.vel if self.drift_process is None else self.vel + self.drift
+        return self.vel if self.drift_process is None else self.vel + self.shown
 
     def step(self, dt: float, t: float) -> None:
         """Advance every vehicle by ``dt`` from time ``t``."""
@@ -65,7 +67,7 @@ class FleetPhysics:
         flown = fresh & bulk
         r, u, a, has_pos = self._r, self._u, self._a, self._has_pos
         r[:] = sp[:, 3:6]
-        np.copyto(u, sp[:, 0:3] - self.response.drift.gain * self.drift)  # the velocity loop drives the estimate v + b to the demand
+        np.copyto(u, sp[:, 0:3] - self.drift)  # the velocity loop drives the estimate v + b to the demand
         np.copyto(a, sp[:, 7:10])
         u[~flown] = 0.0
         a[~flown] = 0.0
@@ -82,4 +84,4 @@ class FleetPhysics:
         for i in np.flatnonzero(near).tolist():
             vs[i].settle(t)
         if self.drift_process is not None and t >= self.drift_start_s - 1e-9:
-            self.drift[:, :2] = self.drift_process.step(dt)
+            self.shown[:, :2], self.drift[:, :2] = self.drift_process.step(dt)

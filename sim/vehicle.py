@@ -122,8 +122,7 @@ class Vehicle:
         self.home = np.array(spec.home_enu_m, dtype=float)
         self.pos = np.array(spec.spawn_enu_m, dtype=float)
         self.vel = np.zeros(3)
-        self.drift = np.zeros(3)  # the velocity estimate less the velocity (formation/drift.py), set by the server
-        self.drift_gain = 1.0  # how much of the drift moves the vehicle (DriftModel.gain), set by the server
+        self.drift = np.zeros(3)  # the push of the velocity estimate's drift (formation/drift.py), set by the server
         self.home_geo = (0.0, 0.0, 0.0)  # lat_deg, lon_deg, alt_m, set by the server
         self.armed = spec.airborne
         self.custom_mode = profile.modes[profile.offboard if spec.airborne else profile.boot]
@@ -154,13 +153,11 @@ class Vehicle:
 
     # ------------------------------------------------------------ state
 
-    def bind(self, pos: np.ndarray, vel: np.ndarray, setpoint: np.ndarray, frames: np.ndarray, drift: np.ndarray,
-             drift_gain: float) -> None:
+    def bind(self, pos: np.ndarray, vel: np.ndarray, setpoint: np.ndarray, frames: np.ndarray, drift: np.ndarray) -> None:
         """Keep the state in rows of the fleet's arrays (sim/physics.py steps them all at once)."""
         for name, row in (("pos", pos), ("vel", vel), ("setpoint", setpoint), ("frames", frames), ("drift", drift)):
             row[:] = getattr(self, name)
             setattr(self, name, row)
-        self.drift_gain = drift_gain
 
     @property
     def sp_velocity(self) -> np.ndarray | None:
@@ -511,10 +508,10 @@ class Vehicle:
             setpoint = self.setpoint
         if setpoint is None:
             return target, target, _NO_ACCEL, False
-        # the velocity loop drives the estimate, v + drift, to the demand: the vehicle flies
-        # the demand less the drift, times its gain (the autopilot's own modes hold exactly: no drift)
+        # the velocity loop drives the estimate, v + b, to the demand: the vehicle flies the
+        # demand less the drift's push (the autopilot's own modes hold exactly: no drift)
         r = setpoint[3:6]
-        return r, setpoint[0:3] - self.drift_gain * self.drift, setpoint[7:10], bool(r[0] == r[0])
+        return r, setpoint[0:3] - self.drift, setpoint[7:10], bool(r[0] == r[0])
 
     def settle(self, t_s: float) -> None:
         """After the fleet moved: contact with the ground (landing, disarming after a

@@ -79,7 +79,7 @@ def test_the_drift_model_has_the_statistics_of_real_px4_sih():
     (real PX4 SIH: 0.05 / 0.09 / 0.15), and the fit of T finds T again."""
     model = DriftModel(0.317, 1.626)
     proc = DriftProcess(model, 40, seed=3)
-    b = np.array([proc.step(0.02).copy() for _ in range(15000)])  # 300 s of 40 vehicles
+    b = np.array([proc.step(0.02)[0].copy() for _ in range(15000)])  # 300 s of 40 vehicles
     assert float(np.sqrt(np.mean(np.sum(b ** 2, axis=2)))) == pytest.approx(0.317, rel=0.1)
     for h, moved in ((0.25, 0.04), (0.5, 0.08), (1.0, 0.15)):
         k = int(round(h / 0.02))
@@ -88,8 +88,43 @@ def test_the_drift_model_has_the_statistics_of_real_px4_sih():
     t_fit = np.median([correlation_time_constant(b[:, i], 0.02) for i in range(40)])
     assert t_fit == pytest.approx(1.626, rel=0.15)
     again = DriftProcess(model, 40, seed=3)
-    assert np.array_equal(again.step(0.02), b[0])  # seeded: the simulator and the offline law fly the same drift
-    assert not DriftProcess(DriftModel(), 3).step(0.02).any()
+    assert np.array_equal(again.step(0.02)[0], b[0])  # seeded: the simulator and the offline law fly the same drift
+    assert not np.any(DriftProcess(DriftModel(), 3).step(0.02))
+
+
+def test_the_drift_moves_the_vehicle_its_lag_after_the_estimates_show_it():
+    """DriftModel.lag_s (PX4 SIH 0.159 s): what moves the vehicle is what the estimates
+    showed lag_s before; without a lag, the same; and the lag leaves the sequence alone."""
+    shown, pushed = [], []
+    proc = DriftProcess(DriftModel(0.317, 1.626, lag_s=0.16), 3, seed=5)
+    for _ in range(200):
+        s, p = proc.step(0.02)
+        shown.append(s.copy())
+        pushed.append(p.copy())
+    shown, pushed = np.array(shown), np.array(pushed)
+    assert np.array_equal(pushed[8:], shown[:-8])  # 0.16 s = 8 steps of 0.02 s
+    assert float(np.abs(shown[8:] - shown[:-8]).max()) > 0.01  # (so the check above can fail)
+    plain = DriftProcess(DriftModel(0.317, 1.626), 3, seed=5)
+    s0, p0 = zip(*[plain.step(0.02) for _ in range(200)])
+    assert np.array_equal(np.array(s0), shown) and np.array_equal(np.array(p0), np.array(s0))
+
+
+def test_the_unseen_push_moves_the_vehicle_without_showing_in_the_estimates():
+    """DriftModel.unseen_rms_m_s (PX4 SIH 0.078 m/s): the push is gain x b plus a process of
+    that RMS, independent of b; b itself, what the estimates show, is the same with or
+    without it."""
+    with_unseen = DriftProcess(DriftModel(0.317, 1.626, gain=1.1, unseen_rms_m_s=0.078), 40, seed=2)
+    without = DriftProcess(DriftModel(0.317, 1.626, gain=1.1), 40, seed=2)
+    rest, shown = [], []
+    for _ in range(10000):  # 200 s of 40 vehicles
+        b, push = with_unseen.step(0.02)
+        b0, push0 = without.step(0.02)
+        assert np.array_equal(b, b0) and np.array_equal(push0, 1.1 * b0)
+        rest.append(push - 1.1 * b)
+        shown.append(b)
+    rest, shown = np.array(rest), np.array(shown)
+    assert float(np.sqrt(np.mean(np.sum(rest ** 2, axis=2)))) == pytest.approx(0.078, rel=0.1)
+    assert abs(np.corrcoef(rest[:, :, 0].ravel(), shown[:, :, 0].ravel())[0, 1]) < 0.05
 
 
 def test_the_compensation_is_the_drift_times_the_gain_that_moves_the_vehicle():

@@ -105,6 +105,8 @@ def test_the_shipped_models_are_what_identify_gives_on_the_recordings(formations
     assert drift.rms_m_s == pytest.approx(PX4_SIH.drift.rms_m_s, abs=2e-3)
     assert drift.time_constant_s == pytest.approx(PX4_SIH.drift.time_constant_s, abs=2e-3)
     assert drift.gain == pytest.approx(PX4_SIH.drift.gain, abs=2e-3)
+    assert drift.lag_s == pytest.approx(PX4_SIH.drift.lag_s, abs=2e-3)
+    assert drift.unseen_rms_m_s == pytest.approx(PX4_SIH.drift.unseen_rms_m_s, abs=2e-3)
     assert response_model(*ardupilot_flight).drift.rms_m_s == 0.0
 
 
@@ -127,13 +129,14 @@ def test_target_kinds_by_type_mask():
     assert target_kind(0x0C00) == "posvelacc" and target_kind(0x0DF8) == "position"
 
 
-def _synthetic_tlog(path: Path, velocity: Response, position: Response, drift: DriftModel | None = None) -> None:
+def _synthetic_tlog(path: Path, velocity: Response, position: Response, drift: DriftModel | None = None,
+                    circle_s: float = 30.0) -> None:
     """A vehicle of known response: velocity steps then a circle of full targets, 50 Hz
     commands and LOCAL_POSITION_NED at 50 Hz, as a tlog of real frames. ``drift``: over the
     circle, the velocity estimate reads b more than the velocity, and the position moves
-    at the demand less gain x b (formation/drift.py)."""
+    at the demand less the push: gain x b of lag_s before and the unseen part (formation/drift.py)."""
     dt = 0.02
-    t = np.arange(0.0, 60.0, dt)
+    t = np.arange(0.0, 30.0 + circle_s, dt)
     targets = np.zeros((len(t), 3, 2))
     steps = t < 30
     targets[steps, 1, 0] = np.where((t[steps] // 4) % 2 == 0, 1.0, 0.0)
@@ -142,14 +145,16 @@ def _synthetic_tlog(path: Path, velocity: Response, position: Response, drift: D
     targets[~steps, 0] = np.column_stack([np.cos(w * tc), np.sin(w * tc)]) + [5.0, 0.0]
     targets[~steps, 1] = w * np.column_stack([-np.sin(w * tc), np.cos(w * tc)])
     targets[~steps, 2] = -w * w * np.column_stack([np.cos(w * tc), np.sin(w * tc)])
-    b = np.zeros((len(t), 2))
+    b, push = np.zeros((len(t), 2)), np.zeros((len(t), 2))
     if drift is not None:
         process = DriftProcess(drift, 1, seed=3)
-        b[~steps] = [process.step(dt)[0] for _ in range(int((~steps).sum()))]
-    flown = targets.copy()
-    flown[:, 1] -= (drift.gain if drift is not None else 1.0) * b
+        for k in np.flatnonzero(~steps):
+            shown, pushed = process.step(dt)
+            b[k], push[k] = shown[0], pushed[0]
+    flown = targets.copy()  # a target sent at t acts from t + delay, pushed by what pushes then
+    flown[:, 1] -= np.stack([np.interp(t + position.delay_s, t, push[:, k]) for k in range(2)], axis=1)
     g1, p1, v1 = simulate(velocity, False, t[steps], targets[steps], 0.0, 30.0 - dt, np.zeros(2), np.zeros(2), 0.005)
-    g2, p2, v2 = simulate(position, True, t, flown, 30.0, 60.0, p1[-1], v1[-1], 0.005)
+    g2, p2, v2 = simulate(position, True, t, flown, 30.0, t[-1] + dt, p1[-1], v1[-1], 0.005)
     g, p, v = np.concatenate([g1, g2]), np.concatenate([p1, p2]), np.concatenate([v1, v2])
     v = v + np.stack([np.interp(g, t, b[:, k]) for k in range(2)], axis=1)  # what the estimate reads
     gcs = mavlink.MAVLink(None, srcSystem=255, srcComponent=190)
@@ -187,20 +192,37 @@ def test_identify_recovers_a_known_response_from_real_bytes(tmp_path):
     assert got.tau_s == pytest.approx(0.5, rel=0.1) and got.position_gain_per_s == pytest.approx(0.9, rel=0.1)
 
 
-def test_identify_recovers_how_much_of_the_drift_moves_the_vehicle(tmp_path):
-    """A vehicle whose position follows the demand less 1.3 b while its estimates disagree by
-    b (PX4 SIH: 1.04-1.14 in five formation flights): the model gets the gain and the drift's
-    size, and the cascade its delay and feedforward as without a drift."""
+def _identified(tmp_path, drift: DriftModel):
+    """The model identify fits on a synthetic flight with ``drift``: velocity steps, then 90 s
+    of a circle of full targets (shorter, the drift's lag and the cascade's delay trade)."""
     velocity = Response(delay_s=0.2, tau_s=0.45, position_gain_per_s=0.0)
     position = Response(delay_s=0.06, tau_s=0.5, position_gain_per_s=0.9, accel_gain=0.85)
     log = tmp_path / "drifting.tlog"
-    _synthetic_tlog(log, velocity, position, DriftModel(rms_m_s=0.3, time_constant_s=1.6, gain=1.3))
+    _synthetic_tlog(log, velocity, position, drift, circle_s=90.0)
     bpe_mav("identify", str(log), "--model", str(tmp_path / "model.json"))
-    model = resolve(str(tmp_path / "model.json"))
+    return resolve(str(tmp_path / "model.json"))
+
+
+def test_identify_recovers_how_much_of_the_drift_moves_the_vehicle_and_when(tmp_path):
+    """A vehicle whose position follows the demand less 1.3 b of 0.3 s before while its
+    estimates disagree by b (PX4 SIH: gain 1.1-1.2, lag 0.16-0.2 s): the model gets the gain,
+    the lag and the drift's size, no unseen push to speak of, and the cascade its delay and
+    feedforward as without a drift."""
+    model = _identified(tmp_path, DriftModel(rms_m_s=0.3, time_constant_s=1.6, gain=1.3, lag_s=0.3))
     assert model.drift.gain == pytest.approx(1.3, abs=0.05)
-    assert 0.15 <= model.drift.rms_m_s <= 0.35  # measured over both segments, the first without
+    assert model.drift.lag_s == pytest.approx(0.3, abs=0.05)
+    assert model.drift.unseen_rms_m_s < 0.02
+    assert 0.1 <= model.drift.rms_m_s <= 0.35  # the median of the two segments', the first without
     got = model.position
     assert got.delay_s == pytest.approx(0.06, abs=0.02) and got.accel_gain == pytest.approx(0.85, abs=0.1)
+
+
+def test_identify_measures_the_push_that_no_estimate_shows(tmp_path):
+    """The same vehicle pushed besides by 0.08 m/s RMS that its estimates do not show (PX4
+    SIH: 0.078-0.081 m/s): identify measures it, and still finds the drift's gain and lag."""
+    model = _identified(tmp_path, DriftModel(rms_m_s=0.3, time_constant_s=1.6, gain=1.3, lag_s=0.3, unseen_rms_m_s=0.08))
+    assert model.drift.unseen_rms_m_s == pytest.approx(0.08, rel=0.2)
+    assert model.drift.gain == pytest.approx(1.3, abs=0.1) and model.drift.lag_s == pytest.approx(0.3, abs=0.1)
 
 
 def test_a_hold_is_not_fitted():

@@ -170,8 +170,9 @@ def test_an_autopilot_response_breaks_the_velocity_law_and_the_position_path_res
 def test_px4_drift_is_what_holds_the_formation_off_and_its_compensation_takes_most_of_it_out(square, monkeypatch):
     """PX4 SIH's velocity estimate drifts 0.32 m/s from its position's rate; the velocity loop
     flies the estimate, so each vehicle sits b / K off its target. Offline, over the last
-    40 s: uncompensated, |delta| averages 0.6-0.8 m (four real PX4 SIH vehicles: 0.72 m); with
-    the drift measured from the estimates and added to the targets (drift.py), under 0.12 m."""
+    40 s: uncompensated, |delta| averages 0.45 m with the tracking correction's k = 1.5 (four
+    real PX4 SIH vehicles, without it: 0.72 m); with the drift measured from the estimates
+    and added to the targets (drift.py), under 0.12 m (the unseen push is still there)."""
     import bpe_mav.formation.simulate as simulate_module
     from bpe_mav.formation import drift
 
@@ -194,8 +195,8 @@ def test_px4_drift_is_what_holds_the_formation_off_and_its_compensation_takes_mo
 
     monkeypatch.setattr(simulate_module, "VelocityDrift", Blind)
     blind = [late_mean(1)]
-    assert all(0.5 < b < 0.9 for b in blind), blind
-    assert all(c < 0.12 for c in compensated) and max(compensated) < 0.2 * min(blind), (compensated, blind)
+    assert all(0.35 < b < 0.9 for b in blind), blind
+    assert all(c < 0.12 for c in compensated) and max(compensated) < 0.3 * min(blind), (compensated, blind)
 
 
 def test_auto_command_path():
@@ -247,7 +248,7 @@ def test_tracking_correction_takes_out_fixed_and_turning_offsets(configs):
 
     motion = load_scenario(configs / "paper_2d_square.toml").motion()
     b, b_r = np.array([0.027, -0.017]), np.array([0.012, 0.004])
-    tracking = TrackingCorrection(motion, start_s=10.0)
+    tracking = TrackingCorrection(motion, start_s=10.0, gain=0.0)  # the integrals (a vehicle answering at once: k < 1)
     dt, corr = 0.02, np.zeros(2)
     for k in range(int(round(10 * TRACKING_TAU_S / dt))):
         t = k * dt

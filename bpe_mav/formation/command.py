@@ -44,7 +44,7 @@ from bpe_mav.formation.trajectory import rotation
 
 VELOCITY, POSITION, AUTO = "velocity", "position", "auto"
 FADE_IN_S = 10.0  # the bearing feedback's fade-in from mission start (see feedback_weight)
-TRACKING_GAIN = 0.5  # the tracking correction's proportional gain, for a drifting estimate (see TrackingCorrection)
+TRACKING_GAIN = 1.5  # the tracking correction's proportional gain, for a drifting estimate (see TrackingCorrection)
 TRACKING_TAU_S = 20.0  # time constant of its integrals
 TRACKING_CLIP_M = 0.3  # the most any one part of the correction may move a target
 FEEDBACK_HORIZON = 0.8  # the share of the lead over which the feedback is extrapolated (see above)
@@ -130,10 +130,14 @@ class TrackingCorrection:
     compensation of drift.py reaches the vehicle that late; correlation 0.7, 0.19 m per
     m/s), and the formation's translation, which bearings cannot see, was most of
     |delta(100 s)| = 0.25-0.29 m. With k = 0.5 the common part of e fell from 0.066 to
-    0.041 m RMS and |delta| averaged 0.124-0.128 m over 60-100 s in three runs (0.149-0.154 without); k = 1.0:
-    0.119 m, for a loop closer to its margin through PX4's 0.9 s (the autopilot's own
-    position gain is 0.67-0.95 /s). Offline, the px4-sih model 0.080 -> 0.073 m,
-    arducopter 0.0063 -> 0.0066 m. It is for the drift: ``tracking_gain`` gives k only to a
+    0.041 m RMS and |delta| averaged 0.124-0.128 m over 60-100 s in three runs (0.149-0.154
+    without). What it takes out is mostly the push that no estimate shows (the px4-sih
+    model's unseen push, formation/drift.py), and against it the gain goes higher: mean
+    |delta| over 60-100 s, real PX4 SIH (the model, six seeds): k = 0.5: 0.114-0.127 in
+    five runs (0.136); k = 1.0: 0.097-0.113 in five runs with integrals of tau 3-8 s
+    (0.110 at 8 s), 0.181 in one at 20 s; k = 1.5: 0.091 and 0.095 (0.101); at tau 8 s,
+    k = 2.0: (0.115) and k = 3.0: (0.279, near instability through PX4's 0.9 s; the autopilot's own position gain is
+    0.67-0.95 /s). It is for the drift: ``tracking_gain`` gives k only to a
     response whose model carries one (PX4 SIH). ArduCopter's estimate drifts 0.02 m/s and
     its error is the formation's shape; one real run with k = 0.5 ended at 0.047 m (mean
     0.052 m over 60-100 s, against 0.042-0.046 m in four runs without), so it keeps k = 0.

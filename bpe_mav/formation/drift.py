@@ -29,6 +29,11 @@ through two first-order lags of time constant T, so that its autocorrelation is
 (1 + h/T) exp(-h/T). Fitted to real PX4 SIH (``bpe-mav identify``), T = 1.6-2.1 s: with
 T = 1.63 s and 0.32 m/s RMS, b moves 0.04 / 0.08 / 0.15 m/s in h = 0.25 / 0.5 / 1.0 s
 (measured 0.05 / 0.09 / 0.15), and is correlated over 2.146 T = 3.5 s (measured 3-4 s).
+The vehicle is moved by gain x b of ``lag_s`` before, through its velocity loop: on the
+shipped PX4 SIH formation flight the position estimate is best explained with lag_s =
+0.16 s (every vehicle: 0.1-0.2 s), where the cascade's position residual is 4.4-5.5 cm,
+against 4.7-5.6 cm with the b of the same instant and 5.9-7.2 cm with b as late as the
+targets (as ``identify`` took it before it fitted the lag).
 """
 
 from __future__ import annotations
@@ -125,16 +130,26 @@ def compensation(drift: np.ndarray | None, rate: np.ndarray | None, gain: float)
 @dataclass(frozen=True, slots=True)
 class DriftModel:
     """b as a random process: rms_m_s, the RMS of the horizontal drift vector (0: none);
-    time_constant_s, T of each of its two lags (see the module docstring); gain, how much
-    of b moves the vehicle: its position moves at the demand less gain x b, while its
-    estimates disagree by b (``identify`` fits it with the position cascade)."""
+    time_constant_s, T of each of its two lags (see the module docstring); gain and lag_s,
+    how b moves the vehicle: while its estimates disagree by b(t), its position moves at
+    the demand less gain x b(t - lag_s) (``identify`` fits both with the position cascade);
+    unseen_rms_m_s, a second process of the same T that moves the vehicle but shows in
+    no estimate (what the cascade and b leave unexplained)."""
 
     rms_m_s: float = 0.0
     time_constant_s: float = 1.8
     gain: float = 1.0
+    lag_s: float = 0.0
+    unseen_rms_m_s: float = 0.0
+
+    @property
+    def moves(self) -> bool:
+        """Whether anything of it moves the vehicles."""
+        return self.rms_m_s > 0 or self.unseen_rms_m_s > 0
 
     def to_dict(self) -> dict:
-        return {"rms_m_s": self.rms_m_s, "time_constant_s": self.time_constant_s, "gain": self.gain}
+        return {"rms_m_s": self.rms_m_s, "time_constant_s": self.time_constant_s, "gain": self.gain, "lag_s": self.lag_s,
+                "unseen_rms_m_s": self.unseen_rms_m_s}
 
 
 def correlation_time_constant(b: np.ndarray, dt_s: float) -> float | None:
@@ -154,20 +169,41 @@ def correlation_time_constant(b: np.ndarray, dt_s: float) -> float | None:
 
 class DriftProcess:
     """b for n vehicles (``DriftModel``), stepped with the simulation: (n, 2) horizontal
-    drift from a seeded generator, the same sequence however many axes the caller has."""
+    drift from a seeded generator, the same sequence however many axes the caller has,
+    and what it and the unseen push (its own generator) do to the vehicles."""
 
     def __init__(self, model: DriftModel, n: int, seed: int = 0) -> None:
         self.model = model
-        self.rng = np.random.default_rng(seed)
-        s = model.rms_m_s  # two lags of unit gain halve the variance: x2 ~ N(0, s^2 / 2) per axis
-        self.x1 = self.rng.normal(0.0, s, (n, 2)) if s > 0 else np.zeros((n, 2))
-        self.x2 = self.rng.normal(0.0, s / np.sqrt(2.0), (n, 2)) if s > 0 else np.zeros((n, 2))
+        self.b = _TwoLags(model.rms_m_s, model.time_constant_s, n, np.random.default_rng(seed))
+        self.unseen = _TwoLags(model.unseen_rms_m_s, model.time_constant_s, n, np.random.default_rng((seed, 1)))
+        self.past: deque[np.ndarray] = deque([self.b.x2])  # b over the last lag_s, oldest first
+
+    def step(self, dt_s: float) -> tuple[np.ndarray, np.ndarray]:
+        """Advance by dt_s; (b, what the estimates show; the push, what to take off the
+        vehicles' velocity demand) after it, each (n, 2): the push is gain x b of lag_s
+        before (over the first lag_s, its starting value) plus the unseen process."""
+        shown = self.b.step(dt_s)
+        past = self.past
+        past.append(shown)
+        while len(past) > 1 + round(self.model.lag_s / dt_s):
+            past.popleft()
+        return shown, self.model.gain * past[0] + self.unseen.step(dt_s)
+
+
+class _TwoLags:
+    """White noise through two first-order lags of time constant T, RMS ``rms`` per vector
+    of two axes (see the module docstring), for n vehicles."""
+
+    def __init__(self, rms: float, t_s: float, n: int, rng: np.random.Generator) -> None:
+        self.rms, self.t_s, self.rng = rms, t_s, rng
+        # two lags of unit gain halve the variance: x2 ~ N(0, s^2 / 2) per axis
+        self.x1 = rng.normal(0.0, rms, (n, 2)) if rms > 0 else np.zeros((n, 2))
+        self.x2 = rng.normal(0.0, rms / np.sqrt(2.0), (n, 2)) if rms > 0 else np.zeros((n, 2))
 
     def step(self, dt_s: float) -> np.ndarray:
-        """Advance by dt_s; the drift (n, 2) after it."""
-        if self.model.rms_m_s <= 0:
+        if self.rms <= 0:
             return self.x2
-        a = np.exp(-dt_s / self.model.time_constant_s)
-        self.x1 = a * self.x1 + np.sqrt(1.0 - a * a) * self.model.rms_m_s * self.rng.standard_normal(self.x1.shape)
+        a = np.exp(-dt_s / self.t_s)
+        self.x1 = a * self.x1 + np.sqrt(1.0 - a * a) * self.rms * self.rng.standard_normal(self.x1.shape)
         self.x2 = a * self.x2 + (1.0 - a) * self.x1
         return self.x2

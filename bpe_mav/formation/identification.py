@@ -157,27 +157,64 @@ def fit_position(t_cmd: np.ndarray, targets: np.ndarray, t_meas: np.ndarray, p_m
 
 
 DRIFT_GAINS = np.arange(0.7, 1.81, 0.1)  # the grid the drift's gain is refined from
+DRIFT_LAGS = np.arange(0.0, 0.81, 0.1)  # ... and its lag (s)
 
 
-def fit_drift_gain(resp: Response, t_cmd: np.ndarray, targets: np.ndarray, drift_at_cmd: np.ndarray, t_meas: np.ndarray,
-                   p_meas: np.ndarray, v_meas: np.ndarray, windows: list[tuple[float, float]]) -> float:
-    """How much of the velocity estimate's drift b moves the vehicle (``DriftModel.gain``):
-    the g for which the cascade ``resp``, flown with the velocity targets less g b, best
-    explains the positions over ``windows`` (as ``fit_position`` scores them, from each
-    window's measured state). targets: the targets as sent (b not taken out);
-    drift_at_cmd: (M, c) b at the targets' times. The cost is scanned over DRIFT_GAINS and
-    its minimum refined by a parabola through the three best neighbours."""
-    parts = _parts(t_meas, p_meas, v_meas, windows)
-
-    def cost(g: float) -> float:
-        flown = targets.copy()
-        flown[:, 1] -= g * drift_at_cmd
-        return _position_error(resp, t_cmd, flown, parts, GRID_S)
-
-    costs = np.array([cost(float(g)) for g in DRIFT_GAINS])
+def _parabola_min(xs: np.ndarray, costs: np.ndarray) -> float:
+    """The grid point of least cost moved to the vertex of the parabola through it and its two
+    neighbours (kept inside the grid)."""
     k = int(np.clip(np.argmin(costs), 1, len(costs) - 2))
     c0, c1, c2 = costs[k - 1:k + 2]
-    h = float(DRIFT_GAINS[1] - DRIFT_GAINS[0])
+    h = float(xs[1] - xs[0])
     curv = c0 - 2 * c1 + c2
     shift = 0.5 * h * (c0 - c2) / curv if curv > 0 else 0.0
-    return float(np.clip(DRIFT_GAINS[k] + shift, DRIFT_GAINS[0], DRIFT_GAINS[-1]))
+    return float(np.clip(xs[k] + shift, xs[0], xs[-1]))
+
+
+def fit_drift(resp: Response, t_cmd: np.ndarray, targets: np.ndarray, velocity_given: np.ndarray, t_drift: np.ndarray,
+              drift: np.ndarray, t_meas: np.ndarray, p_meas: np.ndarray, v_meas: np.ndarray,
+              windows: list[tuple[float, float]]) -> tuple[float, float]:
+    """How the velocity estimate's drift b moves the vehicle (``DriftModel``): (gain, lag_s)
+    for which the cascade ``resp``, its velocity demand less gain x b(t - lag_s) at every
+    instant t (b of a target sent at t_k taken at t_k + delay - lag_s), best explains the
+    positions over ``windows`` (as ``fit_position`` scores them, from each window's
+    measured state). targets: as sent (b not taken out); velocity_given: (M,) whether each
+    carried a velocity; drift: (N, c) b measured at t_drift. The lag is scanned over
+    DRIFT_LAGS at gain 1, then the gain over DRIFT_GAINS at that lag, and both once more,
+    each minimum refined by a parabola through the three best neighbours."""
+    parts = _parts(t_meas, p_meas, v_meas, windows)
+
+    def cost(g: float, lag: float) -> float:
+        b = np.stack([np.interp(t_cmd + resp.delay_s - lag, t_drift, drift[:, k]) for k in range(drift.shape[1])], axis=1)
+        flown = targets.copy()
+        flown[:, 1] -= g * b * velocity_given[:, None]
+        return _position_error(resp, t_cmd, flown, parts, GRID_S)
+
+    gain = 1.0
+    for _ in range(2):
+        lag = _parabola_min(DRIFT_LAGS, np.array([cost(gain, float(x)) for x in DRIFT_LAGS]))
+        gain = _parabola_min(DRIFT_GAINS, np.array([cost(float(g), lag) for g in DRIFT_GAINS]))
+    return gain, lag
+
+
+UNSEEN_BAND_HZ = 0.3  # the unseen push is measured below this frequency (above it, the residual is the fit's noise)
+
+
+def unseen_push(resp: Response, t_cmd: np.ndarray, targets: np.ndarray, t_meas: np.ndarray, p_meas: np.ndarray,
+                v_meas: np.ndarray, windows: list[tuple[float, float]]) -> float:
+    """The RMS (m/s, horizontal vector) of what moved the vehicle beyond the cascade ``resp``
+    flown with ``targets`` (b already taken out): over each window, from its measured
+    state, the position residual r = p_measured - p_model below UNSEEN_BAND_HZ, and the
+    push that leaves it against the position loop, w = r' + K r (``DriftModel.unseen_rms_m_s``)."""
+    total, count = 0.0, 0
+    for tm, pm, v0 in _parts(t_meas, p_meas, v_meas, windows):
+        grid, p, _ = simulate(resp, True, t_cmd, targets, tm[0], tm[-1], pm[0], v0, GRID_S)
+        g = np.arange(tm[0], tm[-1], 0.02)
+        r = _at(tm, pm, g) - _at(grid, p, g)
+        spec = np.fft.rfft(r - r.mean(axis=0), axis=0)
+        spec[np.fft.rfftfreq(len(r), 0.02) > UNSEEN_BAND_HZ] = 0.0
+        r = np.fft.irfft(spec, len(r), axis=0) + r.mean(axis=0)
+        w = np.gradient(r, 0.02, axis=0) + resp.position_gain_per_s * r
+        total += float(np.sum(w ** 2))
+        count += len(w)
+    return float(np.sqrt(total / count))

@@ -88,7 +88,7 @@ IDEAL = ResponseModel()
 # targets with a position: one cascade fitted over an identification flight's segments
 # (ArduCopter) or over a formation flight's (PX4: its identification flight is too short
 # to tell the cascade apart); the drift: the median over a formation flight's vehicles, its
-# gain fitted with that cascade (which is then fitted again, flown with it).
+# gain and lag fitted with that cascade (which is then fitted again, flown with it; three rounds).
 ARDUCOPTER = ResponseModel(
     "arducopter",
     velocity=Response(delay_s=0.161, tau_s=0.407, position_gain_per_s=0.0),
@@ -97,8 +97,8 @@ ARDUCOPTER = ResponseModel(
 PX4_SIH = ResponseModel(
     "px4-sih",
     velocity=Response(delay_s=0.0, tau_s=1.144, position_gain_per_s=0.0),
-    position=Response(delay_s=0.508, tau_s=0.492, position_gain_per_s=0.740, accel_gain=0.993),
-    drift=DriftModel(rms_m_s=0.317, time_constant_s=1.626, gain=1.057),
+    position=Response(delay_s=0.524, tau_s=0.467, position_gain_per_s=0.768, accel_gain=1.032),
+    drift=DriftModel(rms_m_s=0.317, time_constant_s=1.626, gain=1.095, lag_s=0.163, unseen_rms_m_s=0.078),
 )
 MODELS = {m.name: m for m in (IDEAL, ARDUCOPTER, PX4_SIH)}
 
@@ -152,6 +152,10 @@ def resolve(name_or_path: str) -> ResponseModel:
         raise ValueError(f"{path}: drift time_constant_s = {drift.time_constant_s!r} is out of range (0.05 to 1000 s)")
     if not (np.isfinite(drift.gain) and 0 <= drift.gain <= 3):
         raise ValueError(f"{path}: drift gain = {drift.gain!r} is out of range (0 to 3)")
+    if not (np.isfinite(drift.lag_s) and 0 <= drift.lag_s <= 2):
+        raise ValueError(f"{path}: drift lag_s = {drift.lag_s!r} is out of range (0 to 2 s)")
+    if not (np.isfinite(drift.unseen_rms_m_s) and 0 <= drift.unseen_rms_m_s <= 5):
+        raise ValueError(f"{path}: drift unseen_rms_m_s = {drift.unseen_rms_m_s!r} is out of range (0 to 5 m/s)")
     return model
 
 

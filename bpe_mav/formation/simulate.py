@@ -120,9 +120,9 @@ def simulate_sampled(
             reference = PositionReference(  # rho = p* + sigma, as the controllers fly it
                 None if response.ideal else TrackingCorrection(motion, start_s=fade_s, gain=tracking_gain(response.drift.rms_m_s)))
             compensate = None if response.ideal else VelocityDrift()  # as the controllers measure b
-        drift = DriftProcess(response.drift, n, seed=drift_seed) if response.drift.rms_m_s > 0 else None
-        b = np.zeros((n, d))
-        gain = response.drift.gain  # the position moves at the demand less gain x b
+        drift = DriftProcess(response.drift, n, seed=drift_seed) if response.drift.moves else None
+        push, b = np.zeros((n, d)), np.zeros((n, d))  # what moves the vehicles; what the estimates show
+        gain = response.drift.gain  # the position moves at the demand less gain x b (of lag_s before)
         nan = np.full((n, d), np.nan)
     for k in range(steps):
         if lag == 0.0:
@@ -155,11 +155,11 @@ def simulate_sampled(
         j = k - delay_k
         if j >= 0:
             r, uu, aa = sent[j]
-            positions[k + 1], vel = plant.step(positions[k], vel, r, uu - gain * b, aa, has_pos, response, dt)
+            positions[k + 1], vel = plant.step(positions[k], vel, r, uu - push, aa, has_pos, response, dt)
         else:  # nothing has taken effect yet: the vehicle hovers
-            positions[k + 1], vel = plant.step(positions[k], vel, nan, -gain * b, nan, np.zeros(n, dtype=bool), response, dt)
-        if drift is not None:  # the velocity loop flies the estimate, v + b: the position moves at the demand less gain x b
-            b[:, :2] = drift.step(dt)
+            positions[k + 1], vel = plant.step(positions[k], vel, nan, -push, nan, np.zeros(n, dtype=bool), response, dt)
+        if drift is not None:  # the velocity loop flies the estimate, v + b: the position moves at the demand less the push
+            b[:, :2], push[:, :2] = drift.step(dt)
     used[steps] = bearings(positions[steps], tails, heads)
     return Run(t, positions, desired, commands, saturated, used)
 
