@@ -719,7 +719,7 @@ class Controller:
                 v[2] = ALTITUDE_GAIN * (target.position[2] - self.own_fix.enu_m[2])
             return velocity_target(v, boot_ms, self.sysid)
         if self.ref_offset is None:
-            self.ref_offset = fused.offset.copy()
+            self.ref_offset = fused.offset
         local = target.position - self.ref_offset
         acc = target.acceleration if target.acceleration is not None else np.zeros(3)
         assert self.response is not None  # known before any position target

@@ -42,6 +42,7 @@ from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 # the averaging window W: the shorter, the sooner b is taken out through the autopilot's lag.
 # Offline with the px4-sih drift, mean |delta| over 60-100 s of the paper's square: W = 0.5 /
@@ -63,7 +64,7 @@ class VelocityDrift:
         self._drift: np.ndarray | None = None
         self.history: deque[tuple[float, np.ndarray]] = deque()  # (mid-time, b) over the last window, for the rate
 
-    def update(self, t_s: float, position: np.ndarray, velocity: np.ndarray) -> None:
+    def update(self, t_s: float, position: ArrayLike, velocity: ArrayLike) -> None:
         """One sample of the position and velocity estimates (same frame, any dimension) at
         the vehicle's time t_s."""
         p = np.asarray(position, dtype=float)
