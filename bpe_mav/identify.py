@@ -255,13 +255,18 @@ def response_model(tracks: dict[int, Track], fits: list[SegmentFit], name: str =
         cmd[:, 2:4] -= b_cmd
         position = fit_position(t_cmd, _targets(cmd, masks), t_meas, p_meas, v_meas, windows).response
         given = masks & 0x38 != 0x38
-        for _ in range(DRIFT_ROUNDS if removed.any() else 0):  # how b moves the position, with that cascade; then the cascade again, flown with it
-            gain, lag = fit_drift(position, t_cmd, sent, given, t_meas, removed, t_meas, p_meas, v_meas, windows)
+
+        def flown_with(resp: Response) -> np.ndarray:  # the targets less the push of b, as resp delays them
             flown = sent.copy()
-            flown[:, 1] -= gain * _at(t_meas, removed, t_cmd + position.delay_s - lag) * given[:, None]
-            position = fit_position(t_cmd, flown, t_meas, p_meas, v_meas, windows).response
-        if removed.any():  # and what moved it beyond that, which no estimate shows
-            unseen = unseen_push(position, t_cmd, flown, t_meas, p_meas, v_meas, windows)
+            flown[:, 1] -= gain * _at(t_meas, removed, t_cmd + resp.delay_s - lag) * given[:, None]
+            return flown
+
+        if removed.any():
+            for _ in range(DRIFT_ROUNDS):  # how b moves the position, with that cascade; then the cascade again, flown with it
+                gain, lag = fit_drift(position, t_cmd, sent, given, removed, t_meas, p_meas, v_meas, windows)
+                position = fit_position(t_cmd, flown_with(position), t_meas, p_meas, v_meas, windows).response
+            # and what moved it beyond that, which no estimate shows
+            unseen = unseen_push(position, t_cmd, flown_with(position), t_meas, p_meas, v_meas, windows)
     drifts = [f for f in fits if f.drift_rms_m_s is not None and f.drift_time_constant_s is not None]
     drift = DriftModel()
     if drifts and statistics.median(f.drift_rms_m_s for f in drifts) >= DRIFT_MODELLED_M_S:

@@ -171,21 +171,20 @@ def _parabola_min(xs: np.ndarray, costs: np.ndarray) -> float:
     return float(np.clip(xs[k] + shift, xs[0], xs[-1]))
 
 
-def fit_drift(resp: Response, t_cmd: np.ndarray, targets: np.ndarray, velocity_given: np.ndarray, t_drift: np.ndarray,
-              drift: np.ndarray, t_meas: np.ndarray, p_meas: np.ndarray, v_meas: np.ndarray,
-              windows: list[tuple[float, float]]) -> tuple[float, float]:
+def fit_drift(resp: Response, t_cmd: np.ndarray, targets: np.ndarray, velocity_given: np.ndarray, drift: np.ndarray,
+              t_meas: np.ndarray, p_meas: np.ndarray, v_meas: np.ndarray, windows: list[tuple[float, float]]) -> tuple[float, float]:
     """How the velocity estimate's drift b moves the vehicle (``DriftModel``): (gain, lag_s)
     for which the cascade ``resp``, its velocity demand less gain x b(t - lag_s) at every
     instant t (b of a target sent at t_k taken at t_k + delay - lag_s), best explains the
     positions over ``windows`` (as ``fit_position`` scores them, from each window's
     measured state). targets: as sent (b not taken out); velocity_given: (M,) whether each
-    carried a velocity; drift: (N, c) b measured at t_drift. The lag is scanned over
+    carried a velocity; drift: (N, c) b measured with the positions, at t_meas. The lag is scanned over
     DRIFT_LAGS at gain 1, then the gain over DRIFT_GAINS at that lag, and both once more,
     each minimum refined by a parabola through the three best neighbours."""
     parts = _parts(t_meas, p_meas, v_meas, windows)
 
     def cost(g: float, lag: float) -> float:
-        b = np.stack([np.interp(t_cmd + resp.delay_s - lag, t_drift, drift[:, k]) for k in range(drift.shape[1])], axis=1)
+        b = _at(t_meas, drift, t_cmd + resp.delay_s - lag)
         flown = targets.copy()
         flown[:, 1] -= g * b * velocity_given[:, None]
         return _position_error(resp, t_cmd, flown, parts, GRID_S)
