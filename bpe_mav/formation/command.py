@@ -135,7 +135,7 @@ class TrackingCorrection:
     model's unseen push, formation/drift.py), and against it the gain goes higher: mean
     |delta| over 60-100 s, real PX4 SIH (the model, six seeds): k = 0.5: 0.114-0.127 in
     five runs (0.136); k = 1.0: 0.097-0.113 in five runs with integrals of tau 3-8 s
-    (0.110 at 8 s), 0.181 in one at 20 s; k = 1.5: 0.091 and 0.095 (0.101); at tau 8 s,
+    (0.110 at 8 s), 0.181 in one at 20 s; k = 1.5: 0.091-0.103 in five runs (0.101); at tau 8 s,
     k = 2.0: (0.115) and k = 3.0: (0.279, near instability through PX4's 0.9 s; the autopilot's own position gain is
     0.67-0.95 /s). It is for the drift: ``tracking_gain`` gives k only to a
     response whose model carries one (PX4 SIH). ArduCopter's estimate drifts 0.02 m/s and
