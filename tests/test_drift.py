@@ -93,7 +93,7 @@ def test_the_drift_model_has_the_statistics_of_real_px4_sih():
 
 
 def test_the_drift_moves_the_vehicle_its_lag_after_the_estimates_show_it():
-    """DriftModel.lag_s (PX4 SIH 0.159 s): what moves the vehicle is what the estimates
+    """DriftModel.lag_s (PX4 SIH 0.163 s): what moves the vehicle is what the estimates
     showed lag_s before; without a lag, the same; and the lag leaves the sequence alone."""
     shown, pushed = [], []
     proc = DriftProcess(DriftModel(0.317, 1.626, lag_s=0.16), 3, seed=5)
