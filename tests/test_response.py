@@ -32,14 +32,17 @@ def _naive(resp, has_position, t_cmd, targets, t0, t1, p0, v0, h):
 
 
 @pytest.mark.parametrize("has_position", [False, True])
-def test_blocked_recurrence_equals_stepping_one_sample_at_a_time(has_position):
+@pytest.mark.parametrize("end_s", [7.0, 61.0])  # 1,300 steps: one block of blocks; 12,100: three in sequence
+def test_blocked_recurrence_equals_stepping_one_sample_at_a_time(has_position, end_s):
     rng = np.random.default_rng(3)
     resp = Response(delay_s=0.137, tau_s=0.41, position_gain_per_s=0.9, accel_gain=0.85)
-    t_cmd = np.sort(rng.uniform(0, 7, 300))
-    targets = rng.normal(size=(300, 3, 2))
-    _, p, _ = simulate(resp, has_position, t_cmd, targets, 0.5, 7.0, np.array([0.2, -0.1]), np.array([0.0, 0.3]), 0.005)
-    ref = _naive(resp, has_position, t_cmd, targets, 0.5, 7.0, np.array([0.2, -0.1]), np.array([0.0, 0.3]), 0.005)
-    assert np.abs(p - ref).max() < 1e-10
+    m = int(40 * end_s)
+    t_cmd = np.sort(rng.uniform(0, end_s, m))
+    targets = rng.normal(size=(m, 3, 2))
+    _, p, _ = simulate(resp, has_position, t_cmd, targets, 0.5, end_s, np.array([0.2, -0.1]), np.array([0.0, 0.3]), 0.005)
+    ref = _naive(resp, has_position, t_cmd, targets, 0.5, end_s, np.array([0.2, -0.1]), np.array([0.0, 0.3]), 0.005)
+    assert p.shape == ref.shape
+    assert np.abs(p - ref).max() < 1e-10 * max(1.0, np.abs(ref).max())
 
 
 def test_velocity_step_follows_the_first_order_lag_after_the_delay():

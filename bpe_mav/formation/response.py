@@ -24,6 +24,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from functools import lru_cache
+from typing import NamedTuple
 
 import numpy as np
 
@@ -230,42 +231,80 @@ def delay_steps(resp: Response, dt: float) -> int:
     return int(round(resp.delay_s / dt))
 
 
+BLOCK = 64  # steps per block of the recurrence (see _recurrence)
+LEVELS = 2  # blocks of blocks: only the top level's BLOCK^LEVELS-step strides run in sequence
+
+
+class _Level(NamedTuple):
+    """One level's operators, transposed for rows of inputs: ``forced`` (2L, 2L), a block's
+    states from a zero start; ``carry`` (2L, 2), what it adds to the next start; ``free``
+    (2, 2L), its states from its start; ``last`` (2, 2), the next start from this one."""
+
+    forced: np.ndarray
+    carry: np.ndarray
+    free: np.ndarray
+    last: np.ndarray
+
+
+def _forced_index() -> np.ndarray:
+    """Where each entry of the transposed block Toeplitz [[m^(i-1-j) for i > j, else 0]]
+    (rows j, q; columns i, p) sits in the flattened powers m^0..m^BLOCK, zero (slot BLOCK + 1)."""
+    i = np.arange(BLOCK)
+    d = i[None, :] - 1 - i[:, None]  # rows j, columns i
+    d = np.where(d >= 0, d, BLOCK + 1)
+    pq = np.arange(2)
+    return (4 * d[:, None, :, None] + 2 * pq[None, None, None, :] + pq[None, :, None, None]).reshape(2 * BLOCK, 2 * BLOCK)
+
+
+_FORCED_INDEX = _forced_index()
+
+
 @lru_cache(maxsize=64)
-def _block_operators(resp: Response, h: float, has_position: bool, block: int = 64) -> tuple[np.ndarray, np.ndarray]:
-    """Powers a^0..a^L of one step's matrix and the block's lower-triangular Toeplitz of them."""
-    a = discretize(resp, h, has_position)[0]
-    powers = np.empty((block + 1, 2, 2))
-    powers[0] = np.eye(2)
-    for i in range(1, block + 1):
-        powers[i] = powers[i - 1] @ a
-    idx = np.arange(block)
-    lag = idx[:, None] - 1 - idx[None, :]
-    toeplitz = np.where((lag >= 0)[:, :, None, None], powers[np.maximum(lag, 0)], 0.0)  # (L, L, 2, 2)
-    return powers, toeplitz.transpose(0, 2, 1, 3).reshape(2 * block, 2 * block)
+def _block_operators(resp: Response, h: float, has_position: bool) -> tuple[_Level, ...]:
+    """The recurrence's operators for m = a^(BLOCK^l), l = 0..LEVELS-1 (a: one step's matrix)."""
+    m = discretize(resp, h, has_position)[0]
+    levels = []
+    for _ in range(LEVELS):
+        powers = np.zeros((BLOCK + 2, 2, 2))  # m^0 .. m^BLOCK by doubling, and a zero
+        powers[0], powers[1] = np.eye(2), m
+        k = 2
+        while k <= BLOCK:
+            take = min(k, BLOCK + 1 - k)
+            powers[k:k + take] = powers[:take] @ (powers[k - 1] @ m)
+            k += take
+        levels.append(_Level(powers.ravel()[_FORCED_INDEX], powers[BLOCK - 1::-1].transpose(1, 0, 2).reshape(2, 2 * BLOCK).T,
+                             powers[:BLOCK].reshape(2 * BLOCK, 2).T, powers[BLOCK].T))
+        m = powers[BLOCK]
+    return tuple(levels)
 
 
-def _recurrence(powers: np.ndarray, toeplitz: np.ndarray, y: np.ndarray, x0: np.ndarray) -> np.ndarray:
-    """x_{k+1} = a x_k + y_k for k = 0..N-1 (y: (N, 2, c), x0: (2, c)); returns x_0..x_{N-1}.
+def _recurrence(levels: tuple[_Level, ...], y: np.ndarray, x0: np.ndarray) -> np.ndarray:
+    """x_{k+1} = a x_k + y_k, k = 0..N-1, for c independent sequences (y: (c, N, 2), x0:
+    (c, 2)); returns x_0..x_{N-1}, (c, N, 2).
 
-    Blocked: within a block every state is a sum over powers of ``a`` (one einsum), and
-    only the blocks run in sequence.
+    Blocked: within a block every state is a sum over powers of ``a``, one matrix product
+    for all the blocks at once; the blocks' starts follow the same recurrence with
+    a^BLOCK, solved the same way a level up, so that only the top level runs in sequence
+    (the paper's 100 s at 5 ms steps: 5 steps, not 20,000).
     """
-    block = len(toeplitz) // 2
-    n, s, c = y.shape
-    nb = -(-n // block)
-    yp = np.zeros((nb * block, s, c))
-    yp[:n] = y
-    yb = yp.reshape(nb, block * s, c)
-    forced = toeplitz @ yb  # (nb, 2L, c): each block from a zero state at its start
-    carry = powers[block - 1::-1].transpose(1, 0, 2).reshape(s, block * s) @ yb  # (nb, 2, c): what a block adds to the next start
-    starts = np.empty((nb, s, c))
-    x = x0
-    last = powers[block]
-    for bi in range(nb):
-        starts[bi] = x
-        x = last @ x + carry[bi]
-    free = powers[:block].reshape(block * s, s) @ starts  # (nb, 2L, c)
-    return (forced + free).reshape(nb * block, s, c)[:n]
+    op, up = levels[0], levels[1:]
+    c, n, s = y.shape
+    nb = -(-n // BLOCK)
+    padded = np.zeros((c, nb * BLOCK, s))
+    padded[:, :n] = y
+    rows = padded.reshape(c * nb, BLOCK * s)  # one block's inputs per row
+    carry = (rows @ op.carry).reshape(c, nb, s)
+    if up and nb > 1:
+        starts = _recurrence(up, carry, x0)
+    else:
+        starts = np.empty((c, nb, s))
+        x = x0
+        for bi in range(nb):
+            starts[:, bi] = x
+            x = x @ op.last + carry[:, bi]
+    out = rows @ op.forced
+    out += starts.reshape(c * nb, s) @ op.free
+    return out.reshape(c, nb * BLOCK, s)[:, :n]
 
 
 def simulate(resp: Response, has_position: bool, t_cmd: np.ndarray, targets: np.ndarray, t0: float, t_end: float,
@@ -279,12 +318,10 @@ def simulate(resp: Response, has_position: bool, t_cmd: np.ndarray, targets: np.
     """
     g = np.arange(t0, t_end + 1e-9, h)
     k = np.searchsorted(t_cmd, g - resp.delay_s, side="right") - 1
-    w = np.nan_to_num(targets)[np.maximum(k, 0)]
-    w[k < 0] = 0.0
     b = discretize(resp, h, has_position)[1]
-    if not has_position:
-        w[:, 0] = 0.0
-    y = b @ w  # (N, 2, c)
-    powers, toeplitz = _block_operators(resp, h, has_position)
-    x = _recurrence(powers, toeplitz, y, np.stack([p0, v0]).astype(float))
-    return g, x[:, 0], x[:, 1]
+    w = np.nan_to_num(targets).transpose(2, 0, 1)  # (c, M, 3)
+    per = w @ (b if has_position else b * [0.0, 1.0, 1.0]).T  # each target's input to one step, (c, M, 2)
+    y = per[:, np.maximum(k, 0)]  # (c, N, 2)
+    y[:, k < 0] = 0.0
+    x = _recurrence(_block_operators(resp, h, has_position), y, np.stack([p0, v0], axis=-1).astype(float))
+    return g, x[:, :, 0].T, x[:, :, 1].T
