@@ -1,6 +1,17 @@
-from pathlib import Path
+import os
 
-import pytest
+# One BLAS thread per test worker, set before numpy loads, as the launcher gives every
+# process it starts (bpe_mav/launcher.py): the suite runs two workers on two cores, and a
+# worker fitting a response (identify's recurrence is one large matrix product) otherwise
+# spins a second OpenBLAS thread for no gain in time (16.4 s either way on the shipped
+# recordings, 35 s of CPU instead of 18), taking the core a real-time test on the other
+# worker needs.
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+
+from pathlib import Path  # noqa: E402
+
+import pytest  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
 CONFIGS = ROOT / "configs"
@@ -12,7 +23,6 @@ def configs() -> Path:
 
 
 import itertools
-import os
 import socket
 import subprocess
 import sys
