@@ -211,8 +211,14 @@ def step(pos: np.ndarray, vel: np.ndarray, r: np.ndarray, u: np.ndarray, acc: np
     acceleration (NaN where not given: u and acc count as 0; r is used only where
     ``has_position`` (n,) is true). Returns the new (pos, vel).
     """
-    u = np.nan_to_num(u)
-    acc = np.nan_to_num(acc)
+    u = np.where(u == u, u, 0.0)  # NaN: not given
+    acc = np.where(acc == acc, acc, 0.0)
+    if has_position.all() or not has_position.any():  # one kind for the whole fleet (the usual case)
+        kind = bool(has_position.all()) and len(has_position) > 0
+        a, b = discretize(model.for_kind(kind), dt, kind)
+        rr = r if kind else pos
+        return (a[0, 0] * pos + a[0, 1] * vel + b[0, 0] * rr + b[0, 1] * u + b[0, 2] * acc,
+                a[1, 0] * pos + a[1, 1] * vel + b[1, 0] * rr + b[1, 1] * u + b[1, 2] * acc)
     new_p, new_v = np.empty_like(pos), np.empty_like(vel)
     for kind in (False, True):
         rows = has_position if kind else ~has_position
