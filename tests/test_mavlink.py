@@ -11,7 +11,7 @@ import pytest
 from bpe_mav.mavlink.autopilot import ARDUPILOT, PX4, profile_for
 from bpe_mav.mavlink.clock import MissionClock
 from bpe_mav.mavlink.codec import Codec, mavlink as m, signing_timestamp
-from bpe_mav.mavlink.frames import GeodeticOrigin, enu_to_geodetic, enu_to_ned, geodetic_to_enu, ned_to_enu
+from bpe_mav.mavlink.frames import GeodeticOrigin, enu_to_geodetic, enu_to_ned, geodetic_to_enu, ned_floats, ned_to_enu
 from bpe_mav.mavlink.position import SharedPosition
 from bpe_mav.mavlink.transport import LinkError, open_link
 from bpe_mav.mavlink.translate import velocity_target
@@ -103,6 +103,10 @@ def test_geodetic_round_trip_and_axes():
     assert step_n == pytest.approx(0.0111, abs=2e-4) and step_e == pytest.approx(0.0075, abs=2e-4)
     v = np.array([1.0, 2.0, 3.0])
     assert np.allclose(enu_to_ned(v), [2.0, 1.0, -3.0]) and np.allclose(ned_to_enu(enu_to_ned(v)), v)
+    # the plain-float form every setpoint uses gives the same bits, signed zeros included
+    for w in (v, np.array([0.0, -0.0, 0.0]), np.array([-1e-300, 7.5e6, -2.25])):
+        assert [np.float64(x).tobytes() for x in ned_floats(w)] == [x.tobytes() for x in enu_to_ned(w)]
+        assert all(type(x) is float for x in ned_floats(w))
 
 
 def test_mission_clock_puts_every_vehicle_on_one_timeline():

@@ -12,7 +12,7 @@ import numpy as np
 
 from bpe_mav.mavlink.autopilot import MAV_FRAME_LOCAL_NED, VELOCITY_ONLY_TYPE_MASK
 from bpe_mav.mavlink.codec import MAV_COMP_ID_AUTOPILOT1, mavlink
-from bpe_mav.mavlink.frames import EnuFrame, enu_to_ned
+from bpe_mav.mavlink.frames import EnuFrame, ned_floats
 
 
 @dataclass(frozen=True, slots=True)
@@ -45,7 +45,7 @@ def velocity_target(
     time_boot_ms carries the vehicle time of the state this command answers, which is
     what the simulator's lockstep waits for.
     """
-    n, e, d = (float(x) for x in enu_to_ned(velocity_enu_m_s))
+    n, e, d = ned_floats(velocity_enu_m_s)
     return mavlink.MAVLink_set_position_target_local_ned_message(
         int(time_boot_ms) & 0xFFFFFFFF, target_system, MAV_COMP_ID_AUTOPILOT1, MAV_FRAME_LOCAL_NED,
         VELOCITY_ONLY_TYPE_MASK, 0.0, 0.0, 0.0, n, e, d, 0.0, 0.0, 0.0, 0.0, 0.0,
@@ -62,9 +62,9 @@ def full_target(
     """SET_POSITION_TARGET_LOCAL_NED, frame LOCAL_NED, position + velocity + acceleration
     (type_mask 0x0C00, yaw and yaw rate ignored). The position is about the vehicle's own
     local origin (its EKF origin: home), given here in ENU; time_boot_ms as in velocity_target."""
-    n, e, d = (float(x) for x in enu_to_ned(position_enu_m))
-    vn, ve, vd = (float(x) for x in enu_to_ned(velocity_enu_m_s))
-    an, ae, ad = (float(x) for x in enu_to_ned(accel_enu_m_s2))
+    n, e, d = ned_floats(position_enu_m)
+    vn, ve, vd = ned_floats(velocity_enu_m_s)
+    an, ae, ad = ned_floats(accel_enu_m_s2)
     return mavlink.MAVLink_set_position_target_local_ned_message(
         int(time_boot_ms) & 0xFFFFFFFF, target_system, MAV_COMP_ID_AUTOPILOT1, MAV_FRAME_LOCAL_NED,
         POSITION_VELOCITY_ACCEL_TYPE_MASK, n, e, d, vn, ve, vd, an, ae, ad, 0.0, 0.0,
