@@ -229,6 +229,35 @@ def test_the_law_step_is_the_stacked_law_of_the_same_instant_plus_the_exact_incr
     assert np.array_equal(law.step(t, []).velocity, np.zeros(2))
 
 
+@pytest.mark.parametrize("n", [4, 12])
+def test_the_law_step_pairs_each_bearing_with_p_star_at_its_two_ends_in_small_and_large_formations(n):
+    """Eq. ui with every bearing stamped at its own instants, in a formation small enough
+    for p* of every agent (4) and one where the step evaluates only the agents it needs
+    (12, 3-D, scaling and rotating): v = v*_i - k_p sum_j pi_g (p*_j(t_j) - p*_i(t_self)),
+    against p* evaluated agent by agent."""
+    from bpe_mav.controller.law import ALL_AGENTS_UP_TO, Law
+    from bpe_mav.formation.trajectory import SimilarityMotion
+
+    assert 4 <= ALL_AGENTS_UP_TO < 12
+    rng = np.random.default_rng(n)
+    motion = SimilarityMotion(shape_m=rng.normal(0.0, 3.0, (n, 3)), center_m=np.array([0.5, -1.0, 0.2]),
+                              velocity_m_s=np.array([0.3, 0.1, -0.05]), rotation_rate_rad_s=0.2,
+                              axis=np.array([0.0, 0.6, 0.8]), scale_rate_per_s=0.01)
+    i, t, dt, kp, lead = n - 2, 12.0, 0.02, 1.3, 0.05
+    neighbours, ages = [0, 1, n - 1], [0.0, 0.13, 0.31]
+    p_i = lambda s: motion.positions(s)[i] + 0.1  # noqa: E731  (off p*: a feedback to check)
+    bs = [_bearing(j, p_i(t - a), motion.positions(t - a)[j] + rng.normal(0.0, 0.2, 3), t - a, t) for j, a in zip(neighbours, ages)]
+    step = Law(motion, i, kp=kp, dt_s=dt).step(t, bs, lead_s=lead)
+    ff = (motion.positions(t + lead + dt)[i] - motion.positions(t + lead)[i]) / dt
+    v = ff.copy()
+    for b in bs:
+        y = motion.positions(b.t_neighbour_s)[b.index] - motion.positions(b.t_self_s)[i]
+        v -= kp * (y - b.g * (b.g @ y))
+    assert np.allclose(step.feedforward, ff, atol=1e-12) and np.allclose(step.velocity, v, atol=1e-12)
+    assert np.allclose(step.desired, motion.positions(t)[i], atol=1e-12)
+    assert np.allclose(step.desired_lead, motion.positions(t + lead + np.array([-dt, 0.0, dt]))[:, i], atol=1e-12)
+    assert np.abs(step.velocity - ff).max() > 0.05  # the feedback is there to check
+
 def test_a_late_bearing_is_paired_with_p_star_of_its_own_instant():
     """A neighbour position 0.2 s old, on a formation that sits exactly on p*: stamped, the
     bearing agrees with p*_ij of its instant and the feedback is zero; unstamped (the

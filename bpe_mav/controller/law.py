@@ -24,8 +24,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from bpe_mav.controller.neighbours import Bearing
-from bpe_mav.formation.control import agent_velocity, saturate
+from bpe_mav.formation.control import agent_velocity
 from bpe_mav.formation.trajectory import SimilarityMotion
+
+
+ALL_AGENTS_UP_TO = 8  # p* of every agent up to this many (picking rows costs more than it saves)
 
 
 @dataclass(frozen=True, slots=True)
@@ -59,21 +62,31 @@ class Law:
         i, dt = self.index, self.dt_s
         t_apply = t_s + lead_s  # when this command takes effect on the vehicle
         t_lead = t_apply + response_lead_s  # when the vehicle's position answers it (position path)
-        # p* at every instant this step needs, in one evaluation: now, when the command
-        # applies and one period later, about the response's lead, and each bearing's two ends
-        ends = [x for b in bearings for x in (b.t_neighbour_s, b.t_self_s)] if self.stamp_bearings else []
-        p_star = self.motion.positions(np.array([t_s, t_apply, t_apply + dt, t_lead - dt, t_lead, t_lead + dt, *ends]))
-        feedforward = (p_star[2, i] - p_star[1, i]) / dt
+        # p* at every instant this step needs, in one evaluation: now, when the command applies
+        # and one period later, about the response's lead, and each bearing's two ends; of every
+        # agent in a small formation, else of the agents the step needs (row 0 this one, row
+        # 1 + m bearing m's neighbour)
+        times = [t_s, t_apply, t_apply + dt, t_lead - dt, t_lead, t_lead + dt]
+        if self.stamp_bearings:
+            for b in bearings:
+                times += (b.t_neighbour_s, b.t_self_s)
+        if self.motion.n > ALL_AGENTS_UP_TO:
+            p_star, rows = self.motion.positions(np.array(times), [i, *(b.index for b in bearings)]), range(1, len(bearings) + 1)
+        else:
+            p_star, rows = self.motion.positions(np.array(times)), [b.index for b in bearings]
+        own = p_star[:, i if self.motion.n <= ALL_AGENTS_UP_TO else 0]
+        feedforward = (own[2] - own[1]) / dt
         if bearings:
-            g = np.array([b.g for b in bearings])
-            js = np.array([b.index for b in bearings])
             if self.stamp_bearings:  # p*_ij at the instants of the bearing's two ends
-                k = 6 + 2 * np.arange(len(bearings))
-                rel = p_star[k, js] - p_star[k + 1, i]
+                rel = [p_star[6 + 2 * m, j] - own[7 + 2 * m] for m, j in enumerate(rows)]
             else:
-                rel = p_star[1, js] - p_star[1, i]
-            v = agent_velocity(g, rel, feedforward, kp=self.kp)
+                rel = [p_star[1, j] - own[1] for j in rows]
+            v = agent_velocity([b.g for b in bearings], rel, feedforward, kp=self.kp)
         else:
             v = np.zeros(self.motion.d)  # no fresh neighbour: hold
-        v_sat, sat = saturate(v[None, :], self.max_speed_m_s)
-        return LawStep(v_sat[0], bool(sat[0]), feedforward, p_star[0, i], p_star[3:6, i])
+        limit, saturated = self.max_speed_m_s, False
+        if limit is not None:  # formation/control.saturate, for one row
+            speed = float(np.sqrt(v @ v))
+            if speed > limit:
+                v, saturated = v * (limit / speed), True
+        return LawStep(v, saturated, feedforward, own[0], own[3:6])

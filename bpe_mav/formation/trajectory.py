@@ -56,13 +56,13 @@ class SimilarityMotion:
     axis: np.ndarray = field(default_factory=lambda: np.array([0.0, 0.0, 1.0]))
     scale_rate_per_s: float = 0.0
     # R(a) (q_i - c) = rel + sin(a) rel K^T + (1 - cos a) rel (K^2)^T (Rodrigues), the three
-    # terms fixed per motion: p*(t) is then broadcasting, with no matrix per instant
-    _terms: tuple[np.ndarray, np.ndarray, np.ndarray] = field(init=False, repr=False, compare=False)
+    # terms (3, n, d) fixed per motion: p*(t) is then broadcasting, with no matrix per instant
+    _terms: np.ndarray = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         k = self.generator
         rel = self.shape_m - self.center_m
-        object.__setattr__(self, "_terms", (rel, rel @ k.T, rel @ (k @ k).T))
+        object.__setattr__(self, "_terms", np.stack([rel, rel @ k.T, rel @ (k @ k).T]))
 
     @property
     def n(self) -> int:
@@ -77,11 +77,12 @@ class SimilarityMotion:
         """K, the unit rotation generator (d, d)."""
         return skew(self.axis if self.d == 3 else np.zeros(2))
 
-    def positions(self, t_s: float | np.ndarray) -> np.ndarray:
-        """p*(t): (n, d) for a scalar time, (N, n, d) for an array of N times (m)."""
+    def positions(self, t_s: float | np.ndarray, agents: np.ndarray | list[int] | None = None) -> np.ndarray:
+        """p*(t): (n, d) for a scalar time, (N, n, d) for an array of N times (m); with
+        ``agents`` (k indices), those agents' rows only: (k, d) or (N, k, d)."""
         t = np.asarray(t_s, dtype=float)
         a = (self.rotation_rate_rad_s * t)[..., None, None]
-        rel, rel_k, rel_k2 = self._terms
+        rel, rel_k, rel_k2 = self._terms if agents is None else self._terms[:, agents]
         rotated = rel + np.sin(a) * rel_k + (1.0 - np.cos(a)) * rel_k2  # row i is R (q_i - c)
         if self.scale_rate_per_s:
             rotated = np.exp(self.scale_rate_per_s * t)[..., None, None] * rotated
