@@ -576,6 +576,7 @@ def _fly_in_process(scenario: Scenario, args: argparse.Namespace, opts) -> dict:
         command=args.command_path, lead_s=args.lead, stamp_bearings=not args.naive_bearings,
         impairment=_link_spec(args, scenario), clock_offsets_s=tuple(args.clock_offsets or ()), progress_every_s=10.0),
         out=opts.out)
+    swarm.sim.progress = lambda line: print(f"  {line.removeprefix('sim ')}", flush=True)  # as run's launcher relays it
     signal.signal(signal.SIGTERM, swarm.request_stop)
     signal.signal(signal.SIGINT, swarm.request_stop)
     # the simulator's and controllers' logs go to swarm.log, as run's processes write theirs to files

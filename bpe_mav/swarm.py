@@ -78,7 +78,14 @@ class Swarm:
 
     def _idle(self) -> float:
         """Let the controllers handle what reached them until nothing more moves, then tick
-        them; returns how long the simulator may wait before they need the next tick."""
+        them; returns how long the simulator may wait before they need the next tick.
+
+        In lockstep, once the frame is out and its answers are awaited, a controller still
+        waiting for a neighbour's position then waits for nothing: every datagram in memory
+        has been handled, and simulated time stands still until it answers. Its wait ends
+        at once, with the step its deadline would have given it with a process per vehicle,
+        without the wall time (over impaired links: 9.6 -> 5.4 s for 40 s at a 0.2 s
+        latency with reordering)."""
         moved = True
         while moved:
             moved = False
@@ -93,6 +100,8 @@ class Swarm:
         wait = MAX_IDLE_WAIT_S
         for c in self.controllers:
             c.tick()
+            if self.sim.awaiting_answers:
+                c.end_wait()
             wait = min(wait, c.wake_plan(now)[1])
         return wait
 

@@ -244,6 +244,8 @@ class Simulator:
         # called before each wait for input, returning how long the wait may be at most:
         # the in-process swarm (bpe_mav/swarm.py) runs its controllers there
         self.idle: Callable[[], float] | None = None
+        self.awaiting_answers = False  # lockstep: the frame is out (every datagram due delivered), its answers not yet in
+        self.progress: Callable[[str], None] = lambda line: print(line, flush=True)  # every progress_every_s of mission
         self.lateness = DelayHistogram()
         self.answer_latency = DelayHistogram()  # a position's publication -> the setpoint echoing it arrives
         self.published_wall: dict[int, float] = {}  # time_boot_ms of recent positions -> wall time published
@@ -622,17 +624,21 @@ class Simulator:
                 self._poll(min(0.05, deadline - now), t)
             return
         deadline = start + self.config.lockstep_timeout_s
-        while not self.stop_requested:
-            waiting = self.gate.waiting()
-            if not waiting:
-                return
-            now = time.monotonic()
-            if now >= deadline:
-                self.gate.leave_out(waiting)
-                for i in waiting:
-                    self.vehicles[i].events.append("stopped answering: left out of lockstep until it answers again")
-                return
-            self._poll(deadline - now, t)
+        self.awaiting_answers = True
+        try:
+            while not self.stop_requested:
+                waiting = self.gate.waiting()
+                if not waiting:
+                    return
+                now = time.monotonic()
+                if now >= deadline:
+                    self.gate.leave_out(waiting)
+                    for i in waiting:
+                        self.vehicles[i].events.append("stopped answering: left out of lockstep until it answers again")
+                    return
+                self._poll(deadline - now, t)
+        finally:
+            self.awaiting_answers = False
 
     def _serve_until(self, wall_deadline: float, t: float) -> None:
         """Handle input until the next frame is due, and at least once (epoll waits in whole
@@ -685,7 +691,7 @@ class Simulator:
                 recorded = self._snapshot(t)
                 if next_progress is not None and t + 1e-9 >= next_progress:
                     wall = time.monotonic() - wall0
-                    print(f"sim t={t:.1f}s wall={wall:.2f}s ({t / wall:.1f}x real time)", flush=True)
+                    self.progress(f"sim t={t:.1f}s wall={wall:.2f}s ({t / wall:.1f}x real time)")
                     next_progress += cfg.progress_every_s
                 if not cfg.lockstep and not behind_said and self.frame >= BEHIND_AFTER_FRAMES:
                     speed = t / max(time.monotonic() - wall0, 1e-9)

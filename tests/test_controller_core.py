@@ -144,6 +144,37 @@ def test_a_lockstep_step_answers_once_every_neighbour_of_its_instant_is_in(confi
     assert [s.time_boot_ms for s in _setpoints(rig.sent())] == [BOOT_AT_START_MS + 60] and rig.ctl.wait_timeouts == 1
 
 
+def test_a_host_that_knows_nothing_more_can_come_ends_the_wait_with_the_same_step(configs):
+    """end_wait (the in-process swarm in lockstep, once every datagram is handled): the step
+    its deadline would have given, with no wall time passing; without a step, nothing."""
+    rig = _flying_px4(configs)
+    p, dt = rig.desired_enu(0.0), 1.0 / rig.sc.control.rate_hz
+    rig.ctl.end_wait()
+    assert _setpoints(rig.sent()) == []  # nothing pending: nothing to end
+    rig.position(0, 0.0, p[0])
+    rig.position(1, 0.0, p[1])
+    rig.deliver()
+    assert [s.time_boot_ms for s in _setpoints(rig.sent())] == [BOOT_AT_START_MS]
+    rig.position(0, dt, rig.desired_enu(dt)[0])  # neighbour 2's position of this instant does not come
+    rig.deliver()
+    assert _setpoints(rig.sent()) == [] and rig.ctl.pending is not None
+    rig.ctl.end_wait()
+    (sp,) = _setpoints(rig.sent())
+    assert sp.time_boot_ms == BOOT_AT_START_MS + 20 and rig.ctl.wait_timeouts == 1 and rig.ctl.pending is None
+    # the same step as after the deadline: the neighbour's position of the previous instant, stamped
+    twin = _flying_px4(configs)
+    twin.position(0, 0.0, p[0])
+    twin.position(1, 0.0, p[1])
+    twin.deliver()
+    twin.sent()
+    twin.position(0, dt, twin.desired_enu(dt)[0])
+    twin.deliver()
+    twin.clock.t += twin.ctl.cfg.lockstep_wait_s + 0.01
+    twin.deliver()
+    (late,) = _setpoints(twin.sent())
+    assert (late.vx, late.vy, late.vz) == (sp.vx, sp.vy, sp.vz)
+
+
 def test_a_relayed_position_from_the_wrong_controller_is_dropped_and_counted(configs):
     rig = _flying_px4(configs)
     p = rig.desired_enu(0.0)

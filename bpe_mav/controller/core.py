@@ -39,6 +39,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import logging
+import math
 import statistics
 import time
 from collections.abc import Callable
@@ -596,6 +597,15 @@ class Controller:
             elif expected - self._caught_up():
                 self.wait_timeouts += 1
         self._finish_step()
+
+    def end_wait(self) -> None:
+        """End a step's wait for neighbours now, as its deadline would: for a host that knows
+        nothing more can arrive before it (the in-process swarm in lockstep, once every
+        in-memory datagram has been handled and simulated time stands still)."""
+        if self.pending is not None:
+            boot_ms, _, received_wall, expected = self.pending
+            self.pending = (boot_ms, -math.inf, received_wall, expected)
+            self._maybe_finish()
 
     def _finish_step(self) -> None:
         assert self.pending is not None
