@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import bpe_mav, free_port_block, run_args
+from conftest import bpe_mav, free_port_block
 from mcap.reader import make_reader
 
 from bpe_mav.analysis import load_truth
@@ -27,7 +27,8 @@ pytestmark = pytest.mark.integration
 @pytest.fixture(scope="module")
 def run_dir(tmp_path_factory, configs):
     out = tmp_path_factory.mktemp("run") / "paper2d"
-    bpe_mav("run", str(configs / "paper_2d_square.toml"), "--duration", "30", "--out", str(out), *run_args(free_port_block()))
+    # in-process: the recordings of a process per vehicle, frame for frame (tests/test_hosting.py), on one core
+    bpe_mav("run", str(configs / "paper_2d_square.toml"), "--duration", "30", "--out", str(out), "--in-process")
     return out
 
 
@@ -74,7 +75,7 @@ def test_analyze_reports_the_run_as_the_offline_law_predicts(run_dir, configs, t
 
 def test_analyze_names_the_edges_that_are_not_exciting(configs, tmp_path):
     out = tmp_path / "static"
-    bpe_mav("run", str(configs / "static_square_tree.toml"), "--duration", "20", "--out", str(out), *run_args(free_port_block()))
+    bpe_mav("run", str(configs / "static_square_tree.toml"), "--duration", "20", "--out", str(out), "--in-process")
     js = tmp_path / "a.json"
     bpe_mav("analyze", str(out), "--json", str(js))
     rep = json.loads(js.read_text())

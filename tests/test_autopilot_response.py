@@ -50,9 +50,12 @@ def test_a_target_cancels_ardupilot_takeoff_and_the_landed_vehicle_disarms(confi
 
 
 def _run(configs, tmp_path, name, *flags, duration=100):
+    """``bpe-mav run``; in lockstep ``--in-process`` (the same frames as a process per
+    vehicle, tests/test_hosting.py, on one core), in real time a process per vehicle."""
     cfg = configs / "paper_2d_square.toml"
     out = tmp_path / name
-    bpe_mav("run", str(cfg), "--duration", str(duration), "--out", str(out), *run_args(free_port_block()), *flags)
+    hosting = run_args(free_port_block()) if "--speedup" in flags else ["--in-process"]
+    bpe_mav("run", str(cfg), "--duration", str(duration), "--out", str(out), *hosting, *flags)
     return json.loads((out / "summary.json").read_text()), out
 
 

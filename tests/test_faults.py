@@ -22,7 +22,9 @@ pytestmark = pytest.mark.integration
 
 
 def _run(cfg, out, *flags):
-    proc = bpe_mav("run", str(cfg), "--out", str(out), *run_args(free_port_block()), *flags)
+    """``bpe-mav run --in-process``: the simulator and controllers of the multi-process run
+    over in-memory links, the same frames in lockstep (tests/test_hosting.py), on one core."""
+    proc = bpe_mav("run", str(cfg), "--out", str(out), "--in-process", *flags)
     return proc, json.loads((out / "summary.json").read_text())
 
 

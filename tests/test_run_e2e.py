@@ -1,5 +1,6 @@
 """End to end: `bpe-mav run` starts the simulator and one controller process per vehicle,
-which talk real MAVLink over real UDP on loopback, in lockstep."""
+which talk real MAVLink over real UDP on loopback, in lockstep. The 3-D mission and the
+ArduPilot flavour fly ``--in-process`` (the same frames, tests/test_hosting.py, on one core)."""
 
 import json
 
@@ -16,13 +17,14 @@ from bpe_mav.record.reader import read_messages
 pytestmark = pytest.mark.integration
 
 
-@pytest.mark.parametrize("name,duration", [("paper_2d_square", 100), ("paper_3d_pyramid", 50)])
-def test_lockstep_run_matches_the_offline_sampled_law(configs, tmp_path, name, duration):
+@pytest.mark.parametrize("name,duration,hosting", [("paper_2d_square", 100, "processes"), ("paper_3d_pyramid", 50, "in-process")])
+def test_lockstep_run_matches_the_offline_sampled_law(configs, tmp_path, name, duration, hosting):
     """The whole 2-D mission (the README's command); the 3-D one for its first 50 s."""
     cfg = configs / f"{name}.toml"
     sc = load_scenario(cfg)
     out = tmp_path / "run"
-    proc = bpe_mav("run", str(cfg), "--out", str(out), "--duration", str(duration), *run_args(free_port_block()))
+    flags = run_args(free_port_block()) if hosting == "processes" else ["--in-process"]
+    proc = bpe_mav("run", str(cfg), "--out", str(out), "--duration", str(duration), *flags)
     assert "MAVLink run" in proc.stdout and "offline sampled law at 50 Hz" in proc.stdout
     progress = [line for line in proc.stdout.splitlines() if line.startswith("  t=")]
     assert [line.split()[0] for line in progress] == [f"t={t:.1f}s" for t in range(10, duration + 1, 10)]  # the last one too
@@ -60,7 +62,7 @@ def test_ardupilot_flavour_paper_start(configs, tmp_path):
     cfg = configs / "paper_2d_square.toml"
     sc = load_scenario(cfg)
     out = tmp_path / "run"
-    bpe_mav("run", str(cfg), "--flavour", "ardupilot", "--duration", "30", "--out", str(out), *run_args(free_port_block()))
+    bpe_mav("run", str(cfg), "--flavour", "ardupilot", "--duration", "30", "--out", str(out), "--in-process")
     truth = load_truth(out / "sim.mcap", sc)
     delta = truth_summary(truth, sc).delta_norm
     off = simulate_sampled(sc.graph(), sc.motion(), sc.initial_positions(), kp=1.0, rate_hz=50.0, duration_s=30.0)
