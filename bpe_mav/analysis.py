@@ -26,7 +26,7 @@ from bpe_mav.formation.excitation import PE_TOLERANCE, bpe_margins, edge_margins
 from bpe_mav.formation.metrics import Summary, separation_breaches, summarize
 from bpe_mav.formation.observer import observer_error, run_observer
 from bpe_mav.formation.scenario import Scenario, parse_scenario
-from bpe_mav.record.reader import is_complete, read_messages, read_metadata
+from bpe_mav.record.reader import is_complete, read_last, read_messages, read_metadata
 
 
 @dataclass(frozen=True, slots=True, eq=False)
@@ -226,9 +226,8 @@ def analyze(paths: list[Path], *, window_s: float = 10.0, every_s: float = 0.1,
             report.update(summary.to_json(every_s))
             arrays["truth"] = truth
             arrays["summary"] = summary
-        stats = None
-        for rec in read_messages(run.sim, ["/sim/stats"]):
-            stats = rec.data
+        last = read_last(run.sim, "/sim/stats")
+        stats = last.data if last is not None else None
         if stats:
             report["links"] = [
                 {"vehicle": v["sysid"], "setpoints_applied": v["setpoints_applied"], "setpoints_rejected": v["setpoints_rejected"],

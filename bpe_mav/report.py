@@ -37,11 +37,10 @@ def round_trip_s(link: LinkImpairment, rate_hz: float) -> float:
 def process_stats(out: Path, n: int, truth_path: Path) -> dict[str, Any]:
     """Per-vehicle command counts (controllers, a restarted one's files summed) and link
     statistics (the simulator's /sim/stats)."""
-    from bpe_mav.record.reader import read_messages, read_metadata
+    from bpe_mav.record.reader import read_last, read_metadata
 
-    stats = None
-    for rec in read_messages(truth_path, ["/sim/stats"]):
-        stats = rec.data
+    last = read_last(truth_path, "/sim/stats")
+    stats = last.data if last is not None else None
     vehicles = []
     for i in range(n):
         files = [out / f"controller_{i + 1}.mcap", *sorted(out.glob(f"controller_{i + 1}.r*.mcap"))]

@@ -17,6 +17,8 @@ from conftest import bpe_mav
 
 DATA = Path(__file__).parent / "data"
 
+pytestmark = pytest.mark.xdist_group("identify")  # one worker: the module's fits (about 10 s each) are made once
+
 # the identification flights' segments (vehicle boot seconds) and the figures their
 # READMEs give for them: first-order velocity fits, delay d and lag tau (s)
 ARDUCOPTER_SEGMENTS = {

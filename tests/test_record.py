@@ -9,7 +9,7 @@ from mcap.reader import make_reader
 from mcap.records import Chunk
 from mcap.stream_reader import StreamReader
 
-from bpe_mav.record.reader import is_complete, read_messages, read_metadata
+from bpe_mav.record.reader import is_complete, read_last, read_messages, read_metadata
 from bpe_mav.record.writer import Recorder
 
 
@@ -78,3 +78,21 @@ def test_a_file_cut_short_reads_up_to_the_cut(tmp_path):
     path.write_bytes(data + b"\x05\x40\x00")  # and a record torn in the middle
     assert not is_complete(path)
     assert [m.data["k"] for m in read_messages(path)] == list(range(100))
+    assert read_last(path, "/a").data == {"k": 99} and read_last(path, "/b") is None  # the last before the cut
+
+
+def test_the_last_message_of_a_topic_is_read_from_the_end(tmp_path):
+    """read_last: the newest message of one topic, whichever chunk it is in (a run's final
+    /sim/stats), equal to the last that reading everything gives."""
+    path = tmp_path / "x.mcap"
+    with Recorder(path) as rec:
+        rec.channel("/often", "bpe_mav.A", {"type": "object"})
+        rec.channel("/rare", "bpe_mav.A", {"type": "object"})
+        for k in range(3000):
+            rec.write("/often", k, {"k": k})
+            if k % 700 == 0 and k < 2000:
+                rec.write("/rare", k, {"k": k})
+            if k % 1000 == 999:
+                rec.flush()  # three chunks; the newest /rare sits in the last but one
+    assert read_last(path, "/rare").data == {"k": 1400} == list(read_messages(path, ["/rare"]))[-1].data
+    assert read_last(path, "/often").log_time_ns == 2999 and read_last(path, "/none") is None

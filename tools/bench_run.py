@@ -41,14 +41,13 @@ import numpy as np  # noqa: E402
 import bench_floor  # noqa: E402  (tools/bench_floor.py: the same pattern with no work in it)
 from bpe_mav.formation.scenario import grid_scenario_toml  # noqa: E402
 from bpe_mav.launcher import RunOptions, launch  # noqa: E402
-from bpe_mav.record.reader import read_messages, read_metadata  # noqa: E402
+from bpe_mav.record.reader import read_last, read_metadata  # noqa: E402
 
 
 def last_stats(path: Path) -> dict:
-    stats = None
-    for rec in read_messages(path, ["/sim/stats"]):
-        stats = rec.data
-    return stats
+    rec = read_last(path, "/sim/stats")
+    assert rec is not None, f"{path}: no /sim/stats"
+    return rec.data
 
 
 def controller_stats(out: Path, n: int) -> list[dict]:

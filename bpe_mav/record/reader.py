@@ -86,6 +86,28 @@ def read_messages(path: str | Path, topics: Iterable[str] | None = None) -> Iter
             yield RecordedMessage(topic, rec.log_time, data)
 
 
+def read_last(path: str | Path, topic: str) -> RecordedMessage | None:
+    """The newest message on ``topic`` (a run's final /sim/stats): in a complete file, read
+    backwards from its last chunk (400 -> 8 ms for a 100 s run's simulator file); in a file
+    cut short, the last one before the damage. None if there is none."""
+    p = Path(path)
+    if not p.exists():
+        raise RecordingReadError(f"{p}: no such recording")
+    with open(p, "rb") as f:
+        reader = _summary_reader(f)
+        if reader is not None:
+            for _, channel, message in reader.iter_messages(topics=[topic], reverse=True):
+                try:
+                    return RecordedMessage(channel.topic, message.log_time, orjson.loads(message.data))
+                except ValueError:
+                    continue
+            return None
+    last = None
+    for last in read_messages(p, [topic]):
+        pass
+    return last
+
+
 def read_metadata(path: str | Path) -> dict[str, dict[str, str]]:
     """All metadata records of a file (name -> key/value): through the summary's metadata
     index when the file is complete, else by reading it through."""
