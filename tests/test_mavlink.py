@@ -201,6 +201,21 @@ def test_scalar_enu_frame_matches_the_array_conversion():
         assert np.allclose(frame.to_enu(lat, lon, alt), geodetic_to_enu(lat, lon, alt, o), atol=1e-6)
 
 
+def test_a_small_fleet_converted_point_by_point_agrees_with_the_array_conversion():
+    """enu_to_geodetic takes up to FLOAT_ROWS points one by one in floats (a small fleet's
+    every frame), more as arrays: the two agree to a few nanometres up to 20 km off."""
+    from bpe_mav.mavlink import frames
+
+    o = GeodeticOrigin(47.397742, 8.545594, 488.0)
+    rng = np.random.default_rng(9)
+    few = rng.uniform(-20000.0, 20000.0, (frames.FLOAT_ROWS, 3))
+    many = np.vstack([few, rng.uniform(-20000.0, 20000.0, (40, 3))])  # the first rows the same
+    a, b = np.column_stack(enu_to_geodetic(few, o)), np.column_stack(enu_to_geodetic(many, o))[: len(few)]
+    assert np.abs((a - b) * [111e3, 111e3, 1.0]).max() < 1e-8  # metres
+    assert np.abs(geodetic_to_enu(*a.T, o) - few).max() < 1e-8
+    assert [x.shape for x in enu_to_geodetic(np.zeros((0, 3)), o)] == [(0,), (0,), (0,)]
+
+
 CORPUS = Path(__file__).parent / "corpus"
 
 

@@ -108,26 +108,32 @@ def _fly(hosts: Hosts, cfg, out, duration_s: float, *, lockstep: bool) -> tuple[
     return summary.delta_norm, {"controllers": stats, "vehicles": sim_stats["vehicles"], "timing": sim_stats["timing"]}
 
 
-@pytest.mark.alone  # real time through a shaper: the frames kept fresh depend on the CPU it gets
-def test_swarm_flies_across_separate_hosts_through_a_shaped_network(configs, tmp_path, hosts):
-    cfg = configs / "paper_2d_square.toml"
+def _predicted(cfg) -> np.ndarray:
     sc = load_scenario(cfg)
     off = simulate_sampled(sc.graph(), sc.motion(), sc.initial_positions(), kp=sc.control.kp, rate_hz=50.0, duration_s=20.0)
-    predicted = truth_summary_of(off)
+    return truth_summary_of(off)
 
-    # the swarm on three hosts flies as on one: in lockstep, the offline law at every second (as on loopback)
+
+def test_swarm_on_separate_hosts_flies_in_lockstep_as_on_one(configs, tmp_path, hosts):
+    """The swarm on three hosts flies as on one: in lockstep, the offline law at every second (as on loopback)."""
+    cfg = configs / "paper_2d_square.toml"
     clean, _ = _fly(hosts, cfg, tmp_path / "clean", 20.0, lockstep=True)
     every_second = np.arange(0, 1001, 50)
-    assert np.abs(clean[every_second] - predicted[every_second]).max() < 2e-3
+    assert np.abs(clean[every_second] - _predicted(cfg)[every_second]).max() < 2e-3
 
-    # now every host's egress through a token bucket just under the traffic it offers
+
+@pytest.mark.alone  # real time through a shaper: the frames kept fresh depend on the CPU it gets
+def test_swarm_flies_across_separate_hosts_through_a_shaped_network(configs, tmp_path, hosts):
+    """Every host's egress through a token bucket just under the traffic it offers: packets
+    delayed and dropped, as on a congested radio link; the formation still converges."""
+    cfg = configs / "paper_2d_square.toml"
+    predicted = _predicted(cfg)
     for h in ("sim", "a", "b"):
         hosts.shape(h, "160kbit", 60)
     shaped, st = _fly(hosts, cfg, tmp_path / "shaped", 20.0, lockstep=False)
     sent = sum(int(c["commands_sent"]) for c in st["controllers"].values())
     applied = sum(v["setpoints_applied"] for v in st["vehicles"])
-    print(f"shaped network: {sent - applied} of {sent} setpoints lost; |delta(20 s)| {shaped[-1]:.3f} m "
-          f"(clean {clean[-1]:.3f}, law {predicted[-1]:.3f})")
+    print(f"shaped network: {sent - applied} of {sent} setpoints lost; |delta(20 s)| {shaped[-1]:.3f} m (law {predicted[-1]:.3f})")
     assert applied < sent  # the shaper did drop packets
     fresh = [v["frames_fresh"] / max(v["frames_offboard"], 1) for v in st["vehicles"]]
     why = f"fresh setpoints per frame {fresh}, sim tick lateness {st['timing']}"

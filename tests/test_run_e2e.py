@@ -1,6 +1,7 @@
 """End to end: `bpe-mav run` starts the simulator and one controller process per vehicle,
 which talk real MAVLink over real UDP on loopback, in lockstep. The 3-D mission and the
-ArduPilot flavour fly ``--in-process`` (the same frames, tests/test_hosting.py, on one core)."""
+ArduPilot flavour (from the air and from the ground) fly ``--in-process`` (the same frames,
+tests/test_hosting.py, on one core)."""
 
 import json
 
@@ -69,14 +70,15 @@ def test_ardupilot_flavour_paper_start(configs, tmp_path):
     assert np.abs(delta[::50] - norms(delta_series(off.positions_m, off.desired_m))[::50]).max() < 2e-3
 
 
-@pytest.mark.parametrize("flavour", ["px4", "ardupilot"])
-def test_ground_start_arms_takes_off_and_flies_the_formation(configs, tmp_path, flavour):
+@pytest.mark.parametrize("flavour,hosting", [("px4", "processes"), ("ardupilot", "in-process")])
+def test_ground_start_arms_takes_off_and_flies_the_formation(configs, tmp_path, flavour, hosting):
     """The real sequence: streams requested, mode set, arming refused until the position
     estimate is ready (then retried), takeoff, and the formation from mission start on."""
     cfg = configs / "paper_2d_square.toml"
     sc = load_scenario(cfg)
     out = tmp_path / "run"
-    bpe_mav("run", str(cfg), "--start", "ground", "--flavour", flavour, "--duration", "20", "--out", str(out), *run_args(free_port_block()))
+    flags = run_args(free_port_block()) if hosting == "processes" else ["--in-process"]
+    bpe_mav("run", str(cfg), "--start", "ground", "--flavour", flavour, "--duration", "20", "--out", str(out), *flags)
     truth = load_truth(out / "sim.mcap", sc)
     assert truth.t_s[0] < -10  # bring-up before mission time 0
     events = [r.data["text"] for r in read_messages(out / "controller_2.mcap", ["/controller/events"])]

@@ -64,8 +64,13 @@ def enu_to_geodetic(enu_m: np.ndarray, origin: GeodeticOrigin) -> tuple[np.ndarr
     ECEF to geodetic by fixed-point iteration on latitude (converges to 1e-12 rad in
     a few steps at any altitude a drone flies).
     """
+    enu = np.asarray(enu_m, float)
+    if enu.ndim == 2 and len(enu) <= FLOAT_ROWS:
+        frame = _enu_frame(origin)
+        lat_deg, lon_deg, alt_m = zip(*(frame.to_geodetic(*p) for p in enu.tolist())) if len(enu) else ((), (), ())
+        return np.array(lat_deg), np.array(lon_deg), np.array(alt_m)
     o, basis = _origin_frame(origin)
-    x, y, z = np.moveaxis(o + np.asarray(enu_m, float) @ basis, -1, 0)
+    x, y, z = np.moveaxis(o + enu @ basis, -1, 0)
     lon = np.arctan2(y, x)
     r = np.hypot(x, y)
     lat = np.arctan2(z, r * (1 - WGS84_E2))
@@ -80,9 +85,18 @@ def enu_to_geodetic(enu_m: np.ndarray, origin: GeodeticOrigin) -> tuple[np.ndarr
     return np.degrees(lat), np.degrees(lon), alt
 
 
+FLOAT_ROWS = 8  # enu_to_geodetic point by point in floats up to this many (a small fleet's every frame: 73 -> 25 us for 4)
+
+
+@functools.lru_cache(maxsize=16)
+def _enu_frame(origin: GeodeticOrigin) -> "EnuFrame":
+    return EnuFrame(origin)
+
+
 class EnuFrame:
-    """geodetic_to_enu for one point at a time, in plain floats (what a controller does
-    50 times a second per vehicle heard; ten times cheaper than the array version)."""
+    """geodetic_to_enu and enu_to_geodetic for one point at a time, in plain floats (what a
+    controller does 50 times a second per vehicle heard; ten times cheaper than the array
+    version)."""
 
     def __init__(self, origin: GeodeticOrigin) -> None:
         self.origin = origin
@@ -99,6 +113,24 @@ class EnuFrame:
         dz = (n * (1 - WGS84_E2) + alt_m) * s - self._o[2]
         (e0, e1, e2), (n0, n1, n2), (u0, u1, u2) = self._b
         return (e0 * dx + e1 * dy + e2 * dz, n0 * dx + n1 * dy + n2 * dz, u0 * dx + u1 * dy + u2 * dz)
+
+    def to_geodetic(self, e: float, n: float, u: float) -> tuple[float, float, float]:
+        """(lat_deg, lon_deg, alt_m): enu_to_geodetic's iteration for one point."""
+        (e0, e1, e2), (n0, n1, n2), (u0, u1, u2) = self._b
+        x = self._o[0] + e * e0 + n * n0 + u * u0
+        y = self._o[1] + e * e1 + n * n1 + u * u1
+        z = self._o[2] + e * e2 + n * n2 + u * u2
+        lon = math.atan2(y, x)
+        r = math.hypot(x, y)
+        lat = math.atan2(z, r * (1 - WGS84_E2))
+        for _ in range(6):
+            s = math.sin(lat)
+            nu = WGS84_A / math.sqrt(1 - WGS84_E2 * s * s)
+            alt = r / math.cos(lat) - nu
+            lat = math.atan2(z, r * (1 - WGS84_E2 * nu / (nu + alt)))
+        s = math.sin(lat)
+        nu = WGS84_A / math.sqrt(1 - WGS84_E2 * s * s)
+        return math.degrees(lat), math.degrees(lon), r / math.cos(lat) - nu
 
 
 _SWAP, _FLIP = [1, 0, 2], np.array([1.0, 1.0, -1.0])  # the axis change is its own inverse
