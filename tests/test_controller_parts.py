@@ -87,6 +87,19 @@ def test_a_clock_0_7_s_ahead_is_estimated_by_the_median_and_reported_once():
     assert clocks.offset_s[1] == pytest.approx(2.7)
 
 
+def test_the_clock_offset_is_estimated_every_tenth_arrival_also_once_the_window_is_full():
+    """After 100 arrivals 0.7 s ahead, the latency grows to 1.5 s: the median of the last 50
+    turns at the 26th such arrival (the 126th), the estimate at the next tenth (the 130th)."""
+    clocks = ClockOffsets((1,))
+    reports = {}
+    for k in range(200):
+        ahead = 0.7 if k < 100 else 1.5
+        r = clocks.sample(1, 0.02 * k + ahead, 0.02 * k, (5_000_000, 5_700_000))
+        if r is not None:
+            reports[k + 1] = round(r, 3)
+    assert reports == {20: 0.7, 130: 1.5}
+
+
 def _state(mode, armed, rel=0.0, z=0.0, vz=0.0):
     from bpe_mav.controller.bringup import VehicleState
 

@@ -31,6 +31,7 @@ class ClockOffsets:
         self.basis: dict[int, tuple[int, int]] = {}  # neighbour -> (our, its) SYSTEM_TIME offsets of its samples
         self.offset_s: dict[int, float] = {}
         self.reported: dict[int, float] = {}
+        self.count: dict[int, int] = {j: 0 for j in neighbours}  # samples on the current basis (the deque holds the last 50)
 
     def sample(self, j: int, t_j_s: float, now_s: float, basis: tuple[int, int]) -> float | None:
         """One arrival: j's position of mission time ``t_j_s`` (its clock) arrived at our
@@ -39,11 +40,13 @@ class ClockOffsets:
         since last reported), else None."""
         q = self.samples[j]
         old = self.basis.get(j)
-        if old is None or any(abs(a - b) > JUMP_US for a, b in zip(basis, old)):
+        if old is None or abs(basis[0] - old[0]) > JUMP_US or abs(basis[1] - old[1]) > JUMP_US:
             q.clear()
+            self.count[j] = 0
             self.basis[j] = basis
         q.append(t_j_s - now_s)
-        if len(q) < FIRST or len(q) % TICK:
+        n = self.count[j] = self.count[j] + 1
+        if n < FIRST or n % TICK:  # (the count, not the deque's length: that stays at 50 once full)
             return None
         offset = statistics.median(q)
         if abs(offset) < DISAGREEMENT_S:
