@@ -437,9 +437,7 @@ class Controller:
 
     def _fused_fix(self, index: int, msg) -> PositionFix:
         """Vehicle ``index``'s GLOBAL_POSITION_INT in the shared frame, fused with its local position."""
-        fix = position_fix(msg, self.frame)
-        fused = self.fused[index].on_global(fix.time_boot_ms, fix.enu_m, (msg.lat, msg.lon, msg.alt))
-        return PositionFix(fix.sysid, fix.time_boot_ms, fused, fix.velocity_enu_m_s, fix.relative_alt_m)
+        return position_fix(msg, self.frame, self.fused[index])
 
     def _on_swarm(self, msg, addr: Address | None) -> None:
         """A vehicle's message relayed by its controller, which sends only from its own

@@ -51,20 +51,21 @@ class SharedPosition:
         (n, e, d), (vn, ve, vd) = xyz_ned_m, v_ned_m_s
         self.local = (int(time_boot_ms), (float(e), float(n), -float(d)), (float(ve), float(vn), -float(vd)))  # NED -> ENU
 
-    def on_global(self, time_boot_ms: int, enu_m: np.ndarray, cell: tuple[int, int, int]) -> np.ndarray:
-        """GLOBAL_POSITION_INT already in the shared frame; returns the fused position (3,).
+    def on_global(self, time_boot_ms: int, enu_m: tuple[float, float, float], cell: tuple[int, int, int]) -> np.ndarray:
+        """GLOBAL_POSITION_INT already in the shared frame (e, n, u floats); returns the fused
+        position (3,).
 
         cell: the message's integer (lat, lon, alt), which identifies its quantisation cell.
         """
         if self.local is None:
-            return enu_m
+            return np.array(enu_m, dtype=float)
         t_local, (px, py, pz), (vx, vy, vz) = self.local
         gap_ms = int(time_boot_ms) - t_local
         if abs(gap_ms) > PAIR_WINDOW_MS:
-            return enu_m
+            return np.array(enu_m, dtype=float)
         h = gap_ms / 1000.0
         lx, ly, lz = px + vx * h, py + vy * h, pz + vz * h  # the local position at the global fix's time
-        gx, gy, gz = enu_m.tolist()
+        gx, gy, gz = enu_m
         sx, sy, sz = gx - lx, gy - ly, gz - lz  # one sample of the offset
         ox, oy, oz = self._offset
         if self.samples >= 10 and math.sqrt((sx - ox) ** 2 + (sy - oy) ** 2 + (sz - oz) ** 2) > RESET_JUMP_M:

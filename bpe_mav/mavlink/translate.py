@@ -13,6 +13,7 @@ import numpy as np
 from bpe_mav.mavlink.autopilot import MAV_FRAME_LOCAL_NED, VELOCITY_ONLY_TYPE_MASK
 from bpe_mav.mavlink.codec import MAV_COMP_ID_AUTOPILOT1, mavlink
 from bpe_mav.mavlink.frames import EnuFrame, ned_floats
+from bpe_mav.mavlink.position import SharedPosition
 
 
 @dataclass(frozen=True, slots=True)
@@ -30,11 +31,16 @@ class PositionFix:
     relative_alt_m: float
 
 
-def position_fix(msg: mavlink.MAVLink_global_position_int_message, frame: EnuFrame) -> PositionFix:
-    """GLOBAL_POSITION_INT (lat/lon 1e-7 deg, alt mm AMSL, v cm/s NED) -> PositionFix in ``frame``."""
-    enu = np.array(frame.to_enu(msg.lat * 1e-7, msg.lon * 1e-7, msg.alt * 1e-3))
+def position_fix(msg: mavlink.MAVLink_global_position_int_message, frame: EnuFrame,
+                 fusion: SharedPosition | None = None) -> PositionFix:
+    """GLOBAL_POSITION_INT (lat/lon 1e-7 deg, alt mm AMSL, v cm/s NED) -> PositionFix in
+    ``frame``; with ``fusion``, the position fused there with the vehicle's local one
+    (mavlink/position.py)."""
+    enu = frame.to_enu(msg.lat * 1e-7, msg.lon * 1e-7, msg.alt * 1e-3)
+    boot_ms = int(msg.time_boot_ms)
+    p = np.array(enu) if fusion is None else fusion.on_global(boot_ms, enu, (msg.lat, msg.lon, msg.alt))
     vel = np.array((msg.vy * 0.01, msg.vx * 0.01, -msg.vz * 0.01))  # NED -> ENU
-    return PositionFix(msg.get_srcSystem(), int(msg.time_boot_ms), enu, vel, msg.relative_alt * 1e-3)
+    return PositionFix(msg.get_srcSystem(), boot_ms, p, vel, msg.relative_alt * 1e-3)
 
 
 def velocity_target(
