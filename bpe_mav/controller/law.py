@@ -19,6 +19,7 @@ period before, at and after t_a + the response's lead. The caller makes the bear
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -70,6 +71,7 @@ class Law:
         if self.stamp_bearings:
             for b in bearings:
                 times += (b.t_neighbour_s, b.t_self_s)
+        rows: Sequence[int]
         if self.motion.n > ALL_AGENTS_UP_TO:
             p_star, rows = self.motion.positions(np.array(times), [i, *(b.index for b in bearings)]), range(1, len(bearings) + 1)
         else:

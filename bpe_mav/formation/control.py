@@ -9,6 +9,7 @@ reject bearings whose norm is not 1, so no range information can reach it.
 from __future__ import annotations
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from bpe_mav.formation.bearing import project
 from bpe_mav.formation.graph import edges_to_agents
@@ -27,9 +28,9 @@ def _not_unit(norm: float) -> None:
 
 
 def agent_velocity(
-    bearings: np.ndarray,
-    desired_relative: np.ndarray,
-    desired_velocity: np.ndarray,
+    bearings: ArrayLike,
+    desired_relative: ArrayLike,
+    desired_velocity: ArrayLike,
     *,
     kp: float,
 ) -> np.ndarray:
