@@ -279,7 +279,7 @@ def test_a_late_bearing_is_paired_with_p_star_of_its_own_instant():
 
     sc = _square()
     motion, t, late = sc.motion(), 30.0, 29.8
-    own_then, own_now = motion.positions(late)[0], motion.positions(t)[0]
+    own_then = motion.positions(late)[0]
     b = _bearing(1, own_then, motion.positions(late)[1], late, t)
     stamped = Law(motion, 0, kp=1.0, dt_s=0.02).step(t, [b])
     naive = Law(motion, 0, kp=1.0, dt_s=0.02, stamp_bearings=False).step(t, [b])
