@@ -91,17 +91,40 @@ def pid_of(*needles: str, wait_s: float = 20.0) -> int:
     return found[0]
 
 
+def _kind(item) -> int:
+    """0: ``alone``; 1: in this process (at most a core); 2: ``integration`` (process swarms)."""
+    if item.get_closest_marker("alone") is not None:
+        return 0
+    return 2 if item.get_closest_marker("integration") is not None else 1
+
+
+@pytest.hookimpl(tryfirst=True)
+def pytest_collection_modifyitems(config, items):
+    """The ``alone`` tests first, on one worker (one xdist group), while the other worker
+    runs the tests that stay in their own process; the process swarms after them."""
+    for item in items:
+        if _kind(item) == 0:
+            item.add_marker(pytest.mark.xdist_group("alone"))
+    items.sort(key=_kind)
+
+
 @pytest.fixture(autouse=True)
 def _machine_share(request, tmp_path_factory):
-    """Tests marked ``alone`` run while no other test runs: they assert how a real-time
+    """Tests marked ``alone`` run while no process swarm runs: they assert how a real-time
     swarm keeps its 5 ms waits and 20 ms frames, which the other worker's lockstep swarm
-    (1.5 cores) would take from it. Every other test holds a shared lock, an ``alone`` one
-    the exclusive lock; a turnstile taken first by both keeps the exclusive one from
-    waiting behind a stream of shared ones."""
+    (1.5 cores) would take from it; a test in its own process (one core) leaves them the
+    other (a real-time run beside a core kept busy: 99.8% of its steps on one instant, as
+    without it). Every ``integration`` test holds a shared lock, an ``alone`` one the
+    exclusive lock; a turnstile taken first by both keeps the exclusive one from waiting
+    behind a stream of shared ones."""
     import fcntl
 
+    kind = _kind(request.node)
+    if kind == 1:
+        yield
+        return
     root = tmp_path_factory.getbasetemp().parent if os.environ.get("PYTEST_XDIST_WORKER") else tmp_path_factory.getbasetemp()
-    alone = request.node.get_closest_marker("alone") is not None
+    alone = kind == 0
     with open(root / "bpe-mav-turnstile.lock", "a") as gate, open(root / "bpe-mav-machine.lock", "a") as machine:
         fcntl.flock(gate, fcntl.LOCK_EX)
         fcntl.flock(machine, fcntl.LOCK_EX if alone else fcntl.LOCK_SH)

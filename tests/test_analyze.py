@@ -24,6 +24,9 @@ from bpe_mav.record.reader import is_complete, read_messages
 pytestmark = pytest.mark.integration
 
 
+ON_RUN_DIR = pytest.mark.xdist_group("run_dir")  # the tests of one recorded run, on one worker: the run is flown once
+
+
 @pytest.fixture(scope="module")
 def run_dir(tmp_path_factory, configs):
     out = tmp_path_factory.mktemp("run") / "paper2d"
@@ -32,6 +35,7 @@ def run_dir(tmp_path_factory, configs):
     return out
 
 
+@ON_RUN_DIR
 def test_recordings_open_in_foxglove_and_describe_themselves(run_dir):
     with open(run_dir / "sim.mcap", "rb") as f:
         summary = make_reader(f).get_summary()
@@ -52,6 +56,7 @@ def test_recordings_open_in_foxglove_and_describe_themselves(run_dir):
         assert is_complete(f)
 
 
+@ON_RUN_DIR
 def test_analyze_reports_the_run_as_the_offline_law_predicts(run_dir, configs, tmp_path):
     js, plots, csv = tmp_path / "a.json", tmp_path / "plots", tmp_path / "csv"
     proc = bpe_mav("analyze", str(run_dir), "--json", str(js), "--plots", str(plots), "--csv", str(csv))
@@ -82,6 +87,7 @@ def test_analyze_names_the_edges_that_are_not_exciting(configs, tmp_path):
     assert not rep["excitation_desired"]["bpe"] and rep["excitation_desired"]["not_exciting"] == ["1-2", "2-3", "3-4"]
 
 
+@ON_RUN_DIR
 def test_analyze_says_what_is_missing(run_dir, tmp_path):
     part = tmp_path / "partial"
     part.mkdir()
@@ -208,6 +214,7 @@ def read_tlog_bytes(path, data, codec=None):
     return list(read_tlog(path, codec))
 
 
+@ON_RUN_DIR
 def test_analyze_refuses_files_of_two_runs(run_dir, configs, tmp_path):
     """Two truth files, or recordings of different scenarios, are not one run: one line
     naming both files, instead of silently picking one or a traceback."""

@@ -17,6 +17,8 @@ from bpe_mav.mavlink.codec import Codec, mavlink as m
 from bpe_mav.record.reader import read_messages
 from sim.server import SimConfig, Simulator
 
+pytestmark = pytest.mark.integration  # starts process swarms (run, sim, controllers)
+
 FLOWN_VELOCITY_LAW_M = 14.55  # abs(delta(100 s)) of today's controller on four ArduCopter SITL vehicles
 
 

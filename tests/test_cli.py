@@ -11,6 +11,8 @@ import pytest
 
 from bpe_mav.cli import main
 
+pytestmark = pytest.mark.integration  # starts process swarms (run, sim, controllers)
+
 
 def test_check_paper_2d_is_bpe(configs, tmp_path, capsys):
     out = tmp_path / "check.json"

@@ -16,6 +16,8 @@ from bpe_mav.record.tlog import read_tlog
 from bpe_mav.sitl import Firmware, TelemetryRecorder
 from conftest import CONFIGS, free_port_block
 
+pytestmark = pytest.mark.integration  # starts process swarms (run, sim, controllers)
+
 
 def _run(*args: str) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, "-m", "bpe_mav.cli", "run", str(CONFIGS / "paper_2d_square.toml"), *args],
