@@ -73,10 +73,11 @@ class Law:
                 times += (b.t_neighbour_s, b.t_self_s)
         rows: Sequence[int]
         if self.motion.n > ALL_AGENTS_UP_TO:
-            p_star, rows = self.motion.positions(np.array(times), [i, *(b.index for b in bearings)]), range(1, len(bearings) + 1)
+            p_star = self.motion.positions(np.array(times), [i, *(b.index for b in bearings)])
+            own, rows = p_star[:, 0], range(1, len(bearings) + 1)
         else:
-            p_star, rows = self.motion.positions(np.array(times)), [b.index for b in bearings]
-        own = p_star[:, i if self.motion.n <= ALL_AGENTS_UP_TO else 0]
+            p_star = self.motion.positions(np.array(times))
+            own, rows = p_star[:, i], [b.index for b in bearings]
         feedforward = (own[2] - own[1]) / dt
         if bearings:
             if self.stamp_bearings:  # p*_ij at the instants of the bearing's two ends

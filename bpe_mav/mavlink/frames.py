@@ -85,7 +85,7 @@ def enu_to_geodetic(enu_m: np.ndarray, origin: GeodeticOrigin) -> tuple[np.ndarr
     return np.degrees(lat), np.degrees(lon), alt
 
 
-FLOAT_ROWS = 8  # enu_to_geodetic point by point in floats up to this many (a small fleet's every frame: 73 -> 25 us for 4)
+FLOAT_ROWS = 8  # enu_to_geodetic point by point in floats up to this many (a small fleet's every frame: 73 -> 16 us for 4)
 
 
 @functools.lru_cache(maxsize=16)

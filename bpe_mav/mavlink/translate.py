@@ -31,14 +31,12 @@ class PositionFix:
     relative_alt_m: float
 
 
-def position_fix(msg: mavlink.MAVLink_global_position_int_message, frame: EnuFrame,
-                 fusion: SharedPosition | None = None) -> PositionFix:
+def position_fix(msg: mavlink.MAVLink_global_position_int_message, frame: EnuFrame, fusion: SharedPosition) -> PositionFix:
     """GLOBAL_POSITION_INT (lat/lon 1e-7 deg, alt mm AMSL, v cm/s NED) -> PositionFix in
-    ``frame``; with ``fusion``, the position fused there with the vehicle's local one
-    (mavlink/position.py)."""
+    ``frame``, its position fused by ``fusion`` with the vehicle's local one (mavlink/position.py)."""
     enu = frame.to_enu(msg.lat * 1e-7, msg.lon * 1e-7, msg.alt * 1e-3)
     boot_ms = int(msg.time_boot_ms)
-    p = np.array(enu) if fusion is None else fusion.on_global(boot_ms, enu, (msg.lat, msg.lon, msg.alt))
+    p = fusion.on_global(boot_ms, enu, (msg.lat, msg.lon, msg.alt))
     vel = np.array((msg.vy * 0.01, msg.vx * 0.01, -msg.vz * 0.01))  # NED -> ENU
     return PositionFix(msg.get_srcSystem(), boot_ms, p, vel, msg.relative_alt * 1e-3)
 
