@@ -41,16 +41,29 @@ class PipeStats:
 
 @dataclass(slots=True)
 class ImpairedPipe:
-    """Items pushed at a time come out of ``due`` once their delivery time has come."""
+    """Items pushed at a time come out of ``due`` once their delivery time has come.
+
+    Each ``stream`` of items draws its fates from its own generator, derived from the
+    pipe's seed: a controller's HEARTBEAT, sent on its own wall clock once a second, then
+    cannot shift the draws of the setpoints, which lockstep sends once a frame. Stream 0
+    draws from the pipe's seed itself (the downlink's datagrams all go there)."""
 
     spec: LinkImpairment
-    rng: np.random.Generator
+    seed: np.random.SeedSequence
     stats: PipeStats = field(default_factory=PipeStats)
     _heap: list = field(default_factory=list)
     _order: int = 0
+    _rngs: dict[int, np.random.Generator] = field(default_factory=dict)
 
-    def push(self, item: Any, now_s: float) -> None:
-        s, rng = self.spec, self.rng
+    def _rng(self, stream: int) -> np.random.Generator:
+        rng = self._rngs.get(stream)
+        if rng is None:
+            seed = self.seed if stream == 0 else np.random.SeedSequence(self.seed.entropy, spawn_key=(*self.seed.spawn_key, stream))
+            rng = self._rngs[stream] = np.random.default_rng(seed)
+        return rng
+
+    def push(self, item: Any, now_s: float, stream: int = 0) -> None:
+        s, rng = self.spec, self._rng(stream)
         self.stats.offered += 1
         if s.loss and rng.random() < s.loss:
             self.stats.dropped += 1
@@ -81,6 +94,6 @@ class ImpairedPipe:
 def pipes(spec: LinkImpairment, n: int) -> tuple[list[ImpairedPipe], list[ImpairedPipe]]:
     """(downlink, uplink) pipes of ``n`` vehicles, each with its own seeded generator."""
     seeds = np.random.SeedSequence(spec.seed).spawn(2 * n)
-    down = [ImpairedPipe(spec, np.random.default_rng(seeds[2 * i])) for i in range(n)]
-    up = [ImpairedPipe(spec, np.random.default_rng(seeds[2 * i + 1])) for i in range(n)]
+    down = [ImpairedPipe(spec, seeds[2 * i]) for i in range(n)]
+    up = [ImpairedPipe(spec, seeds[2 * i + 1]) for i in range(n)]
     return down, up

@@ -585,7 +585,7 @@ class Simulator:
                             self.answered_ms[v.index] = echo
                             self.answer_latency.add(time.monotonic() - self.published_wall[echo])
                     if self.up is not None:
-                        self.up[v.index].push(msg, t)
+                        self.up[v.index].push(msg, t, 1 + msg.get_msgId())  # a stream per message id (sim/impairment.py)
                     else:
                         self._send(v, OFFBOARD_LINK, v.handle(msg, t, OFFBOARD_LINK))
         self._apply_uplink(t)

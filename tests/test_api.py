@@ -52,3 +52,16 @@ def test_a_bad_scenario_is_one_error_naming_it(tmp_path):
         bpe_mav.load(bad)
     with pytest.raises(bpe_mav.ConfigError, match="no such scenario"):
         bpe_mav.check("no_such_scenario")
+
+
+def test_an_impaired_flight_in_lockstep_is_repeatable():
+    """Latency, jitter, duplicates and reordering on every link, seeded: two flights give the
+    same |delta| to the bit. (Each controller's 1 Hz HEARTBEAT goes out on its wall clock;
+    drawn from the setpoints' generator it made them differ: 2.1214 against 2.1233 m at 40 s.)"""
+    from bpe_mav.formation.scenario import LinkImpairment
+
+    link = LinkImpairment(latency_s=0.1, jitter_s=0.02, duplicate=0.05, reorder=0.05, seed=3)
+    a, b = (bpe_mav.fly("paper_2d_square", duration_s=8.0, impairment=link) for _ in range(2))
+    assert a.summary.delta_norm.shape == b.summary.delta_norm.shape == (401,) and a.frames == b.frames == 400
+    assert np.array_equal(a.summary.delta_norm, b.summary.delta_norm)
+    assert a.commands_sent == b.commands_sent and min(a.commands_sent) > 300
