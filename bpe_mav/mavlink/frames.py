@@ -71,18 +71,24 @@ def enu_to_geodetic(enu_m: np.ndarray, origin: GeodeticOrigin) -> tuple[np.ndarr
         return np.array(lat_deg), np.array(lon_deg), np.array(alt_m)
     o, basis = _origin_frame(origin)
     x, y, z = np.moveaxis(o + enu @ basis, -1, 0)
-    lon = np.arctan2(y, x)
-    r = np.hypot(x, y)
-    lat = np.arctan2(z, r * (1 - WGS84_E2))
-    for _ in range(6):
-        s = np.sin(lat)
-        n = WGS84_A / np.sqrt(1 - WGS84_E2 * s * s)
-        alt = r / np.cos(lat) - n
-        lat = np.arctan2(z, r * (1 - WGS84_E2 * n / (n + alt)))
-    s = np.sin(lat)
-    n = WGS84_A / np.sqrt(1 - WGS84_E2 * s * s)
-    alt = r / np.cos(lat) - n
+    lat, lon, alt = _ecef_to_geodetic(x, y, z, np.sin, np.cos, np.sqrt, np.arctan2, np.hypot)
     return np.degrees(lat), np.degrees(lon), alt
+
+
+def _ecef_to_geodetic(x, y, z, sin, cos, sqrt, atan2, hypot):
+    """ECEF (m) -> (lat rad, lon rad, alt m) by fixed-point iteration on latitude: with
+    numpy's functions for arrays, math's for one point (EnuFrame.to_geodetic)."""
+    lon = atan2(y, x)
+    r = hypot(x, y)
+    lat = atan2(z, r * (1 - WGS84_E2))
+    for _ in range(6):
+        s = sin(lat)
+        n = WGS84_A / sqrt(1 - WGS84_E2 * s * s)
+        alt = r / cos(lat) - n
+        lat = atan2(z, r * (1 - WGS84_E2 * n / (n + alt)))
+    s = sin(lat)
+    n = WGS84_A / sqrt(1 - WGS84_E2 * s * s)
+    return lat, lon, r / cos(lat) - n
 
 
 FLOAT_ROWS = 8  # enu_to_geodetic point by point in floats up to this many (a small fleet's every frame: 73 -> 16 us for 4)
@@ -120,17 +126,8 @@ class EnuFrame:
         x = self._o[0] + e * e0 + n * n0 + u * u0
         y = self._o[1] + e * e1 + n * n1 + u * u1
         z = self._o[2] + e * e2 + n * n2 + u * u2
-        lon = math.atan2(y, x)
-        r = math.hypot(x, y)
-        lat = math.atan2(z, r * (1 - WGS84_E2))
-        for _ in range(6):
-            s = math.sin(lat)
-            nu = WGS84_A / math.sqrt(1 - WGS84_E2 * s * s)
-            alt = r / math.cos(lat) - nu
-            lat = math.atan2(z, r * (1 - WGS84_E2 * nu / (nu + alt)))
-        s = math.sin(lat)
-        nu = WGS84_A / math.sqrt(1 - WGS84_E2 * s * s)
-        return math.degrees(lat), math.degrees(lon), r / math.cos(lat) - nu
+        lat, lon, alt = _ecef_to_geodetic(x, y, z, math.sin, math.cos, math.sqrt, math.atan2, math.hypot)
+        return math.degrees(lat), math.degrees(lon), alt
 
 
 _SWAP, _FLIP = [1, 0, 2], np.array([1.0, 1.0, -1.0])  # the axis change is its own inverse
