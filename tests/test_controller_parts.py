@@ -271,6 +271,7 @@ def test_the_law_step_pairs_each_bearing_with_p_star_at_its_two_ends_in_small_an
     assert np.allclose(step.desired_lead, motion.positions(t + lead + np.array([-dt, 0.0, dt]))[:, i], atol=1e-12)
     assert np.abs(step.velocity - ff).max() > 0.05  # the feedback is there to check
 
+
 def test_a_late_bearing_is_paired_with_p_star_of_its_own_instant():
     """A neighbour position 0.2 s old, on a formation that sits exactly on p*: stamped, the
     bearing agrees with p*_ij of its instant and the feedback is zero; unstamped (the
