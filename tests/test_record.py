@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import zlib
 
+import orjson
 import zstandard
 from mcap.reader import make_reader
 from mcap.records import Chunk
@@ -96,3 +97,38 @@ def test_the_last_message_of_a_topic_is_read_from_the_end(tmp_path):
                 rec.flush()  # three chunks; the newest /rare sits in the last but one
     assert read_last(path, "/rare").data == {"k": 1400} == list(read_messages(path, ["/rare"]))[-1].data
     assert read_last(path, "/often").log_time_ns == 2999 and read_last(path, "/none") is None
+
+
+def _library(path, topics):
+    with open(path, "rb") as f:
+        return [(c.topic, m.log_time, orjson.loads(m.data)) for _, c, m in make_reader(f).iter_messages(topics=topics, log_time_order=False)]
+
+
+def test_messages_of_some_topics_are_found_through_the_message_indexes_as_the_library_finds_them(tmp_path):
+    """read_messages(path, topics) on a complete file unpacks only the records its chunks'
+    message indexes point to: the same messages, in the same order, as mcap's reader gives,
+    for one topic, several, all, none; a file of mcap's own writer (lz4, no index that
+    read_messages uses) goes through the library."""
+    from mcap.writer import CompressionType, Writer
+
+    path = tmp_path / "x.mcap"
+    with Recorder(path) as rec:
+        for topic in ("/a", "/b", "/c"):
+            rec.channel(topic, "bpe_mav.A", {"type": "object"})
+        for k in range(3000):
+            rec.write(("/a", "/b", "/c")[k % 7 % 3], 10_000 + 10 * k, {"k": k, "x": [k * 0.25]})
+            if k % 900 == 899:
+                rec.flush()  # four chunks
+    for topics in (["/a"], ["/c", "/b"], ["/a", "/b", "/c"], ["/none"]):
+        got = [(m.topic, m.log_time_ns, m.data) for m in read_messages(path, topics)]
+        assert got == _library(path, topics) and (len(got) > 400 or topics == ["/none"]), topics
+    other = tmp_path / "library.mcap"
+    with open(other, "wb") as f:
+        w = Writer(f, compression=CompressionType.LZ4)
+        w.start()
+        schema = w.register_schema("A", "jsonschema", b"{}")
+        ids = [w.register_channel(t, "json", schema) for t in ("/a", "/b")]
+        for k in range(500):
+            w.add_message(ids[k % 2], log_time=k, data=orjson.dumps({"k": k}), publish_time=k)
+        w.finish()
+    assert [m.data["k"] for m in read_messages(other, ["/b"])] == list(range(1, 500, 2))

@@ -64,6 +64,12 @@ def read_messages(path: str | Path, topics: Iterable[str] | None = None) -> Iter
         with open(p, "rb") as f:
             reader = _summary_reader(f)
             if reader is not None:
+                summary = reader.get_summary()
+                assert summary is not None  # (a summary reader has one)
+                channels = {c.id: c.topic for c in summary.channels.values() if c.topic in wanted}
+                if _indexed(summary):
+                    yield from _by_message_index(f, summary, channels)
+                    return
                 for _, channel, message in reader.iter_messages(topics=list(wanted), log_time_order=False):
                     try:
                         data = orjson.loads(message.data)
@@ -84,6 +90,53 @@ def read_messages(path: str | Path, topics: Iterable[str] | None = None) -> Iter
             except ValueError:
                 continue
             yield RecordedMessage(topic, rec.log_time, data)
+
+
+_MESSAGE = struct.Struct("<BQHIQQ")  # opcode, record length, channel id, sequence, log time, publish time
+_INDEX_HEAD = struct.Struct("<BQHI")  # opcode, record length, channel id, length of the (log time, offset) pairs
+_CHUNK_FIXED = 1 + 8 + 8 + 8 + 8 + 4  # opcode, record length, start and end time, uncompressed size, crc
+
+
+def _indexed(summary: Any) -> bool:
+    """Whether every chunk is one ``_by_message_index`` reads: zstd or uncompressed, with
+    its message indexes (this project's writer's; other writers' files go through the library)."""
+    return all(ci.compression in ("zstd", "") and ci.message_index_length > 0 for ci in summary.chunk_indexes)
+
+
+def _by_message_index(f: BinaryIO, summary: Any, channels: dict[int, str]) -> Iterator[RecordedMessage]:
+    """The messages of ``channels`` (id -> topic) in file order, found through each chunk's
+    message indexes (MCAP's MessageIndex records after the chunk): only those records are
+    unpacked, where the library parses every record of every chunk that holds one (a run's
+    /truth/swarm is one record in 17 of the simulator's file)."""
+    import zstandard
+
+    decompressor = zstandard.ZstdDecompressor()
+    for ci in sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset):
+        ids = [c for c in channels if c in ci.message_index_offsets]
+        if not ids:
+            continue
+        f.seek(ci.chunk_start_offset)
+        chunk = f.read(ci.chunk_length + ci.message_index_length)
+        pos = _CHUNK_FIXED
+        (n,) = struct.unpack_from("<I", chunk, pos)
+        pos += 4 + n
+        (size,) = struct.unpack_from("<Q", chunk, pos)
+        body = chunk[pos + 8:pos + 8 + size]
+        records = decompressor.decompress(body, max_output_size=ci.uncompressed_size) if ci.compression else body
+        found: list[tuple[int, int]] = []
+        for c in ids:
+            at = ci.message_index_offsets[c] - ci.chunk_start_offset
+            _, _, _, pairs = _INDEX_HEAD.unpack_from(chunk, at)
+            entries = struct.unpack_from(f"<{pairs // 8}Q", chunk, at + _INDEX_HEAD.size)
+            found += [(offset, c) for offset in entries[1::2]]
+        found.sort()
+        for offset, c in found:
+            _, length, _, _, log_time, _ = _MESSAGE.unpack_from(records, offset)
+            try:
+                data = orjson.loads(records[offset + _MESSAGE.size:offset + 9 + length])
+            except ValueError:
+                continue
+            yield RecordedMessage(channels[c], log_time, data)
 
 
 def read_last(path: str | Path, topic: str) -> RecordedMessage | None:
