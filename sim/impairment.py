@@ -92,7 +92,7 @@ class ImpairedPipe:
 
 
 def pipes(spec: LinkImpairment, n: int) -> tuple[list[ImpairedPipe], list[ImpairedPipe]]:
-    """(downlink, uplink) pipes of ``n`` vehicles, each with its own seeded generator."""
+    """(downlink, uplink) pipes of ``n`` vehicles, each with its own seed."""
     seeds = np.random.SeedSequence(spec.seed).spawn(2 * n)
     down = [ImpairedPipe(spec, seeds[2 * i]) for i in range(n)]
     up = [ImpairedPipe(spec, seeds[2 * i + 1]) for i in range(n)]

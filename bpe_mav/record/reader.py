@@ -52,9 +52,10 @@ def _summary_reader(f: BinaryIO) -> SeekingReader | None:
 def read_messages(path: str | Path, topics: Iterable[str] | None = None) -> Iterator[RecordedMessage]:
     """Decoded JSON messages of one file in file order (``log_time`` order within a process).
 
-    A complete file asked for some topics is read through its index: only the chunks that
-    hold them are decompressed (a run's /sim/stats sits in the last one). Works on files
-    cut short by a crash: everything before the damage is returned.
+    A complete file asked for some topics is read through its indexes: only the chunks that
+    hold them are decompressed, and in them only the records their message indexes point
+    to are unpacked. Works on files cut short by a crash: everything before the damage is
+    returned.
     """
     p = Path(path)
     if not p.exists():
