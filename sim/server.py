@@ -559,14 +559,15 @@ class Simulator:
                 self._send(v, OFFBOARD_LINK, v.handle(msg, t, OFFBOARD_LINK))
         self._flush_downlink(t)
 
-    def _poll(self, timeout_s: float, t: float) -> None:
-        """Wait up to ``timeout_s`` for input and handle everything that arrived."""
+    def _poll(self, timeout_s: float, t: float) -> int:
+        """Wait up to ``timeout_s`` for input and handle everything that arrived; returns
+        how many links had input."""
         if self.idle is not None:
             timeout_s = min(timeout_s, self.idle())
         try:
             events = self.selector.select(max(0.0, timeout_s))
         except InterruptedError:
-            return
+            return 0
         for key, _ in events:
             v = key.data
             if v is None:
@@ -589,6 +590,7 @@ class Simulator:
                     else:
                         self._send(v, OFFBOARD_LINK, v.handle(msg, t, OFFBOARD_LINK))
         self._apply_uplink(t)
+        return len(events)
 
     def _handle_gcs(self, link: Link, t: float) -> None:
         for datagram, _ in link.recv():
@@ -621,7 +623,11 @@ class Simulator:
                 if now >= next_republish:
                     self._republish(t)
                     next_republish = now + 0.25
-                self._poll(min(0.05, deadline - now), t)
+                if not self._poll(min(0.05 if self.idle is None else 0.01, deadline - now), t) and self.idle is not None:
+                    # one process (the in-process swarm): its controllers have handled all
+                    # there was and are quiet, so nothing comes until they are asked again
+                    # (they took the first position connecting, without answering it)
+                    next_republish = now
             return
         deadline = start + self.config.lockstep_timeout_s
         self.awaiting_answers = True
