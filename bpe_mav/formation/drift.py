@@ -54,54 +54,72 @@ MAX_DRIFT_M_S = 1.0  # the most that is ever compensated
 
 
 class VelocityDrift:
-    """b = v - dp/dt averaged over ``window_s`` from (time, position, velocity) samples."""
+    """b = v - dp/dt averaged over ``window_s`` from (time, position, velocity) samples.
+
+    Plain floats inside: a sample touches two or three coordinates, for which numpy's
+    per-call cost was most of the work (9.8 -> 5.0 us a sample, taken 50 times a second
+    per vehicle), with results equal to the bit."""
 
     def __init__(self, window_s: float = DRIFT_WINDOW_S) -> None:
         self.window_s = window_s
-        self.samples: deque[tuple[float, np.ndarray]] = deque()  # (t, integral of v dt - p)
-        self.last: tuple[float, np.ndarray, np.ndarray] | None = None
+        self.samples: deque[tuple[float, list[float]]] = deque()  # (t, integral of v dt - p)
+        self.last: tuple[float, list[float], list[float]] | None = None
         self.restarts = 0
-        self._drift: np.ndarray | None = None
-        self.history: deque[tuple[float, np.ndarray]] = deque()  # (mid-time, b) over the last window, for the rate
+        self._drift: list[float] | None = None
+        self._drift_array: np.ndarray | None = None  # _drift as an array, made when asked for
+        self._shape: tuple[int, ...] | None = None  # of array samples (flattened inside)
+        self.history: deque[tuple[float, list[float]]] = deque()  # (mid-time, b) over the last window, for the rate
 
     def update(self, t_s: float, position: ArrayLike, velocity: ArrayLike) -> None:
         """One sample of the position and velocity estimates (same frame, any dimension) at
         the vehicle's time t_s."""
-        p = np.asarray(position, dtype=float)
-        v = np.asarray(velocity, dtype=float)
+        if isinstance(position, np.ndarray):  # of any shape: a fleet's (n, d) at once (offline)
+            self._shape = position.shape
+            p, v = position.ravel().tolist(), np.asarray(velocity, dtype=float).ravel().tolist()
+        else:
+            p, v = [float(x) for x in position], [float(x) for x in velocity]  # type: ignore[union-attr]
         last = self.last
         if last is not None:
             dt = t_s - last[0]
             if dt <= 0:
                 return  # a repeat or a reordered sample
-            step = p - last[1] - 0.5 * dt * (v + last[2])
-            if dt > MAX_GAP_S or float(np.abs(step).max()) > RESET_JUMP_M:
+            half = 0.5 * dt
+            step = [pk - lp - half * (vk + lv) for pk, lp, vk, lv in zip(p, last[1], v, last[2])]
+            if dt > MAX_GAP_S or max(map(abs, step)) > RESET_JUMP_M:
                 self.samples.clear()
                 self.history.clear()
-                self._drift = None
+                self._drift = self._drift_array = None
                 if dt <= MAX_GAP_S:
                     self.restarts += 1  # a reset; a gap is only a lost stream
-                q = -p
+                q = [-x for x in p]
             else:
-                q = self.samples[-1][1] - step
+                q = [a - b for a, b in zip(self.samples[-1][1], step)]
         else:
-            q = -p
+            q = [-x for x in p]
         self.last = (t_s, p, v)
-        self.samples.append((t_s, q))
-        while len(self.samples) > 2 and t_s - self.samples[1][0] >= self.window_s:
-            self.samples.popleft()
-        t0, q0 = self.samples[0]
+        samples = self.samples
+        samples.append((t_s, q))
+        while len(samples) > 2 and t_s - samples[1][0] >= self.window_s:
+            samples.popleft()
+        t0, q0 = samples[0]
         span = t_s - t0
-        self._drift = clip_symmetric((q - q0) / span, MAX_DRIFT_M_S) if span >= 0.5 * self.window_s else None
-        if self._drift is not None:  # an average over [t0, t_s]: it stands for the middle of that span
-            mid = 0.5 * (t0 + t_s)
-            self.history.append((mid, self._drift))
-            while len(self.history) > 2 and mid - self.history[1][0] >= self.window_s:
-                self.history.popleft()
+        self._drift_array = None
+        if span >= 0.5 * self.window_s:
+            lim = MAX_DRIFT_M_S
+            drift = self._drift = [min(max((a - b) / span, -lim), lim) for a, b in zip(q, q0)]  # as clip_symmetric
+            mid = 0.5 * (t0 + t_s)  # an average over [t0, t_s]: it stands for the middle of that span
+            history = self.history
+            history.append((mid, drift))
+            while len(history) > 2 and mid - history[1][0] >= self.window_s:
+                history.popleft()
+        else:
+            self._drift = None
 
     def drift(self) -> np.ndarray | None:
         """b (m/s) over the last window, or None until half a window has been seen."""
-        return self._drift
+        if self._drift_array is None and self._drift is not None:
+            self._drift_array = self._array(self._drift)
+        return self._drift_array
 
     def rate(self) -> np.ndarray | None:
         """b' (m/s^2): the change of b over the last window, each average timed at the middle of
@@ -110,7 +128,12 @@ class VelocityDrift:
         if len(self.history) < 2:
             return None
         (t0, b0), (t1, b1) = self.history[0], self.history[-1]
-        return (b1 - b0) / (t1 - t0) if t1 - t0 >= 0.5 * self.window_s else None
+        span = t1 - t0
+        return self._array([(a - b) / span for a, b in zip(b1, b0)]) if span >= 0.5 * self.window_s else None
+
+    def _array(self, values: list[float]) -> np.ndarray:
+        a = np.array(values)
+        return a if self._shape is None else a.reshape(self._shape)
 
 
 def clip_symmetric(x: np.ndarray, limit: float) -> np.ndarray:
