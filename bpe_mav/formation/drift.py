@@ -56,7 +56,7 @@ MAX_DRIFT_M_S = 1.0  # the most that is ever compensated
 class VelocityDrift:
     """b = v - dp/dt averaged over ``window_s`` from (time, position, velocity) samples.
 
-    Plain floats inside: a sample touches two or three coordinates, for which numpy's
+    Plain floats inside: a vehicle's sample has two or three coordinates, for which numpy's
     per-call cost was most of the work (9.8 -> 5.0 us a sample, taken 50 times a second
     per vehicle), with results equal to the bit."""
 
@@ -138,8 +138,8 @@ class VelocityDrift:
 
 def clip_symmetric(x: np.ndarray, limit: float) -> np.ndarray:
     """x clipped to [-limit, limit], as np.clip, whose Python dispatch costs more than the
-    arithmetic on a vehicle's few coordinates (a drift sample, taken 50 times a second per
-    vehicle, went from 13.7 to 9.9 us with it)."""
+    arithmetic on a vehicle's few coordinates (the tracking correction's integrals,
+    formation/command.py, at every step). VelocityDrift clips its floats the same way."""
     return np.minimum(np.maximum(x, -limit), limit)
 
 
