@@ -39,10 +39,10 @@ targets (as ``identify`` took it before it fitted the lag).
 from __future__ import annotations
 
 from collections import deque
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
-from numpy.typing import ArrayLike
 
 # the averaging window W: the shorter, the sooner b is taken out through the autopilot's lag.
 # Offline with the px4-sih drift, mean |delta| over 60-100 s of the paper's square: W = 0.5 /
@@ -70,14 +70,14 @@ class VelocityDrift:
         self._shape: tuple[int, ...] | None = None  # of array samples (flattened inside)
         self.history: deque[tuple[float, list[float]]] = deque()  # (mid-time, b) over the last window, for the rate
 
-    def update(self, t_s: float, position: ArrayLike, velocity: ArrayLike) -> None:
+    def update(self, t_s: float, position: np.ndarray | Sequence[float], velocity: np.ndarray | Sequence[float]) -> None:
         """One sample of the position and velocity estimates (same frame, any dimension) at
         the vehicle's time t_s."""
         if isinstance(position, np.ndarray):  # of any shape: a fleet's (n, d) at once (offline)
             self._shape = position.shape
             p, v = position.ravel().tolist(), np.asarray(velocity, dtype=float).ravel().tolist()
         else:
-            p, v = [float(x) for x in position], [float(x) for x in velocity]  # type: ignore[union-attr]
+            p, v = [float(x) for x in position], [float(x) for x in velocity]
         last = self.last
         if last is not None:
             dt = t_s - last[0]
