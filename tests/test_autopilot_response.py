@@ -148,7 +148,12 @@ def test_ground_start_takes_every_vehicle_up_through_the_identified_response(con
     assert delta[-1] == pytest.approx(norms(delta_series(off.positions_m, off.desired_m))[-1], rel=0.5)
 
 
-@pytest.mark.parametrize("clock", [("--lockstep",), ("--speedup", "4")], ids=["lockstep", "realtime4x"])
+@pytest.mark.parametrize("clock", [
+    ("--lockstep",),
+    # at 4x the 0.5 s neighbour timeout is 0.125 s of wall time: it times the machine too, so it runs
+    # while no other process swarm does (once beside one in CI, a neighbour went stale for a step)
+    pytest.param(("--speedup", "4"), marks=pytest.mark.alone),
+], ids=["lockstep", "realtime4x"])
 def test_clocks_0_7_s_apart_are_reported_and_no_vehicle_is_dropped(configs, tmp_path, clock):
     """Four SITL instances started one after another had GPS clocks 0.7 s apart, more than
     the 0.5 s neighbour timeout: one vehicle never moved. Each controller now measures its
