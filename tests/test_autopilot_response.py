@@ -151,20 +151,30 @@ def test_ground_start_takes_every_vehicle_up_through_the_identified_response(con
 @pytest.mark.parametrize("clock", [
     ("--lockstep",),
     # at 4x the 0.5 s neighbour timeout is 0.125 s of wall time: it times the machine too, so it runs
-    # while no other process swarm does (once beside one in CI, a neighbour went stale for a step)
+    # while no other process swarm does
     pytest.param(("--speedup", "4"), marks=pytest.mark.alone),
 ], ids=["lockstep", "realtime4x"])
 def test_clocks_0_7_s_apart_are_reported_and_no_vehicle_is_dropped(configs, tmp_path, clock):
     """Four SITL instances started one after another had GPS clocks 0.7 s apart, more than
     the 0.5 s neighbour timeout: one vehicle never moved. Each controller now measures its
-    neighbours' clocks, reports the disagreement and re-times their positions."""
+    neighbours' clocks, reports the disagreement and re-times their positions.
+
+    In real time a machine that stalls a process for more than 0.125 s of wall time (the
+    timeout at 4x) leaves a neighbour out for a step or two, as it should: the 2-core VM
+    did, with the simulator's frames up to 119 ms late in the same run. So there every
+    stale neighbour must come back and 98% of the steps hold every bearing; unre-timed,
+    the 0.7 s offset leaves a neighbour out of every step."""
     offsets = (0.0, 0.23, 0.46, 0.7)
     summary, out = _run(configs, tmp_path, "clocks", *clock, "--clock-offsets", ",".join(map(str, offsets)), duration=20)
     assert summary["lockstep_timeouts"] in (0, None) or summary["lockstep_timeouts"] <= 2
     sc = load_scenario(configs / "paper_2d_square.toml")
     for i in range(4):
         events = [r.data["text"] for r in read_messages(out / f"controller_{i + 1}.mcap", ["/controller/events"])]
-        assert not [e for e in events if "stale" in e], events
+        stale = [e.split()[1] for e in events if "stale" in e]
+        if clock == ("--lockstep",):
+            assert not stale, events
+        else:
+            assert sorted(stale) == sorted(e.split()[1] for e in events if e.endswith(" back") and e.startswith("neighbour")), events
         reported = [e for e in events if e.startswith("clock disagreement")]
         for j in sc.graph().neighbours(i):
             words = [e for e in reported if f"vehicle {j + 1}'s" in e]
@@ -173,7 +183,8 @@ def test_clocks_0_7_s_apart_are_reported_and_no_vehicle_is_dropped(configs, tmp_
             assert f"{abs(ahead):.2f}"[:3] in words[0] and ("ahead" in words[0]) == (ahead > 0)
         steps = [r.data for r in read_messages(out / f"controller_{i + 1}.mcap", ["/controller/step"])]
         assert len(steps) > 0.8 * 20 * 50 if clock == ("--lockstep",) else len(steps) > 0.6 * 20 * 50
-        assert all(len(s["bearings"]) == len(sc.graph().neighbours(i)) for s in steps[100:])
+        whole = np.mean([len(s["bearings"]) == len(sc.graph().neighbours(i)) for s in steps[100:]])
+        assert whole == 1.0 if clock == ("--lockstep",) else whole >= 0.98, (i, whole)
 
 
 def test_response_autopilot_means_the_identified_model_of_the_autopilot_flown(configs):
