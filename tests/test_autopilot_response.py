@@ -3,6 +3,7 @@ identified ArduCopter and PX4 responses, ArduCopter's takeoff that a target canc
 real processes in lockstep flying the paper's square through them."""
 
 import json
+import re
 
 import numpy as np
 import pytest
@@ -155,36 +156,40 @@ def test_ground_start_takes_every_vehicle_up_through_the_identified_response(con
     pytest.param(("--speedup", "4"), marks=pytest.mark.alone),
 ], ids=["lockstep", "realtime4x"])
 def test_clocks_0_7_s_apart_are_reported_and_no_vehicle_is_dropped(configs, tmp_path, clock):
-    """Four SITL instances started one after another had GPS clocks 0.7 s apart, more than
-    the 0.5 s neighbour timeout: one vehicle never moved. Each controller now measures its
-    neighbours' clocks, reports the disagreement and re-times their positions.
+    """Four SITL instances started one after another had GPS clocks up to 0.7 s apart, more
+    than the 0.5 s neighbour timeout: a vehicle whose neighbours all looked that late never
+    moved. Here every pair of neighbours is 0.7 s apart. Each controller measures its
+    neighbours' clocks (a first estimate after 20 arrivals), reports the disagreement and
+    re-times their positions: a neighbour is left out only until then, and every step after
+    2 s holds every bearing (unre-timed, vehicles 2 and 4 hold one bearing in none).
 
     In real time a machine that stalls a process for more than 0.125 s of wall time (the
-    timeout at 4x) leaves a neighbour out for a step or two, as it should: the 2-core VM
-    did, with the simulator's frames up to 119 ms late in the same run. So there every
-    stale neighbour must come back and 98% of the steps hold every bearing; unre-timed,
-    the 0.7 s offset leaves a neighbour out of every step."""
-    offsets = (0.0, 0.23, 0.46, 0.7)
+    timeout at 4x) also leaves a neighbour out for a step or two, as it should: the 2-core
+    VM did, with the simulator's frames up to 119 ms late in the same run. There 98% of the
+    steps after 2 s must hold every bearing."""
+    offsets = (0.0, 0.7, 0.0, 0.7)
+    lockstep = clock == ("--lockstep",)
     summary, out = _run(configs, tmp_path, "clocks", *clock, "--clock-offsets", ",".join(map(str, offsets)), duration=20)
     assert summary["lockstep_timeouts"] in (0, None) or summary["lockstep_timeouts"] <= 2
     sc = load_scenario(configs / "paper_2d_square.toml")
     for i in range(4):
-        events = [r.data["text"] for r in read_messages(out / f"controller_{i + 1}.mcap", ["/controller/events"])]
-        stale = [e.split()[1] for e in events if "stale" in e]
-        if clock == ("--lockstep",):
-            assert not stale, events
-        else:
-            assert sorted(stale) == sorted(e.split()[1] for e in events if e.endswith(" back") and e.startswith("neighbour")), events
-        reported = [e for e in events if e.startswith("clock disagreement")]
+        events = [(r.data["t_s"], r.data["text"]) for r in read_messages(out / f"controller_{i + 1}.mcap", ["/controller/events"])]
+        left = [(t, e.split()[1]) for t, e in events if "stale" in e]
+        back = [(t, e.split()[1]) for t, e in events if e.startswith("neighbour") and e.endswith(" back")]
+        assert sorted(j for _, j in left) == sorted(j for _, j in back), events
+        if lockstep:  # left out only until the clocks were measured, in the vehicle's first second
+            first = min(t for t, _ in events if t is not None)
+            assert all(t < first + 1.0 for t, _ in left + back), events
         for j in sc.graph().neighbours(i):
-            words = [e for e in reported if f"vehicle {j + 1}'s" in e]
-            assert words, (i, j, reported)
+            words = [re.search(r"vehicle \d+'s GPS clock runs ([\d.]+) s (ahead of|behind) ours", e) for _, e in events
+                     if e.startswith(f"clock disagreement: vehicle {j + 1}'s")]
+            assert words, (i, j, events)
             ahead = offsets[j] - offsets[i]
-            assert f"{abs(ahead):.2f}"[:3] in words[0] and ("ahead" in words[0]) == (ahead > 0)
+            assert float(words[0][1]) == pytest.approx(abs(ahead), abs=0.05) and (words[0][2] == "ahead of") == (ahead > 0)
         steps = [r.data for r in read_messages(out / f"controller_{i + 1}.mcap", ["/controller/step"])]
-        assert len(steps) > 0.8 * 20 * 50 if clock == ("--lockstep",) else len(steps) > 0.6 * 20 * 50
+        assert len(steps) > (0.8 if lockstep else 0.6) * 20 * 50
         whole = np.mean([len(s["bearings"]) == len(sc.graph().neighbours(i)) for s in steps[100:]])
-        assert whole == 1.0 if clock == ("--lockstep",) else whole >= 0.98, (i, whole)
+        assert whole == 1.0 if lockstep else whole >= 0.98, (i, whole)
 
 
 def test_response_autopilot_means_the_identified_model_of_the_autopilot_flown(configs):
