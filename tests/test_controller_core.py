@@ -175,6 +175,28 @@ def test_a_host_that_knows_nothing_more_can_come_ends_the_wait_with_the_same_ste
     assert (late.vx, late.vy, late.vz) == (sp.vx, sp.vy, sp.vz)
 
 
+def test_an_own_position_overtaken_on_the_link_is_not_acted_on_and_is_counted(configs):
+    """A GLOBAL_POSITION_INT older than one already had (reordered by the link) would send a
+    command for a state the vehicle has left: it is dropped, counted, and the newer fix kept."""
+    rig = _flying_px4(configs)
+    dt = 1.0 / rig.sc.control.rate_hz
+    for t in (0.0, 2 * dt):
+        p = rig.desired_enu(t)
+        rig.position(0, t, p[0])
+        rig.position(1, t, p[1])
+        rig.deliver()
+    assert [sp.time_boot_ms for sp in _setpoints(rig.sent())] == [BOOT_AT_START_MS, BOOT_AT_START_MS + 40]
+    rig.position(0, dt, rig.desired_enu(dt)[0])  # the one between, overtaken
+    rig.deliver()
+    assert _setpoints(rig.sent()) == []
+    assert rig.ctl.stats()["reordered_positions"] == 1 and rig.ctl.own_fix.time_boot_ms == BOOT_AT_START_MS + 40
+    p = rig.desired_enu(3 * dt)
+    rig.position(0, 3 * dt, p[0])
+    rig.position(1, 3 * dt, p[1])
+    rig.deliver()
+    assert [sp.time_boot_ms for sp in _setpoints(rig.sent())] == [BOOT_AT_START_MS + 60]
+
+
 def test_a_relayed_position_from_the_wrong_controller_is_dropped_and_counted(configs):
     rig = _flying_px4(configs)
     p = rig.desired_enu(0.0)
