@@ -197,6 +197,33 @@ def test_an_own_position_overtaken_on_the_link_is_not_acted_on_and_is_counted(co
     assert [sp.time_boot_ms for sp in _setpoints(rig.sent())] == [BOOT_AT_START_MS + 60]
 
 
+@pytest.mark.parametrize("mode,armed", [("POSCTL", True), ("OFFBOARD", False)], ids=["pilot-takes-over", "disarmed"])
+def test_a_vehicle_taken_out_of_offboard_or_disarmed_by_someone_else_gets_no_more_commands(configs, mode, armed):
+    """A pilot or ground station switching the vehicle to another mode (or disarming it) has
+    it: the controller goes passive, says so, and sends nothing more however many
+    positions come, not even the takeover's mode or arm commands."""
+    rig = _flying_px4(configs)
+    dt = 1.0 / rig.sc.control.rate_hz
+    p = rig.desired_enu(0.0)
+    rig.position(0, 0.0, p[0])
+    rig.position(1, 0.0, p[1])
+    rig.deliver()
+    assert len(_setpoints(rig.sent())) == 1
+    rig.heartbeat(PX4_MODES[mode], armed=armed)
+    rig.deliver()
+    assert rig.ctl.phase == "passive"
+    for k in range(1, 40):
+        p = rig.desired_enu(k * dt)
+        rig.position(0, k * dt, p[0])
+        rig.position(1, k * dt, p[1])
+        rig.heartbeat(PX4_MODES[mode], armed=armed)
+        rig.clock.t += dt
+        rig.deliver()
+    sent = rig.sent()
+    assert _setpoints(sent) == [] and _commands(sent) == []
+    assert rig.ctl.phase == "passive"
+
+
 def test_a_relayed_position_from_the_wrong_controller_is_dropped_and_counted(configs):
     rig = _flying_px4(configs)
     p = rig.desired_enu(0.0)
