@@ -224,6 +224,21 @@ def test_a_vehicle_taken_out_of_offboard_or_disarmed_by_someone_else_gets_no_mor
     assert rig.ctl.phase == "passive"
 
 
+def test_a_neighbours_older_or_repeated_position_is_not_taken_but_a_reboot_is(configs):
+    """Over a link that reorders or repeats, a neighbour's bearing is made from the newest of
+    its positions; its time_boot_ms going back more than 2 s is a rebooted vehicle, taken."""
+    rig = _flying_px4(configs)
+    dt = 1.0 / rig.sc.control.rate_hz
+    latest = rig.ctl.table.latest
+    for t in (2 * dt, dt, 2 * dt):  # the newest, one overtaken by it, the newest again
+        rig.position(1, t, rig.desired_enu(t)[1])
+        rig.deliver()
+        assert latest[1].time_boot_ms == BOOT_AT_START_MS + 40 and rig.ctl.stats()["neighbour_fixes"] == 1
+    rig.position(1, -59.0, rig.desired_enu(0.0)[1])  # booted again: 1 s since its boot
+    rig.deliver()
+    assert latest[1].time_boot_ms == 1000 and rig.ctl.stats()["neighbour_fixes"] == 2
+
+
 def test_a_relayed_position_from_the_wrong_controller_is_dropped_and_counted(configs):
     rig = _flying_px4(configs)
     p = rig.desired_enu(0.0)
