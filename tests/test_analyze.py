@@ -145,11 +145,13 @@ def test_a_pymavlink_telemetry_log_is_converted_and_analysed(configs, tmp_path):
     logger.wait(30)
     assert int(logger.stdout.read().strip()) > 500
     # real time: each controller waits (at most 5 ms) for its neighbours' positions of its own
-    # instant, so both ends of an edge use one instant (a frame-old position in 38-81% of steps before)
+    # instant, so both ends of an edge use one instant: 97-100% of steps on a quiet machine, 81-86%
+    # on a busy one (82% once in the suite on the 2-core VM, on a day it ran 30% slower); without
+    # the wait 6-62% (a frame-old position in 38-94% of steps)
     for v in range(1, 5):
         ages = [max(b["age_s"] for b in r.data["bearings"]) for r in read_messages(out / f"controller_{v}.mcap", ["/controller/step"])
                 if r.data["bearings"]]
-        assert len(ages) > 400 and np.mean(np.array(ages) == 0.0) > 0.9
+        assert len(ages) > 400 and np.mean(np.array(ages) == 0.0) > 0.75
     dump = subprocess.run([sys.executable, str(Path(sys.executable).parent / "mavlogdump.py"), "--types", "GLOBAL_POSITION_INT", str(tlog)],
                           capture_output=True, text=True, timeout=60)
     assert dump.stdout.count("GLOBAL_POSITION_INT {") > 300  # pymavlink's own reader agrees it is a telemetry log
