@@ -200,8 +200,8 @@ def test_an_own_position_overtaken_on_the_link_is_not_acted_on_and_is_counted(co
 @pytest.mark.parametrize("mode,armed", [("POSCTL", True), ("OFFBOARD", False)], ids=["pilot-takes-over", "disarmed"])
 def test_a_vehicle_taken_out_of_offboard_or_disarmed_by_someone_else_gets_no_more_commands(configs, mode, armed):
     """A pilot or ground station switching the vehicle to another mode (or disarming it) has
-    it: the controller goes passive, says so, and sends nothing more however many
-    positions come, not even the takeover's mode or arm commands."""
+    it: the controller goes passive and sends nothing more however many positions come,
+    not even the takeover's mode or arm commands."""
     rig = _flying_px4(configs)
     dt = 1.0 / rig.sc.control.rate_hz
     p = rig.desired_enu(0.0)
