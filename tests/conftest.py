@@ -101,7 +101,7 @@ def _kind(item) -> int:
 @pytest.hookimpl(tryfirst=True)
 def pytest_collection_modifyitems(config, items):
     """The ``alone`` tests first, on one worker (one xdist group), while the other worker
-    runs the tests that stay in their own process; the process swarms after them."""
+    waits; then the tests that stay in their own process, the process swarms after them."""
     for item in items:
         if _kind(item) == 0:
             item.add_marker(pytest.mark.xdist_group("alone"))
@@ -110,19 +110,15 @@ def pytest_collection_modifyitems(config, items):
 
 @pytest.fixture(autouse=True)
 def _machine_share(request, tmp_path_factory):
-    """Tests marked ``alone`` run while no process swarm runs: they assert how a real-time
-    swarm keeps its 5 ms waits and 20 ms frames, which the other worker's lockstep swarm
-    (1.5 cores) would take from it; a test in its own process (one core) leaves them the
-    other (a real-time run beside a core kept busy: 99.8% of its steps on one instant, as
-    without it). Every ``integration`` test holds a shared lock, an ``alone`` one the
-    exclusive lock; a turnstile taken first by both keeps the exclusive one from waiting
-    behind a stream of shared ones."""
+    """Tests marked ``alone`` run while no other test runs: they assert how a real-time swarm
+    keeps its 5 ms waits and 20 ms frames, which anything busy beside it takes from it on a
+    2-core VM (a spin loop on the other core: one vehicle's steps on one instant 77-80%,
+    once 27%, against 99.6-100% without it; on another day it made no difference). Every
+    other test holds a shared lock, an ``alone`` one the exclusive lock; a turnstile taken
+    first by both keeps the exclusive one from waiting behind a stream of shared ones."""
     import fcntl
 
     kind = _kind(request.node)
-    if kind == 1:
-        yield
-        return
     root = tmp_path_factory.getbasetemp().parent if os.environ.get("PYTEST_XDIST_WORKER") else tmp_path_factory.getbasetemp()
     alone = kind == 0
     with open(root / "bpe-mav-turnstile.lock", "a") as gate, open(root / "bpe-mav-machine.lock", "a") as machine:
