@@ -146,8 +146,8 @@ def test_a_pymavlink_telemetry_log_is_converted_and_analysed(configs, tmp_path):
     assert int(logger.stdout.read().strip()) > 500
     # real time: each controller waits (at most 5 ms) for its neighbours' positions of its own
     # instant, so both ends of an edge use one instant: 97-100% of steps on a quiet machine, 81-86%
-    # on a busy one (82% once in the suite on the 2-core VM, on a day it ran 30% slower); without
-    # the wait 6-62% (a frame-old position in 38-94% of steps)
+    # on a busy one (82% and 67% in the suite on the 2-core VM, beside a test on the other core);
+    # without the wait 6-62% (a frame-old position in 38-94% of steps)
     for v in range(1, 5):
         ages = [max(b["age_s"] for b in r.data["bearings"]) for r in read_messages(out / f"controller_{v}.mcap", ["/controller/step"])
                 if r.data["bearings"]]
