@@ -98,7 +98,7 @@ def main() -> None:
     ap.add_argument("--seconds", type=float, default=20.0)
     args = ap.parse_args()
     plain = []
-    for k in range(3):
+    for _ in range(3):
         with tempfile.TemporaryDirectory() as tmp:
             frames, wall = fly(args.seconds, Path(tmp))
             plain.append(wall / frames)
@@ -127,10 +127,10 @@ def main() -> None:
             frames, _ = fly(args.seconds, Path(tmp))
             # writes replay into a recorder of their own, with the same topics
             scratch = Recorder(Path(tmp) / "replay.mcap")
-            for (rec, topic, *_), _kw in made["write a record"].inputs:
+            for (_, topic, *_), _kw in made["write a record"].inputs:
                 scratch.channel(topic, "replay", MAVLINK_RECORD_SCHEMA)
             write = made["write a record"].fn
-            warm = {name: p.warm_s(functools.partial(lambda *a, **k: write(scratch, *a[1:], **k)) if name == "write a record" else None)
+            warm = {name: p.warm_s((lambda _rec, *a, **k: write(scratch, *a, **k)) if name == "write a record" else None)
                     for name, p in made.items()}
             scratch.close()
     finally:
