@@ -214,12 +214,12 @@ def _response(text: str):
     return text
 
 
-def _add_vehicle_flags(p: argparse.ArgumentParser, *, lead: bool = True) -> None:
+def _add_vehicle_flags(p: argparse.ArgumentParser, *, lead: bool = True, default: str = "the scenario's [vehicle] response") -> None:
     g = p.add_argument_group("vehicle response and command path (override the scenario's [vehicle])")
     g.add_argument("--response", type=_response, metavar="MODEL",
                    help="how the vehicles follow targets: ideal (the paper's p' = v), arducopter, px4-sih, "
-                        "a .json from 'identify --model', or autopilot (the identified model of the autopilot flown: "
-                        "use it on real firmware)")
+                        "a .json from 'identify --model', or autopilot (the identified model of the autopilot flown); "
+                        f"default: {default}")
     from bpe_mav.formation.command import PATHS
 
     g.add_argument("--command", dest="command_path", choices=PATHS, help="position: position + velocity + acceleration targets led by the "
@@ -855,7 +855,11 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("controller", help="fly one vehicle (or several) with the bearing-only law",
                        description="One vehicle's controller: reads its own and its neighbours' positions, turns them into bearings, "
                                    "runs the law and sends targets, on a link to the built-in simulator, ArduPilot or PX4 (SITL or real). "
-                                   "Repeat --vehicle (with a --link and a --record each) to fly several from one process.")
+                                   "Repeat --vehicle (with a --link and a --record each) to fly several from one process. "
+                                   "The vehicle response flown, unless --response says: against the built-in simulator (which "
+                                   "says so in AUTOPILOT_VERSION) the scenario's [vehicle] response; against real firmware the "
+                                   "response identified on that autopilot (px4-sih for PX4, arducopter for ArduPilot), whatever "
+                                   "the scenario says.")
     p.add_argument("config", type=Path, help="scenario TOML file, or a shipped scenario's name (bpe-mav scenarios)")
     p.add_argument("--vehicle", type=int, required=True, action="append", metavar="I", help="vehicle number, 1-based (MAVLink sysid I); repeat for several")
     p.add_argument("--link", action="append", metavar="URL", help="connection string: udpin:0.0.0.0:14540 (PX4 SITL), tcp:127.0.0.1:5760 (ArduPilot SITL), udpout:, serial: (default udpin:0.0.0.0:14540+I-1); one per --vehicle")
@@ -872,7 +876,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--key-file", type=Path, metavar="PATH", help="MAVLink 2 signing key (64 hex digits)")
     p.add_argument("--telemetry-rate", type=_positive, metavar="HZ", help="position stream rate to ask for (default: the control rate; steps stay at the control rate)")
     p.add_argument("--naive-bearings", action="store_true", help="pair each bearing with p*_ij at the command's time instead of the bearing's (the paper's law used naively; for comparison)")
-    _add_vehicle_flags(p)
+    _add_vehicle_flags(p, default="the scenario's [vehicle] response on the built-in simulator, the autopilot's on real firmware")
     p.set_defaults(func=cmd_controller)
 
     p = sub.add_parser("run", help="fly a scenario through MAVLink: simulator + one controller per vehicle",
@@ -907,7 +911,7 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--sitl-bin", type=Path, metavar="PATH", help="the firmware's SITL binary: ArduPilot's build/sitl/bin/arducopter, PX4's build/px4_sitl_default/bin/px4")
     g.add_argument("--sitl-data", type=Path, metavar="PATH", help="ArduPilot: the parameter defaults file (default: Tools/autotest/default_params/copter.parm "
                    "of the binary's source tree); PX4: the build's etc/ folder (default: beside bin/)")
-    _add_vehicle_flags(p)
+    _add_vehicle_flags(p, default="the scenario's [vehicle] response; with --sitl, the autopilot's")
     _add_impairment_flags(p)
     p.set_defaults(func=cmd_run)
 

@@ -245,6 +245,10 @@ class Simulator:
         # the in-process swarm (bpe_mav/swarm.py) runs its controllers there
         self.idle: Callable[[], float] | None = None
         self.awaiting_answers = False  # lockstep: the frame is out (every datagram due delivered), its answers not yet in
+        # lockstep start-up: simulated time stands still until every vehicle answers frame 0, so
+        # no latency could elapse; what the controllers send meanwhile (stream and AUTOPILOT_VERSION
+        # requests) is handled and answered past the impairment, as frame 0 is republished
+        self.starting = False
         self.progress: Callable[[str], None] = lambda line: print(line, flush=True)  # every progress_every_s of mission
         self.lateness = DelayHistogram()
         self.answer_latency = DelayHistogram()  # a position's publication -> the setpoint echoing it arrives
@@ -533,7 +537,7 @@ class Simulator:
         last = len(chunks) - 1
         for k, data in enumerate(chunks):
             gpi = gpi_ms if k == last else None
-            if self.down is not None:
+            if self.down is not None and not self.starting:
                 self.down[v.index].push((data, gpi), self.now_s)
             else:
                 self._deliver(v.index, data, gpi)
@@ -585,7 +589,7 @@ class Simulator:
                         if echo > self.answered_ms[v.index] and echo in self.published_wall:
                             self.answered_ms[v.index] = echo
                             self.answer_latency.add(time.monotonic() - self.published_wall[echo])
-                    if self.up is not None:
+                    if self.up is not None and not self.starting:
                         self.up[v.index].push(msg, t, 1 + msg.get_msgId())  # a stream per message id (sim/impairment.py)
                     else:
                         self._send(v, OFFBOARD_LINK, v.handle(msg, t, OFFBOARD_LINK))
@@ -610,24 +614,11 @@ class Simulator:
         """Lockstep: block until every participating vehicle sent this frame's answer."""
         start = time.monotonic()
         if first:
-            deadline = start + self.config.startup_timeout_s
-            next_republish = start + 0.25
-            while not self.stop_requested:
-                if len(self.gate.answered()) == len(self.vehicles):
-                    return
-                now = time.monotonic()
-                if now >= deadline:
-                    missing = sorted(v.sysid for v in self.vehicles if v.index not in self.gate.answered())
-                    log.warning("lockstep start: no answer from vehicles %s after %.0f s; going on without them", missing, self.config.startup_timeout_s)
-                    return
-                if now >= next_republish:
-                    self._republish(t)
-                    next_republish = now + 0.25
-                if not self._poll(min(0.05 if self.idle is None else 0.01, deadline - now), t) and self.idle is not None:
-                    # one process (the in-process swarm): its controllers have handled all
-                    # there was and are quiet, so nothing comes until they are asked again
-                    # (they took the first position connecting, without answering it)
-                    next_republish = now
+            self.starting = True
+            try:
+                self._await_start(start, t)
+            finally:
+                self.starting = False
             return
         deadline = start + self.config.lockstep_timeout_s
         self.awaiting_answers = True
@@ -645,6 +636,27 @@ class Simulator:
                 self._poll(deadline - now, t)
         finally:
             self.awaiting_answers = False
+
+    def _await_start(self, start: float, t: float) -> None:
+        """Lockstep: block until every vehicle answered frame 0 (bounded), republishing it."""
+        deadline = start + self.config.startup_timeout_s
+        next_republish = start + 0.25
+        while not self.stop_requested:
+            if len(self.gate.answered()) == len(self.vehicles):
+                return
+            now = time.monotonic()
+            if now >= deadline:
+                missing = sorted(v.sysid for v in self.vehicles if v.index not in self.gate.answered())
+                log.warning("lockstep start: no answer from vehicles %s after %.0f s; going on without them", missing, self.config.startup_timeout_s)
+                return
+            if now >= next_republish:
+                self._republish(t)
+                next_republish = now + 0.25
+            if not self._poll(min(0.05 if self.idle is None else 0.01, deadline - now), t) and self.idle is not None:
+                # one process (the in-process swarm): its controllers have handled all
+                # there was and are quiet, so nothing comes until they are asked again
+                # (they took the first position connecting, without answering it)
+                next_republish = now
 
     def _serve_until(self, wall_deadline: float, t: float) -> None:
         """Handle input until the next frame is due, and at least once (epoll waits in whole

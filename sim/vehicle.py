@@ -22,7 +22,7 @@ import numpy as np
 
 from bpe_mav.formation import response as plant
 from bpe_mav.formation.response import IDEAL, ResponseModel
-from bpe_mav.mavlink.autopilot import MAV_FRAME_BODY_NED, MAV_FRAME_LOCAL_NED, AutopilotProfile
+from bpe_mav.mavlink.autopilot import MAV_FRAME_BODY_NED, MAV_FRAME_LOCAL_NED, SIMULATOR_CUSTOM_VERSION, AutopilotProfile
 from bpe_mav.mavlink.codec import mavlink as m
 from sim.telemetry import (
     ATTITUDE,
@@ -542,7 +542,8 @@ class Vehicle:
         if msg_id == AUTOPILOT_VERSION:
             caps = 4 | 8 | 128 | 8192 | 2  # MISSION_INT, COMMAND_INT, SET_POSITION_TARGET_LOCAL_NED, MAVLINK2, PARAM_FLOAT
             version = (1 << 24) | (14 << 16) | 255 if self.profile.name == "px4" else (4 << 24) | (5 << 16) | 255
-            return m.MAVLink_autopilot_version_message(caps, version, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0, self.sysid)
+            return m.MAVLink_autopilot_version_message(caps, version, 0, 0, 0, list(SIMULATOR_CUSTOM_VERSION), [0] * 8, [0] * 8, 0, 0,
+                                                       self.sysid)  # says it is the built-in simulator
         return self.describe(self.index, msg_id, t_s)
 
 

@@ -1,20 +1,27 @@
 """The controller core (controller/core.py) driven directly: real MAVLink bytes on in-memory
 links, a clock the test sets, no process, no socket, no sleep. Each test takes milliseconds."""
 
+import dataclasses
+import gzip
+from pathlib import Path
+
 import numpy as np
 import pytest
 
 from bpe_mav.config import load_scenario
 from bpe_mav.controller.core import Controller, ControllerConfig, LinkTimeout
-from bpe_mav.mavlink.autopilot import ARDUPILOT_MODES, PX4_MODES
+from bpe_mav.mavlink.autopilot import ARDUPILOT_MODES, PX4_MODES, SIMULATOR_CUSTOM_VERSION
 from bpe_mav.mavlink.codec import Codec, mavlink
 from bpe_mav.mavlink.frames import GeodeticOrigin, enu_to_geodetic
 from bpe_mav.mavlink.transport import MemoryNetwork
+from bpe_mav.record.reader import read_messages
+
+DATA = Path(__file__).parent / "data"
 
 MISSION_START_US = 1_800_000_000_000_000
 BOOT_AT_START_MS = 60_000  # each vehicle's boot time at mission time 0
 ARMED, CUSTOM = 128, 1
-SET_MESSAGE_INTERVAL, DO_SET_MODE, ARM_DISARM, NAV_TAKEOFF = 511, 176, 400, 22
+SET_MESSAGE_INTERVAL, REQUEST_MESSAGE, DO_SET_MODE, ARM_DISARM, NAV_TAKEOFF = 511, 512, 176, 400, 22
 
 
 class Clock:
@@ -26,9 +33,12 @@ class Clock:
 
 
 class Rig:
-    """Vehicle 1's controller; the test plays its autopilot and its neighbours' controllers."""
+    """Vehicle 1's controller; the test plays its autopilot and its neighbours' controllers.
+    ``firmware``: what the autopilot's AUTOPILOT_VERSION (sent with its first HEARTBEAT) says
+    it is: the built-in simulator's mark, a real firmware's git hash, or None: no answer."""
 
-    def __init__(self, configs, *, autopilot="px4", lockstep=True, clock_ahead_s=None, **cfg) -> None:
+    def __init__(self, configs, *, autopilot="px4", lockstep=True, clock_ahead_s=None, firmware=SIMULATOR_CUSTOM_VERSION,
+                 **cfg) -> None:
         self.sc = load_scenario(configs / "paper_2d_square.toml")
         self.net, self.clock = MemoryNetwork(), Clock()
         self.addresses = [("swarm", j) for j in range(self.sc.n)]
@@ -43,6 +53,7 @@ class Rig:
         s = self.sc.site
         self.origin = GeodeticOrigin(s.origin_lat_deg, s.origin_lon_deg, s.origin_alt_m)
         self.clock_ahead_s = clock_ahead_s or {}
+        self.firmware = firmware
 
     # what the autopilot and the neighbours' controllers send
     def _from(self, j: int, *msgs) -> None:
@@ -54,6 +65,12 @@ class Rig:
 
     def heartbeat(self, mode: int, armed: bool, autopilot: int = 12) -> None:
         self._from(0, mavlink.MAVLink_heartbeat_message(2, autopilot, CUSTOM | (ARMED if armed else 0), mode, 4, 3))
+        if self.firmware is not None:
+            self.version(self.firmware)
+            self.firmware = None
+
+    def version(self, flight_custom_version: bytes) -> None:
+        self._from(0, mavlink.MAVLink_autopilot_version_message(0, 0, 0, 0, 0, list(flight_custom_version), [0] * 8, [0] * 8, 0, 0, 1))
 
     def position(self, j: int, t_s: float, enu, vel_enu=(0.0, 0.0, 0.0)) -> None:
         """Vehicle j's SYSTEM_TIME and GLOBAL_POSITION_INT at mission time t_s."""
@@ -283,7 +300,7 @@ def test_ardupilot_is_taken_up_and_sent_nothing_while_its_takeoff_runs(configs):
             elif m.get_type() == "SET_POSITION_TARGET_LOCAL_NED":
                 log.append((t, "setpoint"))
         t += dt
-    commands = [c for _, c in log if c not in (SET_MESSAGE_INTERVAL, "setpoint")]
+    commands = [c for _, c in log if c not in (SET_MESSAGE_INTERVAL, REQUEST_MESSAGE, "setpoint")]
     assert commands == [DO_SET_MODE, ARM_DISARM, NAV_TAKEOFF]  # GUIDED, arm, take off, each once
     t_takeoff = next(t for t, c in log if c == NAV_TAKEOFF)
     t_first = next(t for t, c in log if c == "setpoint" and t > t_takeoff)
@@ -320,3 +337,67 @@ def test_a_neighbour_clock_0_7_s_ahead_is_measured_reported_and_its_positions_re
     t = (last.time_boot_ms - BOOT_AT_START_MS) / 1000
     want = (rig.desired_enu(t + dt)[0] - rig.desired_enu(t)[0]) / dt
     assert np.hypot(last.vy - want[0], last.vx - want[1]) < 0.02  # its bearing paired with the right p*_ij
+
+
+def _recorded_heartbeat(name: str) -> bytes:
+    """Vehicle 1's first HEARTBEAT in a recording of real SITL firmware (tests/data), the autopilot's own bytes."""
+    raw = gzip.decompress((DATA / name).read_bytes())
+    frames = Codec(255, 0)
+    k = 0
+    while k < len(raw):  # tlog: 8-byte big-endian time, then one MAVLink 2 frame
+        n = raw[k + 9] + 12 + (13 if raw[k + 10] & 1 else 0)
+        frame = raw[k + 8:k + 8 + n]
+        k += 8 + n
+        (msg,) = frames.decode(frame)
+        if msg.get_type() == "HEARTBEAT" and msg.get_srcSystem() == 1 and msg.get_srcComponent() == 1:
+            return frame
+    raise AssertionError(f"no HEARTBEAT of vehicle 1 in {name}")
+
+
+@pytest.mark.parametrize("recording,autopilot,model", [("px4-sih.tlog.gz", "px4", "px4-sih"),
+                                                       ("ardupilot-airborne.tlog.gz", "ardupilot", "arducopter")])
+@pytest.mark.parametrize("answer", ["none", "refused", "git-hash"])
+def test_on_real_firmware_the_controller_flies_its_autopilots_identified_response_by_itself(configs, recording, autopilot,
+                                                                                           model, answer):
+    """Drop-in: no --response, the scenario saying ideal, and the autopilot's HEARTBEAT the real
+    firmware's bytes. Whether the firmware says nothing to AUTOPILOT_VERSION (as in the
+    recordings), refuses it, or answers with its git hash, the controller flies the response
+    identified on that autopilot with position targets, and takes nothing up before it knows."""
+    rig = Rig(configs, autopilot=None, lockstep=False, firmware=None)
+    assert rig.sc.vehicle.response == "ideal"
+    heartbeat = _recorded_heartbeat(recording)
+    asked = []
+    for k in range(12):
+        rig.autopilot.send(heartbeat)
+        rig.position(0, -30.0 + k, rig.desired_enu(0.0)[0] * [1, 1, 0])
+        rig.deliver()
+        sent = rig.sent()
+        asked += [m for m in sent if m.get_type() == "COMMAND_LONG" and m.command == REQUEST_MESSAGE]
+        if asked and answer == "refused":
+            rig._from(0, mavlink.MAVLink_command_ack_message(REQUEST_MESSAGE, 3))  # MAV_RESULT_UNSUPPORTED
+        elif asked and answer == "git-hash":
+            rig.version(bytes.fromhex("02e73e3b5f1c9a40"))  # where PX4 and ArduPilot put their git hash
+        if rig.ctl.response is None:
+            assert [c for c in _commands(sent) if c not in (SET_MESSAGE_INTERVAL, REQUEST_MESSAGE)] == [] and not _setpoints(sent)
+        rig.clock.t += 1.0
+    assert asked[0].param1 == 148  # MAV_CMD_REQUEST_MESSAGE(AUTOPILOT_VERSION)
+    assert len(asked) == {"none": 10, "refused": 1, "git-hash": 1}[answer]
+    assert rig.ctl.profile.name == autopilot and rig.ctl.firmware == "real firmware"
+    assert rig.ctl.response.name == model and rig.ctl.command_path == "position"
+
+
+def test_on_the_built_in_simulator_the_controller_flies_the_scenarios_response(configs, tmp_path):
+    """The other way, through the real simulator in lockstep: its AUTOPILOT_VERSION says what it
+    is, so with no --response the controllers fly the scenario's [vehicle] response: ideal in
+    the paper's square (the flight equal to the offline law within 2e-3 m), px4-sih where the
+    scenario says "autopilot", as the simulator does (within 25% of the offline prediction for it)."""
+    import bpe_mav
+
+    sc = bpe_mav.load("paper_2d_square")
+    for response, want in (("ideal", "ideal"), ("autopilot", "px4-sih")):
+        s = dataclasses.replace(sc, vehicle=dataclasses.replace(sc.vehicle, response=response))
+        flown = bpe_mav.fly(s, duration_s=2, out=tmp_path / response)
+        events = [e.data["text"] for e in read_messages(tmp_path / response / "controller_3.mcap", ["/controller/events"])]
+        assert f"the built-in simulator: flying the {want} response (the scenario's [vehicle] response)" in events
+        predicted = bpe_mav.simulate(s, duration_s=2).delta_norm[-1]
+        assert abs(flown.summary.delta_norm[-1] - predicted) < (2e-3 if want == "ideal" else 0.25 * predicted)

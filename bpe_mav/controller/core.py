@@ -12,7 +12,10 @@ HEARTBEAT, and
 
 1. waits for the autopilot's HEARTBEAT (bounded), detects PX4 or ArduPilot;
 2. asks for GLOBAL_POSITION_INT at the control rate and SYSTEM_TIME at 1 Hz
-   (ArduPilot sends nothing until asked);
+   (ArduPilot sends nothing until asked), and for AUTOPILOT_VERSION, which tells the
+   built-in simulator from real firmware: unless told otherwise (``response``), the
+   controller flies the scenario's [vehicle] response against the simulator and the
+   identified response of the autopilot (formation/response.py) against real firmware;
 3. unless the vehicle already flies in GUIDED / OFFBOARD, takes it up: ArduPilot:
    GUIDED, arm (retried until the position estimate is ready), NAV_TAKEOFF; PX4:
    setpoints first, then OFFBOARD, arm, climb;
@@ -66,7 +69,7 @@ from bpe_mav.formation.command import (FADE_IN_S, POSITION, PositionReference, T
 from bpe_mav.formation.control import fastest_rate
 from bpe_mav.formation.drift import VelocityDrift, compensation
 from bpe_mav.formation.scenario import Scenario
-from bpe_mav.mavlink.autopilot import PROFILES, AutopilotProfile, profile_for
+from bpe_mav.mavlink.autopilot import PROFILES, AutopilotProfile, is_simulator, profile_for
 from bpe_mav.mavlink.clock import MissionClock
 from bpe_mav.mavlink.codec import MAV_COMP_ID_AUTOPILOT1, MAV_COMP_ID_ONBOARD_COMPUTER, Codec, mavlink, signing_timestamp
 from bpe_mav.mavlink.frames import EnuFrame, GeodeticOrigin
@@ -79,8 +82,12 @@ from bpe_mav.record.writer import Recorder
 
 log = logging.getLogger("bpe_mav.controller")
 
-MAV_CMD_SET_MESSAGE_INTERVAL = 511
-GLOBAL_POSITION_INT_ID, LOCAL_POSITION_NED_ID, SYSTEM_TIME_ID = 33, 32, 2
+MAV_CMD_SET_MESSAGE_INTERVAL, MAV_CMD_REQUEST_MESSAGE = 511, 512
+GLOBAL_POSITION_INT_ID, LOCAL_POSITION_NED_ID, SYSTEM_TIME_ID, AUTOPILOT_VERSION_ID = 33, 32, 2, 148
+# AUTOPILOT_VERSION requests (one a second) left unanswered before the autopilot is taken as
+# real firmware: PX4 and ArduPilot answer the first (as MAVSDK expects), the simulator always does
+VERSION_TRIES = 10
+SIMULATOR, FIRMWARE = "the built-in simulator", "real firmware"
 # Real time: the longest wait for a neighbour's position of our instant (its controller
 # relays it as soon as it has it): 5 ms, at most a quarter of a control step.
 REALTIME_WAIT_S, REALTIME_WAIT_SHARE = 0.005, 0.25
@@ -93,6 +100,16 @@ HOLD_REACH_M = 5.0  # before mission start, a vehicle this close to its initial 
 
 class LinkTimeout(BpeMavError, TimeoutError):
     """The vehicle did not answer in time."""
+
+
+def resolve_response_name(given: str | None, scenario: str, firmware: str | None) -> str:
+    """The response model a controller flies: the one given (``--response``); else, against
+    the built-in simulator, the scenario's [vehicle] response (what the simulator flies);
+    else, against real firmware, "autopilot": the identified response of the autopilot
+    detected, whatever the scenario says (no real autopilot follows the paper's p' = v)."""
+    if given is not None:
+        return given
+    return scenario if firmware == SIMULATOR else "autopilot"
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -123,7 +140,7 @@ class ControllerConfig:
     signing_key: bytes | None = None
     telemetry_rate_hz: float | None = None  # position streams asked for (default: the control rate)
     stamp_bearings: bool = True  # p*_ij at each bearing's measurement time; False: at the command's time (naive)
-    response: str | None = None  # the vehicle's response model (default: the scenario's [vehicle] response)
+    response: str | None = None  # the vehicle's response model (default: see resolve_response_name)
     command: str | None = None  # "position" or "velocity" (default: the scenario's [vehicle] command)
     lead_s: float | None = None  # command lead (default: the scenario's, else the response's phase lag)
 
@@ -193,6 +210,8 @@ class Controller:
         self.profile: AutopilotProfile | None = PROFILES[config.autopilot] if config.autopilot else None
         self.command_path = config.command or scenario.vehicle.command  # "auto" is resolved with the response
         self.response: plant.ResponseModel | None = None  # known once the autopilot is (see _resolve_response)
+        self.firmware: str | None = None  # SIMULATOR or FIRMWARE, from AUTOPILOT_VERSION
+        self.version_requests = 0
         self.response_lead_s = 0.0
         self.fade_in_s = 0.0  # the bearing feedback's fade-in on the position path (command.py)
         # the position path's reference p*_i + sigma (command.py; None: it (re)starts at the
@@ -256,14 +275,24 @@ class Controller:
         self._log_fix_ns = 0
         self.recorder = recorder
         self.started = clock()
-        if self.profile is not None:
+        self._maybe_resolve_response()
+
+    def _maybe_resolve_response(self) -> None:
+        """Resolve the response once the autopilot is known and, unless one was given, what
+        firmware it is (AUTOPILOT_VERSION)."""
+        if self.response is None and self.profile is not None and (self.cfg.response is not None or self.firmware is not None):
             self._resolve_response()
 
     def _resolve_response(self) -> None:
         """The vehicle's response model and the command lead, once its autopilot is known."""
         v = self.scenario.vehicle
         assert self.profile is not None
-        self.response = plant.for_vehicle(self.cfg.response or v.response, self.profile.name)
+        name = resolve_response_name(self.cfg.response, v.response, self.firmware)
+        self.response = plant.for_vehicle(name, self.profile.name)
+        if self.cfg.response is None:
+            self.event(f"{self.firmware}: flying the {self.response.name} response"
+                       + (" (the scenario's [vehicle] response)" if self.firmware == SIMULATOR else
+                          f" identified on {self.profile.name} (--response overrides)"))
         self.command_path = choose(self.command_path, self.response.ideal)
         lead = self.cfg.lead_s if self.cfg.lead_s is not None else v.lead_s
         if lead is None:
@@ -377,10 +406,14 @@ class Controller:
             self._on_heartbeat(msg)
         elif kind == "TIMESYNC":
             self._on_timesync(msg)
+        elif kind == "AUTOPILOT_VERSION":
+            self._identified(SIMULATOR if is_simulator(msg) else FIRMWARE)
         elif kind == "COMMAND_ACK":
             self.acks[msg.command] = msg.result
             if msg.result not in (0, 5):
                 self.event(f"command {msg.command} refused (MAV_RESULT {msg.result})", logging.DEBUG)
+                if msg.command == MAV_CMD_REQUEST_MESSAGE and msg.result in (2, 3, 4):  # denied, unsupported, failed
+                    self._identified(FIRMWARE, "refuses to send AUTOPILOT_VERSION")
         elif kind == "STATUSTEXT":
             text = (msg.text if isinstance(msg.text, str) else bytes(msg.text).decode("ascii", "replace")).rstrip("\x00")
             repeated = text == self.last_statustext
@@ -394,7 +427,7 @@ class Controller:
                 raise BringUpError(f"system {self.sysid} reports autopilot {msg.autopilot}, neither PX4 (12) nor ArduPilot (3); pass --autopilot")
             self.event(f"autopilot detected: {self.profile.name}")
             self.bringup.profile = self.profile
-            self._resolve_response()
+            self._maybe_resolve_response()
         if self.link_lost:
             self.link_lost = False
             self.event("link back")
@@ -413,6 +446,13 @@ class Controller:
                 self.commanding = False
                 self._set_phase("passive")
         self.armed, self.custom_mode = armed, mode
+
+    def _identified(self, firmware: str, why: str = "") -> None:
+        """What the autopilot is (SIMULATOR or FIRMWARE), first told; ``why`` when not by its AUTOPILOT_VERSION."""
+        if self.firmware is None:
+            self.firmware = firmware
+            self.event(f"autopilot firmware: {firmware}" + (f" ({why})" if why else ""))
+            self._maybe_resolve_response()
 
     def _on_timesync(self, msg) -> None:
         """TIMESYNC reply (tc1 != 0) to one of our requests: one sample of the command lag."""
@@ -833,7 +873,7 @@ class Controller:
         if prof is None or self.custom_mode is None:
             return
         if not self.streams_ok:
-            if self.own_fix is not None and self.clock.knows(self.sysid):
+            if self.own_fix is not None and self.clock.knows(self.sysid) and self.response is not None:
                 self.streams_ok = True
                 self.event("position and time streams flowing")
                 self.bringup.entered(self.phase, self._autopilot_now())  # its timers now on the vehicle's clock
@@ -843,6 +883,12 @@ class Controller:
                 self._command(MAV_CMD_SET_MESSAGE_INTERVAL, GLOBAL_POSITION_INT_ID, interval_us)
                 self._command(MAV_CMD_SET_MESSAGE_INTERVAL, LOCAL_POSITION_NED_ID, interval_us)
                 self._command(MAV_CMD_SET_MESSAGE_INTERVAL, SYSTEM_TIME_ID, 1e6)
+                if self.firmware is None:
+                    if self.version_requests < VERSION_TRIES:
+                        self.version_requests += 1
+                        self._command(MAV_CMD_REQUEST_MESSAGE, AUTOPILOT_VERSION_ID)
+                    else:
+                        self._identified(FIRMWARE, f"no AUTOPILOT_VERSION after {VERSION_TRIES} requests")
             return
         fix = self.own_fix
         if fix is None:

@@ -110,3 +110,15 @@ PROFILES = {"px4": PX4, "ardupilot": ARDUPILOT}
 def profile_for(autopilot: int) -> AutopilotProfile | None:
     """The profile matching a HEARTBEAT.autopilot value, if any."""
     return {MAV_AUTOPILOT_PX4: PX4, MAV_AUTOPILOT_ARDUPILOTMEGA: ARDUPILOT}.get(autopilot)
+
+
+# The built-in simulator says what it is in AUTOPILOT_VERSION.flight_custom_version, where
+# real firmware puts the first 8 bytes of its git hash (PX4, ArduPilot): a controller flies
+# the scenario's [vehicle] response against it and the identified response of the
+# autopilot on real firmware (controller/core.py).
+SIMULATOR_CUSTOM_VERSION = b"bpe-sim\x00"
+
+
+def is_simulator(autopilot_version) -> bool:
+    """Whether an AUTOPILOT_VERSION message comes from the built-in simulator."""
+    return bytes(autopilot_version.flight_custom_version) == SIMULATOR_CUSTOM_VERSION
