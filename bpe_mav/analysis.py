@@ -433,6 +433,21 @@ def _cell(v):
     return json.dumps(v) if isinstance(v, (list, dict)) else v
 
 
+def export_tlog(recordings: list[Path], out: Path) -> int:
+    """The MAVLink traffic of recordings as one telemetry log: every frame, byte for byte as
+    it went on the wire, stamped with the recording process's clock when it was received or
+    sent; several files merged by that time. Returns the frames written."""
+    import heapq
+
+    from bpe_mav.record.reader import mavlink_frames
+    from bpe_mav.record.tlog import TlogWriter
+
+    with TlogWriter(out) as w:
+        for ns, _, frame in heapq.merge(*(mavlink_frames(p) for p in recordings), key=lambda x: x[0]):
+            w.write(ns // 1000, frame)
+        return w.frames
+
+
 def convert_tlog(tlog: Path, out: Path, scenario: Scenario | None, mission_start_unix_us: int | None) -> dict:
     """A telemetry log as MCAP: every message on /mavlink/in and, with a scenario, the swarm's
     positions (GLOBAL_POSITION_INT of sysids 1..n, about the scenario origin) on /truth/swarm,
@@ -441,7 +456,6 @@ def convert_tlog(tlog: Path, out: Path, scenario: Scenario | None, mission_start
     from bpe_mav.mavlink.clock import EARLIEST_GPS_TIME_US, MissionClock
     from bpe_mav.mavlink.codec import Codec
     from bpe_mav.mavlink.frames import EnuFrame, GeodeticOrigin
-    from bpe_mav.record.mavlink import MAVLINK_RECORD_SCHEMA, mavlink_record
     from bpe_mav.record.tlog import read_tlog
     from bpe_mav.record.writer import Recorder
     from bpe_mav.record.schemas import SWARM_STATE_SCHEMA
@@ -460,7 +474,6 @@ def convert_tlog(tlog: Path, out: Path, scenario: Scenario | None, mission_start
     counts = {"messages": 0, "swarm_states": 0}
     clock = MissionClock(start)
     with Recorder(out, metadata=meta) as rec:
-        rec.channel("/mavlink/in", "bpe_mav.MavlinkMessage", MAVLINK_RECORD_SCHEMA)
         if scenario is not None:
             rec.channel("/truth/swarm", "bpe_mav.SwarmState", SWARM_STATE_SCHEMA)
             site = scenario.site
@@ -469,7 +482,7 @@ def convert_tlog(tlog: Path, out: Path, scenario: Scenario | None, mission_start
             last_t = None
             period = 1.0 / scenario.control.rate_hz
         for ts, msg in frames:
-            rec.write("/mavlink/in", ts * 1000, mavlink_record(msg))
+            rec.write_mavlink("in", ts * 1000, msg.get_msgbuf())
             counts["messages"] += 1
             if scenario is None or not 1 <= msg.get_srcSystem() <= scenario.n:
                 continue

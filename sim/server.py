@@ -37,7 +37,6 @@ from bpe_mav.mavlink.frames import GeodeticOrigin, enu_to_geodetic
 from bpe_mav.mavlink.transport import Link, UdpLink, resolve_hosts
 from bpe_mav.resources import require_open_files
 from bpe_mav.record import foxglove
-from bpe_mav.record.mavlink import MAVLINK_RECORD_SCHEMA, frame_records, mavlink_record
 from bpe_mav.record.schemas import EVENT_SCHEMA, METRICS_SCHEMA, SWARM_STATE_SCHEMA
 from bpe_mav.record.writer import Recorder
 from sim import telemetry
@@ -267,7 +266,6 @@ class Simulator:
         self.frame = 0
         self.motion = scenario.motion()
         self.centroid0: np.ndarray | None = None
-        self.out_decoder = Codec(0, 0)  # to record what was sent, decoded
         self.recorder = self._open_recorder(record) if record else None
 
     # ------------------------------------------------------------ recording
@@ -289,9 +287,7 @@ class Simulator:
             rec.channel(topic, "foxglove.LocationFix", foxglove.LOCATION_FIX)
         rec.channel("/sim/stats", "bpe_mav.SimStats", {"type": "object"})
         rec.channel("/truth/metrics", "bpe_mav.FormationMetrics", METRICS_SCHEMA)
-        for topic in ("/mavlink/in", "/mavlink/out", "/mavlink/gcs_in"):
-            rec.channel(topic, "bpe_mav.MavlinkMessage", MAVLINK_RECORD_SCHEMA)
-        return rec
+        return rec  # (MAVLink: a channel per message type on /mavlink/{in,out,gcs_in}/, made as they come)
 
     def _snapshot(self, t: float) -> FrameState | None:
         """Frame ``t`` once its answers are in: its events are logged now, and what the
@@ -355,10 +351,9 @@ class Simulator:
             "t_s": t_m, "p_tilde_norm": float(np.linalg.norm(p_tilde)), "delta_norm": float(np.linalg.norm(delta)),
             "min_distance_m": float(dist.min()) if len(self.vehicles) > 1 else None})
 
-    def _record_mavlink(self, topic: str, msg, vehicle: int | None) -> None:
-        record = mavlink_record(msg)
-        record["vehicle"] = vehicle
-        self.recorder.write(topic, self._log_ns(self.now_s), record)
+    def _record_mavlink(self, direction: str, msg) -> None:
+        """A message received, as the bytes it came in (record/mavlink.py)."""
+        self.recorder.write_mavlink(direction, self._log_ns(self.now_s), msg.get_msgbuf())
 
     def timing(self) -> dict:
         """Wall and CPU seconds after frame 0, how late real-time frames started, and how long
@@ -499,7 +494,10 @@ class Simulator:
             ids = [HEARTBEAT, SYSTEM_TIME] + ([GLOBAL_POSITION_INT] if self.streams[OFFBOARD_LINK].enabled(v.index, GLOBAL_POSITION_INT) else [])
             codec = self.codecs[v.index][OFFBOARD_LINK]
             for msg in (self.describe(v.index, i, t) for i in ids):
-                self._deliver(v.index, codec.encode(msg), msg.time_boot_ms if msg.get_msgId() == GLOBAL_POSITION_INT else None)
+                data = codec.encode(msg)
+                if self.recorder is not None:
+                    self.recorder.write_mavlink("out", self._log_ns(t), data)
+                self._deliver(v.index, data, msg.time_boot_ms if msg.get_msgId() == GLOBAL_POSITION_INT else None)
 
     def _send(self, v: Vehicle, link_index: int, msgs: list) -> None:
         """Encode ``msgs`` (replies, re-published state) and send them."""
@@ -527,9 +525,7 @@ class Simulator:
         if self.recorder is not None and link_index == OFFBOARD_LINK:
             ns = self._log_ns(self.now_s)
             for data in chunks:
-                for record in frame_records(data, self.out_decoder):
-                    record["vehicle"] = v.index + 1
-                    self.recorder.write("/mavlink/out", ns, record)
+                self.recorder.write_mavlink("out", ns, data)
         if link_index == GCS_LINK:
             for data in chunks:
                 self.gcs.send(data)
@@ -582,7 +578,7 @@ class Simulator:
             for datagram, _ in link.recv(limit=1):  # epoll reports the socket again while more wait
                 for msg in codec.decode(datagram):
                     if self.recorder is not None:
-                        self._record_mavlink("/mavlink/in", msg, v.index + 1)
+                        self._record_mavlink("in", msg)
                     if msg.get_msgId() == SET_POSITION_TARGET_LOCAL_NED and v.addressed(msg.target_system, msg.target_component):
                         echo = msg.time_boot_ms
                         self.gate.echoed(v.index, echo, self.config.lockstep)
@@ -600,7 +596,7 @@ class Simulator:
         for datagram, _ in link.recv():
             for msg in self.gcs_decoder.decode(datagram):
                 if self.recorder is not None:
-                    self._record_mavlink("/mavlink/gcs_in", msg, None)
+                    self._record_mavlink("gcs_in", msg)
                 target = getattr(msg, "target_system", None)
                 if target is None:
                     continue

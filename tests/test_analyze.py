@@ -45,7 +45,8 @@ def test_recordings_open_in_foxglove_and_describe_themselves(run_dir):
     summary_js = json.loads((run_dir / "summary.json").read_text())
     assert len(metrics) == 1501 and metrics[-1]["delta_norm"] == pytest.approx(summary_js["final_delta_norm"], rel=1e-6)
     topics = {m.topic for m in read_messages(run_dir / "sim.mcap", ["/mavlink/in", "/mavlink/out"])}
-    assert topics == {"/mavlink/in", "/mavlink/out"}
+    assert {"/mavlink/in/SET_POSITION_TARGET_LOCAL_NED", "/mavlink/out/GLOBAL_POSITION_INT"} <= topics
+    assert {t.split("/")[2] for t in topics} == {"in", "out"}
     step_in = next(read_messages(run_dir / "controller_2.mcap", ["/mavlink/in"])).data
     assert bytes.fromhex(step_in["raw"])[0] == 0xFD and step_in["sysid"] == 2 and "fields" in step_in
     poses = next(read_messages(run_dir / "sim.mcap", ["/truth/poses"])).data

@@ -160,8 +160,8 @@ def test_a_killed_controller_is_reported_restarted_and_rejoins(configs, tmp_path
     before = [r.data for r in read_messages(out / "controller_2.mcap", ["/controller/step"])]
     after = [r.data for r in read_messages(out / "controller_2.r1.mcap", ["/controller/step"])]
     t_kill, t_back = before[-1]["t_s"], after[0]["t_s"]
-    answered = np.sort([r.data["fields"]["time_boot_ms"] / 1000 for r in read_messages(out / "sim.mcap", ["/mavlink/in"])
-                        if r.data["vehicle"] == 2 and r.data["type"] == "SET_POSITION_TARGET_LOCAL_NED"])
+    answered = np.sort([r.data["fields"]["time_boot_ms"] / 1000 for r in read_messages(out / "sim.mcap", ["/mavlink/in/SET_POSITION_TARGET_LOCAL_NED"])
+                        if r.data["sysid"] == 2])
     gap = int(np.argmax(np.diff(answered)))  # the simulator's boot time is mission time here
     last_answer, first_new = answered[gap], answered[gap + 1]
     # killed about 8 s after the simulator's recording appeared (a loaded machine starts the
@@ -208,8 +208,8 @@ def test_a_killed_packed_host_restarts_every_vehicle_it_flew(configs, tmp_path):
     assert "controller of vehicles 1-2 was killed by SIGKILL; restarting it in 2 s" in stdout
     summary = json.loads((out / "summary.json").read_text())
     assert summary["controller_restarts"] == [1, 1, 0, 0] and summary["controller_processes"] == 2
-    answered = {v: np.sort([r.data["fields"]["time_boot_ms"] / 1000 for r in read_messages(out / "sim.mcap", ["/mavlink/in"])
-                            if r.data["vehicle"] == v and r.data["type"] == "SET_POSITION_TARGET_LOCAL_NED"]) for v in (1, 2, 3)}
+    answered = {v: np.sort([r.data["fields"]["time_boot_ms"] / 1000 for r in read_messages(out / "sim.mcap", ["/mavlink/in/SET_POSITION_TARGET_LOCAL_NED"])
+                            if r.data["sysid"] == v]) for v in (1, 2, 3)}
     for v in (1, 2):
         assert not is_complete(out / f"controller_{v}.mcap")  # cut short by the kill, read up to it
         after = [r.data["t_s"] for r in read_messages(out / f"controller_{v}.r1.mcap", ["/controller/step"])]

@@ -240,30 +240,6 @@ def test_packets_that_found_bugs_stay_harmless():
     assert rx.stats.bad_signature == len(frames) and rx.stats.messages_in == 4
 
 
-def test_recorded_frames_unpacked_directly_equal_pymavlinks_decoding():
-    """The simulator records what it sends by unpacking its own frames (frame_records);
-    the records are the ones pymavlink's decoder gives, for fast and other messages,
-    signed or not."""
-    from bpe_mav.record.mavlink import frame_records, mavlink_record
-
-    msgs = [m.MAVLink_global_position_int_message(1234, 473977420, 85455940, 498000, 10000, 1, -2, 3, 9000),
-            m.MAVLink_local_position_ned_message(1234, 1.5, -2.25, -10.0, 0.1, float("nan"), 0.0),
-            m.MAVLink_system_time_message(1797170000000000, 1234), m.MAVLink_heartbeat_message(2, 12, 157, 393216, 4, 3),
-            m.MAVLink_attitude_message(1234, 0.0, 0.0, 0.1, 0, 0, 0), m.MAVLink_statustext_message(6, b"hello"),
-            m.MAVLink_command_ack_message(400, 0)]
-    for key in (None, bytes(range(32))):
-        tx = Codec(3, 1, signing_key=key)
-        data = b"".join(tx.encode(x) for x in msgs)
-        rx = Codec(0, 0, signing_key=key)
-        if key is not None:
-            rx.mav.signing.sign_outgoing = False
-        fast = frame_records(data, Codec(0, 0, signing_key=key))
-        slow = [mavlink_record(x) for x in rx.decode(data)]
-        assert len(fast) == len(slow) == len(msgs)
-        for a, b in zip(fast, slow):
-            assert a == b
-
-
 def _random_message(cls, rng, zeros: bool):
     values = []
     for fmt, length in zip(cls.fieldtypes, cls.array_lengths):

@@ -30,13 +30,11 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-import bpe_mav.controller.core as core  # noqa: E402
-import sim.server as server  # noqa: E402
 import sim.telemetry as telemetry  # noqa: E402
 from bpe_mav.api import load  # noqa: E402
 from bpe_mav.controller.law import Law  # noqa: E402
 from bpe_mav.mavlink.codec import Codec  # noqa: E402
-from bpe_mav.record.mavlink import MAVLINK_RECORD_SCHEMA  # noqa: E402
+import bpe_mav.record.writer as writer  # noqa: E402
 from bpe_mav.record.writer import Recorder  # noqa: E402
 from bpe_mav.swarm import Swarm, SwarmOptions  # noqa: E402
 from sim.physics import FleetPhysics  # noqa: E402
@@ -109,8 +107,7 @@ def main() -> None:
         "frame (a packed payload)": (Codec, "frame"), "write a record": (Recorder, "write"),
         "law step": (Law, "step"), "physics step": (FleetPhysics, "step"),
     }
-    functions = {"message -> record": [(core, "mavlink_record"), (server, "mavlink_record")],
-                 "datagram -> records": [(server, "frame_records")], "telemetry payloads": [(telemetry, "payloads")]}
+    functions = {"datagram -> CDR records": [(writer, "records_of")], "telemetry payloads": [(telemetry, "payloads")]}
     made: dict[str, Probe] = {}
     saved = []
     for name, (owner, attr) in probes.items():
@@ -128,7 +125,7 @@ def main() -> None:
             # writes replay into a recorder of their own, with the same topics
             scratch = Recorder(Path(tmp) / "replay.mcap")
             for (_, topic, *_), _kw in made["write a record"].inputs:
-                scratch.channel(topic, "replay", MAVLINK_RECORD_SCHEMA)
+                scratch.channel(topic, "replay", {})
             write = made["write a record"].fn
             warm = {name: p.warm_s((lambda _rec, *a, **k: write(scratch, *a, **k)) if name == "write a record" else None)
                     for name, p in made.items()}

@@ -67,7 +67,7 @@ def soak(n: int, seconds: float, base: int, out: Path) -> dict:
     st = json.loads(stats_path.read_text())
     recorded_out, recorded_in = Counter(), Counter()
     for rec in read_messages(record, ["/mavlink/out", "/mavlink/in"]):
-        (recorded_out if rec.topic == "/mavlink/out" else recorded_in)[rec.data["vehicle"]] += 1
+        (recorded_out if rec.topic.startswith("/mavlink/out/") else recorded_in)[rec.data["sysid"]] += 1
     mismatches = []
     for i, v in enumerate(st["vehicles"]):
         vid = i + 1

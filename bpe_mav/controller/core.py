@@ -76,7 +76,6 @@ from bpe_mav.mavlink.frames import EnuFrame, GeodeticOrigin
 from bpe_mav.mavlink.position import SharedPosition
 from bpe_mav.mavlink.transport import Address, Link, resolve_hosts
 from bpe_mav.mavlink.translate import PositionFix, command_long, full_target, position_fix, velocity_target
-from bpe_mav.record.mavlink import MAVLINK_RECORD_SCHEMA, mavlink_record
 from bpe_mav.record.schemas import STEP_SCHEMA
 from bpe_mav.record.writer import Recorder
 
@@ -321,9 +320,7 @@ class Controller:
         rec.channel("/controller/events", "bpe_mav.Event", {"type": "object"})
         rec.channel("/controller/neighbour_fix", "bpe_mav.NeighbourFix", {"type": "object"})
         rec.channel("/controller/separation", "bpe_mav.SeparationBreach", {"type": "object"})
-        for topic in ("/mavlink/in", "/mavlink/out", "/mavlink/neighbours"):
-            rec.channel(topic, "bpe_mav.MavlinkMessage", MAVLINK_RECORD_SCHEMA)
-        return rec
+        return rec  # (MAVLink: a channel per message type on /mavlink/{in,out,neighbours}/, made as they come)
 
     def _log_ns(self) -> int:
         """Log time of a record: our vehicle's latest position time on the mission clock
@@ -348,14 +345,12 @@ class Controller:
         data = self.codec.encode(msg)
         self.link.send(data)
         if self.recorder is not None:
-            record = mavlink_record(msg, data)
-            record["sysid"], record["compid"] = self.sysid, MAV_COMP_ID_ONBOARD_COMPUTER
-            self.recorder.write("/mavlink/out", self._log_ns(), record)
+            self.recorder.write_mavlink("out", self._log_ns(), data)
 
-    def _log_mavlink(self, topic: str, msg, raw: bytes | None = None) -> None:
-        """Every MAVLink message in and out, decoded, with its bytes (hex)."""
+    def _log_mavlink(self, direction: str, msg) -> None:
+        """Every MAVLink message in, as the bytes it came in (record/mavlink.py)."""
         if self.recorder is not None:
-            self.recorder.write(topic, self._log_ns(), mavlink_record(msg, raw))
+            self.recorder.write_mavlink(direction, self._log_ns(), msg.get_msgbuf())
 
     def _heartbeat(self, now: float) -> None:
         if now - self.last_heartbeat_sent >= 1.0:
@@ -947,7 +942,7 @@ class Controller:
         """Neighbours' messages, relayed by their controllers."""
         for datagram, addr in datagrams:
             for msg in self.swarm_codec.decode(datagram):
-                self._log_mavlink("/mavlink/neighbours", msg)
+                self._log_mavlink("neighbours", msg)
                 self._on_swarm(msg, addr)
 
     def on_vehicle(self, datagrams: list[tuple[bytes, Address | None]]) -> None:
@@ -967,7 +962,7 @@ class Controller:
                if msg.get_msgId() == GLOBAL_POSITION_INT_ID and msg.get_srcSystem() == self.sysid]
         last = max(own)[1] if own else -1
         for k, msg in enumerate(batch):
-            self._log_mavlink("/mavlink/in", msg)
+            self._log_mavlink("in", msg)
             self._on_vehicle(msg, step=k == last)
 
     def _relay(self, msgs: list) -> None:

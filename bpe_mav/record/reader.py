@@ -1,4 +1,11 @@
-"""MCAP reader: complete files through the index, truncated ones (a killed process) record by record."""
+"""MCAP reader: complete files through the index, truncated ones (a killed process) record by record.
+
+JSON messages are returned as they were written; MAVLink records (CDR, record/mavlink.py) as
+the dict every reader of this project takes (``mavlink_dict``: type, ids, pymavlink's fields
+and the frame's bytes), and a MAVLink topic asked for by its direction (``/mavlink/in``)
+gives every message type recorded under it (``/mavlink/in/HEARTBEAT``, ...). Files
+written before MAVLink was recorded as CDR (one JSON topic ``/mavlink/in``) read the same.
+"""
 
 from __future__ import annotations
 
@@ -11,10 +18,12 @@ import orjson
 
 from mcap.exceptions import McapError
 from mcap.reader import SeekingReader, make_reader
-from mcap.records import Channel, Message, Metadata
+from mcap.records import Channel, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
 
 from bpe_mav.errors import BpeMavError
+from bpe_mav.mavlink.codec import mavlink
+from bpe_mav.record import mavlink as cdr
 
 
 class RecordingReadError(BpeMavError, OSError):
@@ -36,6 +45,51 @@ def _stream_records(path: Path) -> Iterator[Any]:
             yield from reader.records
         except (McapError, EOFError, ValueError, KeyError, OSError, RuntimeError, struct.error):  # torn at the end
             return
+
+
+def _plain(v: Any) -> Any:
+    if isinstance(v, (bytes, bytearray)):
+        return v.decode("ascii", "replace").rstrip("\x00")
+    if isinstance(v, (list, tuple)):
+        return [_plain(x) for x in v]
+    if isinstance(v, float) and v != v:
+        return None  # (NaN, as the JSON records had it)
+    return v
+
+
+_PARSER = mavlink.MAVLink(None)
+_PARSER.robust_parsing = True
+
+
+def mavlink_dict(frame: bytes) -> dict[str, Any] | None:
+    """A MAVLink frame as this project's readers take it: type, msgid, sysid, compid, the
+    fields as pymavlink decodes them (NaN as None) and the frame's bytes in hex."""
+    try:
+        msg = _PARSER.decode(bytearray(frame))
+    except Exception:  # pymavlink raises its own and struct's errors on a bad frame
+        return None
+    return {"type": msg.get_type(), "msgid": msg.get_msgId(), "sysid": msg.get_srcSystem(), "compid": msg.get_srcComponent(),
+            "fields": {name: _plain(getattr(msg, name)) for name in msg.get_fieldnames()}, "raw": frame.hex()}
+
+
+def _json(data: bytes) -> Any:
+    try:
+        return orjson.loads(data)
+    except ValueError:
+        return None
+
+
+def _decoder(channel: Channel, schema: Schema | None):
+    """How a channel's messages are read: JSON, or a MAVLink CDR record as ``mavlink_dict``."""
+    lay = cdr.layout_by_schema(schema.name) if schema is not None and channel.message_encoding == "cdr" else None
+    if lay is None:
+        return _json
+    return lambda data: mavlink_dict(cdr.frame(lay, data))
+
+
+def _matches(topic: str, wanted: set[str] | None) -> bool:
+    """Asked for: the topic itself, or a MAVLink topic's direction (/mavlink/in for /mavlink/in/NAME)."""
+    return wanted is None or topic in wanted or (topic.startswith("/mavlink/") and topic.rsplit("/", 1)[0] in wanted)
 
 
 def _summary_reader(f: BinaryIO) -> SeekingReader | None:
@@ -67,30 +121,32 @@ def read_messages(path: str | Path, topics: Iterable[str] | None = None) -> Iter
             if reader is not None:
                 summary = reader.get_summary()
                 assert summary is not None  # (a summary reader has one)
-                channels = {c.id: c.topic for c in summary.channels.values() if c.topic in wanted}
+                channels = {c.id: (c.topic, _decoder(c, summary.schemas.get(c.schema_id)))
+                            for c in summary.channels.values() if _matches(c.topic, wanted)}
                 if _indexed(summary):
                     yield from _by_message_index(f, summary, channels)
                     return
-                for _, channel, message in reader.iter_messages(topics=list(wanted), log_time_order=False):
-                    try:
-                        data = orjson.loads(message.data)
-                    except ValueError:
-                        continue
-                    yield RecordedMessage(channel.topic, message.log_time, data)
+                topics = [c[0] for c in channels.values()]
+                for _, channel, message in reader.iter_messages(topics=topics, log_time_order=False):
+                    data = channels[channel.id][1](message.data)
+                    if data is not None:
+                        yield RecordedMessage(channel.topic, message.log_time, data)
                 return
-    channels: dict[int, str] = {}
+    schemas: dict[int, Schema] = {}
+    streamed: dict[int, tuple[str, Any]] = {}
     for rec in _stream_records(p):
-        if isinstance(rec, Channel):
-            channels[rec.id] = rec.topic
+        if isinstance(rec, Schema):
+            schemas[rec.id] = rec
+        elif isinstance(rec, Channel):
+            if _matches(rec.topic, wanted):
+                streamed[rec.id] = (rec.topic, _decoder(rec, schemas.get(rec.schema_id)))
         elif isinstance(rec, Message):
-            topic = channels.get(rec.channel_id)
-            if topic is None or (wanted is not None and topic not in wanted):
+            got = streamed.get(rec.channel_id)
+            if got is None:
                 continue
-            try:
-                data = orjson.loads(rec.data)
-            except ValueError:
-                continue
-            yield RecordedMessage(topic, rec.log_time, data)
+            data = got[1](rec.data)
+            if data is not None:
+                yield RecordedMessage(got[0], rec.log_time, data)
 
 
 _MESSAGE = struct.Struct("<BQHIQQ")  # opcode, record length, channel id, sequence, log time, publish time
@@ -104,8 +160,8 @@ def _indexed(summary: Any) -> bool:
     return all(ci.compression in ("zstd", "") and ci.message_index_length > 0 for ci in summary.chunk_indexes)
 
 
-def _by_message_index(f: BinaryIO, summary: Any, channels: dict[int, str]) -> Iterator[RecordedMessage]:
-    """The messages of ``channels`` (id -> topic) in file order, found through each chunk's
+def _by_message_index(f: BinaryIO, summary: Any, channels: dict[int, tuple[str, Any]]) -> Iterator[RecordedMessage]:
+    """The messages of ``channels`` (id -> topic, decoder) in file order, found through each chunk's
     message indexes (MCAP's MessageIndex records after the chunk): only those records are
     unpacked, where the library parses every record of every chunk that holds one (a run's
     /truth/swarm is one record in 17 of the simulator's file)."""
@@ -133,11 +189,33 @@ def _by_message_index(f: BinaryIO, summary: Any, channels: dict[int, str]) -> It
         found.sort()
         for offset, c in found:
             _, length, _, _, log_time, _ = _MESSAGE.unpack_from(records, offset)
-            try:
-                data = orjson.loads(records[offset + _MESSAGE.size:offset + 9 + length])
-            except ValueError:
-                continue
-            yield RecordedMessage(channels[c], log_time, data)
+            topic, decode = channels[c]
+            data = decode(records[offset + _MESSAGE.size:offset + 9 + length])
+            if data is not None:
+                yield RecordedMessage(topic, log_time, data)
+
+
+def mavlink_frames(path: str | Path) -> Iterator[tuple[int, str, bytes]]:
+    """Every MAVLink frame recorded in a file, in the order it was written (as it was received
+    or sent): (the writer's wall clock in Unix ns, topic, the frame byte for byte). Read
+    record by record, so a file cut short gives what it holds."""
+    p = Path(path)
+    if not p.exists():
+        raise RecordingReadError(f"{p}: no such recording")
+    schemas: dict[int, Schema] = {}
+    layouts: dict[int, tuple[str, Any]] = {}
+    for rec in _stream_records(p):
+        if isinstance(rec, Schema):
+            schemas[rec.id] = rec
+        elif isinstance(rec, Channel):
+            schema = schemas.get(rec.schema_id)
+            lay = cdr.layout_by_schema(schema.name) if schema is not None and rec.message_encoding == "cdr" else None
+            if lay is not None:
+                layouts[rec.id] = (rec.topic, lay)
+        elif isinstance(rec, Message):
+            got = layouts.get(rec.channel_id)
+            if got is not None:
+                yield rec.publish_time, got[0], cdr.frame(got[1], rec.data)
 
 
 def read_last(path: str | Path, topic: str) -> RecordedMessage | None:

@@ -1,4 +1,5 @@
-"""MCAP writer: JSON messages with JSON Schema, one channel per kind of data.
+"""MCAP writer: one channel per kind of data, JSON with a JSON Schema or ROS 2 CDR with a
+ros2msg schema (MAVLink, record/mavlink.py).
 
 Timestamps are integer nanoseconds: ``log_time`` is autopilot (GPS or simulation)
 Unix time, shared by every process of a run, so files merge by time; mission time is
@@ -30,6 +31,7 @@ import orjson
 import zstandard
 
 from bpe_mav.errors import BpeMavError
+from bpe_mav.record.mavlink import records_of
 
 MAGIC = b"\x89MCAP0\r\n"
 OP_HEADER, OP_FOOTER, OP_SCHEMA, OP_CHANNEL, OP_MESSAGE, OP_CHUNK = 0x01, 0x02, 0x03, 0x04, 0x05, 0x06
@@ -116,26 +118,29 @@ class Recorder:
         self._offset += len(data)
         return at
 
-    def channel(self, topic: str, schema_name: str, schema: dict[str, Any]) -> int:
-        """Register (once) a JSON channel for ``topic`` with a JSON Schema; returns its id."""
+    def channel(self, topic: str, schema_name: str, schema: dict[str, Any] | str) -> int:
+        """Register (once) a channel for ``topic``: JSON with a JSON Schema (a dict), or CDR
+        with a ros2msg definition (a str); returns its id."""
         cid = self._channels.get(topic)
         if cid is not None:
             return cid
+        cdr = isinstance(schema, str)
         sid = self._schemas.get(schema_name)
         if sid is None:
             sid = self._schemas[schema_name] = len(self._schemas) + 1
-            body = struct.pack("<H", sid) + _string(schema_name) + _string("jsonschema") + _string(json.dumps(schema))
+            text = schema if isinstance(schema, str) else json.dumps(schema)
+            body = struct.pack("<H", sid) + _string(schema_name) + _string("ros2msg" if cdr else "jsonschema") + _string(text)
             self._schema_records.append(_record(OP_SCHEMA, body))
             self._emit(self._schema_records[-1])
         cid = self._channels[topic] = len(self._channels)
-        body = struct.pack("<HH", cid, sid) + _string(topic) + _string("json") + _string_map({})
+        body = struct.pack("<HH", cid, sid) + _string(topic) + _string("cdr" if cdr else "json") + _string_map({})
         self._channel_records.append(_record(OP_CHANNEL, body))
         self._emit(self._channel_records[-1])
         self._seq[cid] = 0
         return cid
 
     def write(self, topic: str, log_time_ns: int, payload: dict[str, Any] | bytes) -> None:
-        """Append one message (a dict, or JSON already encoded) to a registered topic."""
+        """Append one message (a dict, or bytes already encoded) to a registered topic."""
         cid = self._channels[topic]
         data = payload if isinstance(payload, bytes) else orjson.dumps(payload, option=_ORJSON)
         t = int(log_time_ns)
@@ -157,6 +162,15 @@ class Recorder:
         self.messages += 1
         if len(chunk) >= CHUNK_SIZE or time.monotonic() - self._last_flush >= self._flush_interval:
             self.flush()
+
+    def write_mavlink(self, direction: str, log_time_ns: int, data: bytes) -> None:
+        """Every MAVLink frame of a datagram, each on ``/mavlink/<direction>/<NAME>`` as a
+        CDR record (record/mavlink.py); ids outside the dialect are left out."""
+        for lay, rec in records_of(data):
+            topic = f"/mavlink/{direction}/{lay.name}"
+            if topic not in self._channels:
+                self.channel(topic, lay.schema_name, lay.schema)
+            self.write(topic, log_time_ns, rec)
 
     def flush(self) -> None:
         """Close the current chunk and push it to the OS (what a SIGKILL cannot take back)."""
