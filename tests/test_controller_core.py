@@ -2,7 +2,6 @@
 links, a clock the test sets, no process, no socket, no sleep. Each test takes milliseconds."""
 
 import dataclasses
-import gzip
 from pathlib import Path
 
 import numpy as np
@@ -15,6 +14,7 @@ from bpe_mav.mavlink.codec import Codec, mavlink
 from bpe_mav.mavlink.frames import GeodeticOrigin, enu_to_geodetic
 from bpe_mav.mavlink.transport import MemoryNetwork
 from bpe_mav.record.reader import read_messages
+from bpe_mav.record.tlog import read_tlog
 
 DATA = Path(__file__).parent / "data"
 
@@ -341,16 +341,9 @@ def test_a_neighbour_clock_0_7_s_ahead_is_measured_reported_and_its_positions_re
 
 def _recorded_heartbeat(name: str) -> bytes:
     """Vehicle 1's first HEARTBEAT in a recording of real SITL firmware (tests/data), the autopilot's own bytes."""
-    raw = gzip.decompress((DATA / name).read_bytes())
-    frames = Codec(255, 0)
-    k = 0
-    while k < len(raw):  # tlog: 8-byte big-endian time, then one MAVLink 2 frame
-        n = raw[k + 9] + 12 + (13 if raw[k + 10] & 1 else 0)
-        frame = raw[k + 8:k + 8 + n]
-        k += 8 + n
-        (msg,) = frames.decode(frame)
+    for _, msg in read_tlog(DATA / name):
         if msg.get_type() == "HEARTBEAT" and msg.get_srcSystem() == 1 and msg.get_srcComponent() == 1:
-            return frame
+            return bytes(msg.get_msgbuf())
     raise AssertionError(f"no HEARTBEAT of vehicle 1 in {name}")
 
 

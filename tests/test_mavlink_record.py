@@ -14,6 +14,7 @@ import bpe_mav
 from bpe_mav.mavlink.codec import Codec, mavlink
 from bpe_mav.record import mavlink as cdr
 from bpe_mav.record.reader import mavlink_frames, read_messages
+from bpe_mav.record.tlog import read_tlog
 from bpe_mav.record.writer import Recorder
 
 _BITS = {"int8_t": 8, "uint8_t": 8, "uint8_t_mavlink_version": 8, "int16_t": 16, "uint16_t": 16, "int32_t": 32,
@@ -139,15 +140,11 @@ def test_a_flight_recorded_reads_back_as_it_flew_and_exports_as_the_tlog_of_its_
     tlog = tmp_path / "c2.tlog"
     proc = bpe_mav_cli("convert", str(tmp_path / "controller_2.mcap"), "-o", str(tlog))
     recorded = [f for _, _, f in mavlink_frames(tmp_path / "controller_2.mcap")]
-    raw, exported, k = tlog.read_bytes(), [], 0
-    while k < len(raw):
-        n = raw[k + 9] + 12 + (13 if raw[k + 10] & 1 else 0)
-        exported.append(raw[k + 8:k + 8 + n])
-        k += 8 + n
+    exported = [bytes(msg.get_msgbuf()) for _, msg in read_tlog(tlog)]
     assert exported == recorded and f"{len(recorded)} MAVLink frames" in proc.stdout
     from pymavlink import mavutil
 
-    log = mavutil.mavlink_connection(str(tlog))
+    log = mavutil.mavlink_connection(str(tlog))  # and pymavlink's own tlog reader takes it
     parsed = 0
     while log.recv_match() is not None:
         parsed += 1
