@@ -67,7 +67,7 @@ def _read_back(path):
 
 @pytest.mark.parametrize("signed", [False, True], ids=["unsigned", "signed"])
 def test_every_message_of_the_dialect_reads_back_through_mcaps_ros2_decoder_and_as_its_frame(tmp_path, signed):
-    """Each of the dialect's 301 messages from random field values (strings of any length,
+    """Each of the dialect's messages (301 in pymavlink 2.4.50) from random field values (strings of any length,
     so MAVLink 2 trims trailing zeros): mcap's ROS 2 decoder gives pymavlink's values for
     every field, and the frame is rebuilt byte for byte (sequence, ids, signature)."""
     rng = random.Random(7)
@@ -93,9 +93,9 @@ def test_every_message_of_the_dialect_reads_back_through_mcaps_ros2_decoder_and_
             checked += 1
             mismatched += not _same(getattr(msg, name), getattr(decoded, name.lower()))
         assert decoded.mav_sysid == 7 and decoded.mav_compid == 191 and len(bytes(decoded.mav_signature)) == (13 if signed else 0)
-    assert len(sent) == 301 and checked > 1800 and mismatched == 0
+    assert len(sent) == len(mavlink.mavlink_map) >= 290 and checked > 1800 and mismatched == 0
     aligned = sum(cdr.layout(mid).aligned for mid in sent)
-    assert 200 <= aligned < 301  # (234 with pymavlink 2.4.50) copied as they are; the rest (strings, misaligned extensions) field by field
+    assert 200 <= aligned < len(sent)  # (234 of 301 with pymavlink 2.4.50) copied as they are; the rest (strings, misaligned extensions) field by field
 
 
 def test_a_mavlink_1_frame_and_a_datagram_of_frames_are_recorded_as_they_came(tmp_path):
