@@ -26,7 +26,7 @@ from bpe_mav.formation.excitation import PE_TOLERANCE, bpe_margins, edge_margins
 from bpe_mav.formation.metrics import Summary, separation_breaches, summarize
 from bpe_mav.formation.observer import observer_error, run_observer
 from bpe_mav.formation.scenario import Scenario, parse_scenario
-from bpe_mav.record.reader import is_complete, read_last, read_messages, read_metadata
+from bpe_mav.record.reader import is_complete, read_columns, read_last, read_messages, read_metadata
 
 
 @dataclass(frozen=True, slots=True, eq=False)
@@ -44,13 +44,11 @@ def load_truth(path: str | Path, scenario: Scenario) -> Truth:
     epoch = int(meta.get("epoch_unix_us", 0))
     start = int(meta.get("mission_start_unix_us", epoch))
     offset = (epoch - start) / 1e6
-    t, pos = [], []
-    for rec in read_messages(path, ["/truth/swarm"]):
-        t.append(rec.data["t_s"] + offset)
-        pos.append(rec.data["positions_m"])
-    if not t:
+    _, cols = read_columns(path, "/truth/swarm")
+    if not cols:
         return Truth(np.zeros(0), np.zeros((0, scenario.n, scenario.dimension)), 0)
-    return Truth(np.array(t), scenario.from_enu(np.array(pos)), len(t))
+    t = cols["t_s"].astype(float) + offset
+    return Truth(t, scenario.from_enu(np.asarray(cols["positions_m"], dtype=float)), len(t))
 
 
 def truth_summary(truth: Truth, scenario: Scenario) -> Summary:
@@ -458,7 +456,7 @@ def convert_tlog(tlog: Path, out: Path, scenario: Scenario | None, mission_start
     from bpe_mav.mavlink.frames import EnuFrame, GeodeticOrigin
     from bpe_mav.record.tlog import read_tlog
     from bpe_mav.record.writer import Recorder
-    from bpe_mav.record.schemas import SWARM_STATE_SCHEMA
+    from bpe_mav.record.schemas import SWARM_STATE
 
     codec = Codec(0, 0)
     frames = list(read_tlog(tlog, codec))
@@ -475,7 +473,7 @@ def convert_tlog(tlog: Path, out: Path, scenario: Scenario | None, mission_start
     clock = MissionClock(start)
     with Recorder(out, metadata=meta) as rec:
         if scenario is not None:
-            rec.channel("/truth/swarm", "bpe_mav.SwarmState", SWARM_STATE_SCHEMA)
+            rec.channel("/truth/swarm", SWARM_STATE.name, SWARM_STATE.schema)
             site = scenario.site
             frame = EnuFrame(GeodeticOrigin(site.origin_lat_deg, site.origin_lon_deg, site.origin_alt_m))
             latest: dict[int, tuple[float, list[float]]] = {}
@@ -496,12 +494,12 @@ def convert_tlog(tlog: Path, out: Path, scenario: Scenario | None, mission_start
                 latest[msg.get_srcSystem()] = (t, list(frame.to_enu(msg.lat * 1e-7, msg.lon * 1e-7, msg.alt * 1e-3)))
                 if len(latest) == scenario.n and (last_t is None or t - last_t >= period - 1e-6):
                     last_t = t
-                    rec.write("/truth/swarm", int(start * 1000 + t * 1e9), {
+                    rec.write("/truth/swarm", int(start * 1000 + t * 1e9), SWARM_STATE.encode({
                         "t_s": t, "time_boot_ms": msg.time_boot_ms,
                         "positions_m": [latest[k][1] for k in range(1, scenario.n + 1)],
                         "fix_ages_s": [t - latest[k][0] for k in range(1, scenario.n + 1)],
                         "velocities_m_s": [[0.0, 0.0, 0.0]] * scenario.n, "commands_m_s": [None] * scenario.n,
-                        "armed": [True] * scenario.n, "modes": [""] * scenario.n})
+                        "armed": [True] * scenario.n, "modes": [""] * scenario.n}))
                     counts["swarm_states"] += 1
     counts["malformed"] = codec.stats.malformed
     return counts

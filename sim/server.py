@@ -37,7 +37,7 @@ from bpe_mav.mavlink.frames import GeodeticOrigin, enu_to_geodetic
 from bpe_mav.mavlink.transport import Link, UdpLink, resolve_hosts
 from bpe_mav.resources import require_open_files
 from bpe_mav.record import foxglove
-from bpe_mav.record.schemas import EVENT_SCHEMA, METRICS_SCHEMA, SWARM_STATE_SCHEMA
+from bpe_mav.record.schemas import EVENT_SCHEMA, METRICS, SWARM_STATE
 from bpe_mav.record.writer import Recorder
 from sim import telemetry
 from sim.impairment import active, pipes
@@ -279,14 +279,14 @@ class Simulator:
                     "lockstep": self.config.lockstep, "rate_hz": 1.0 / self.dt,
                     "epoch_unix_us": self.config.epoch_unix_us, "mission_start_unix_us": self.config.mission_start_unix_us},
         })
-        rec.channel("/truth/swarm", "bpe_mav.SwarmState", SWARM_STATE_SCHEMA)
+        rec.channel("/truth/swarm", SWARM_STATE.name, SWARM_STATE.schema)
         rec.channel("/sim/events", "bpe_mav.Event", EVENT_SCHEMA)
         rec.channel("/truth/poses", "foxglove.PosesInFrame", foxglove.POSES_IN_FRAME)
         rec.channel("/truth/graph", "foxglove.SceneUpdate", foxglove.SCENE_UPDATE)
         for topic in self.location_topics:
             rec.channel(topic, "foxglove.LocationFix", foxglove.LOCATION_FIX)
         rec.channel("/sim/stats", "bpe_mav.SimStats", {"type": "object"})
-        rec.channel("/truth/metrics", "bpe_mav.FormationMetrics", METRICS_SCHEMA)
+        rec.channel("/truth/metrics", METRICS.name, METRICS.schema)
         return rec  # (MAVLink: a channel per message type on /mavlink/{in,out,gcs_in}/, made as they come)
 
     def _snapshot(self, t: float) -> FrameState | None:
@@ -313,15 +313,15 @@ class Simulator:
         t, ns = f.t, self._log_ns(f.t)
         for sysid, text in f.events:
             rec.write("/sim/events", ns, {"t_s": t, "vehicle": sysid, "text": text})
-        rec.write("/truth/swarm", ns, {
+        rec.write("/truth/swarm", ns, SWARM_STATE.encode({
             "t_s": t,
             "time_boot_ms": int(round(t * 1000)),
-            "positions_m": np.round(f.pos, 6).tolist(),
-            "velocities_m_s": np.round(f.vel, 6).tolist(),
+            "positions_m": f.pos.tolist(),
+            "velocities_m_s": f.vel.tolist(),
             "commands_m_s": f.commands,
             "armed": f.armed,
             "modes": f.modes,
-        })
+        }))
         self._record_metrics(t, ns, f.pos)
         if f.frame % max(1, int(round(0.1 / self.dt))) == 0:  # the 3-D view at 10 Hz
             positions = f.pos.tolist()
@@ -347,9 +347,9 @@ class Simulator:
         diff = p[:, None, :] - p[None, :, :]
         dist = np.sqrt(np.einsum("ijk,ijk->ij", diff, diff))
         np.fill_diagonal(dist, np.inf)
-        self.recorder.write("/truth/metrics", ns, {
+        self.recorder.write("/truth/metrics", ns, METRICS.encode({
             "t_s": t_m, "p_tilde_norm": float(np.linalg.norm(p_tilde)), "delta_norm": float(np.linalg.norm(delta)),
-            "min_distance_m": float(dist.min()) if len(self.vehicles) > 1 else None})
+            "min_distance_m": float(dist.min()) if len(self.vehicles) > 1 else None}))
 
     def _record_mavlink(self, direction: str, msg) -> None:
         """A message received, as the bytes it came in (record/mavlink.py)."""

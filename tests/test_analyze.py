@@ -47,8 +47,8 @@ def test_recordings_open_in_foxglove_and_describe_themselves(run_dir):
     topics = {m.topic for m in read_messages(run_dir / "sim.mcap", ["/mavlink/in", "/mavlink/out"])}
     assert {"/mavlink/in/SET_POSITION_TARGET_LOCAL_NED", "/mavlink/out/GLOBAL_POSITION_INT"} <= topics
     assert {t.split("/")[2] for t in topics} == {"in", "out"}
-    step_in = next(read_messages(run_dir / "controller_2.mcap", ["/mavlink/in"])).data
-    assert bytes.fromhex(step_in["raw"])[0] == 0xFD and step_in["sysid"] == 2 and "fields" in step_in
+    step_in = next(read_messages(run_dir / "controller_2.mcap", ["/mavlink/in/GLOBAL_POSITION_INT"])).data
+    assert step_in["sysid"] == 2 and step_in["compid"] == 1 and "time_boot_ms" in step_in["fields"]
     poses = next(read_messages(run_dir / "sim.mcap", ["/truth/poses"])).data
     assert poses["frame_id"] == "enu" and len(poses["poses"]) == 4 and set(poses["poses"][0]["position"]) == {"x", "y", "z"}
     graph = next(read_messages(run_dir / "sim.mcap", ["/truth/graph"])).data

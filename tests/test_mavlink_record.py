@@ -13,7 +13,7 @@ from mcap_ros2.decoder import DecoderFactory
 import bpe_mav
 from bpe_mav.mavlink.codec import Codec, mavlink
 from bpe_mav.record import mavlink as cdr
-from bpe_mav.record.reader import mavlink_frames, read_messages
+from bpe_mav.record.reader import mavlink_dict, mavlink_frames, read_messages
 from bpe_mav.record.tlog import read_tlog
 from bpe_mav.record.writer import Recorder
 
@@ -89,9 +89,13 @@ def test_every_message_of_the_dialect_reads_back_through_mcaps_ros2_decoder_and_
         assert topic == f"/mavlink/in/{lay.name}"
         assert cdr.frame(lay, data) == sent[lay.msgid]
         msg = rx.decode(bytearray(sent[lay.msgid]))
+        ours = mavlink_dict(lay, data)  # what the project's readers get: straight from the record where aligned
+        assert (ours["type"], ours["sysid"], ours["compid"]) == (lay.name, 7, 191)
         for name in msg.get_fieldnames():
             checked += 1
             mismatched += not _same(getattr(msg, name), getattr(decoded, name.lower()))
+            want = getattr(msg, name)
+            mismatched += not (_same(want, ours["fields"][name]) or (isinstance(want, float) and want != want and ours["fields"][name] is None))
         assert decoded.mav_sysid == 7 and decoded.mav_compid == 191 and len(bytes(decoded.mav_signature)) == (13 if signed else 0)
     assert len(sent) == len(mavlink.mavlink_map) >= 290 and checked > 1800 and mismatched == 0
     aligned = sum(cdr.layout(mid).aligned for mid in sent)
@@ -165,4 +169,4 @@ def test_a_recording_of_the_json_format_before_is_read_the_same(tmp_path):
     new.write_mavlink("in", 5, frame)
     new.close()
     (a,), (b,) = (list(read_messages(tmp_path / p, ["/mavlink/in"])) for p in ("old.mcap", "new.mcap"))
-    assert a.data == b.data and b.topic == "/mavlink/in/LOCAL_POSITION_NED"
+    assert {k: v for k, v in a.data.items() if k != "raw"} == b.data and b.topic == "/mavlink/in/LOCAL_POSITION_NED"

@@ -132,3 +132,55 @@ def test_messages_of_some_topics_are_found_through_the_message_indexes_as_the_li
             w.add_message(ids[k % 2], log_time=k, data=orjson.dumps({"k": k}), publish_time=k)
         w.finish()
     assert [m.data["k"] for m in read_messages(other, ["/b"])] == list(range(1, 500, 2))
+
+
+def test_the_projects_own_topics_are_cdr_that_mcaps_ros2_decoder_reads_as_the_reader_does(tmp_path):
+    """/truth/swarm, /truth/metrics and /controller/step of a flight in one process: mcap's ROS 2
+    decoder reads every record to the reader's values (rows flattened, NaN for None), and the
+    simulator's truth read as columns in one pass equals it record by record."""
+    import math
+
+    import numpy as np
+    from mcap_ros2.decoder import DecoderFactory
+
+    import bpe_mav
+    from bpe_mav.record.reader import read_columns
+
+    bpe_mav.fly("paper_2d_square", duration_s=2, out=tmp_path)
+    def flat(v):
+        if isinstance(v, list):
+            return [x for item in v for x in (flat(item) if isinstance(item, list) else [math.nan if item is None else item])]
+        return v
+
+    seen = {}
+    for name in ("sim.mcap", "controller_2.mcap"):
+        factory = DecoderFactory()  # (one a file: it keeps its decoders by schema id)
+        with open(tmp_path / name, "rb") as f:
+            for schema, channel, message in make_reader(f).iter_messages(topics=["/truth/swarm", "/truth/metrics", "/controller/step"]):
+                assert schema.encoding == "ros2msg" and channel.message_encoding == "cdr" and schema.name.startswith("bpe_mav/msg/")
+                seen.setdefault(channel.topic, []).append(factory.decoder_for("cdr", schema)(message.data))
+    assert {k: len(v) for k, v in seen.items()} == {"/truth/swarm": 101, "/truth/metrics": 101, "/controller/step": 101}
+    for topic, path in (("/truth/swarm", "sim.mcap"), ("/truth/metrics", "sim.mcap"), ("/controller/step", "controller_2.mcap")):
+        ours = [m.data for m in read_messages(tmp_path / path, [topic])]
+        for theirs, mine in zip(seen[topic], ours):
+            for key, value in mine.items():
+                got = getattr(theirs, key, None)
+                if key == "bearings":  # read back from the three parallel sequences
+                    assert list(theirs.bearing_vehicle) == [b["vehicle"] for b in value]
+                    assert list(theirs.bearing_g) == [x for b in value for x in b["g"]]
+                    assert list(theirs.bearing_age_s) == [b["age_s"] for b in value]
+                elif key in ("bearing_vehicle", "stale"):
+                    assert list(got) == value, key
+                elif key == "modes":
+                    assert list(got) == value, key
+                elif isinstance(value, list) or value is None and isinstance(got, list):
+                    assert np.array_equal(np.array(flat(value or []), dtype=float), np.array(list(got), dtype=float), equal_nan=True), key
+                elif value is None:
+                    assert math.isnan(got), key
+                else:
+                    assert got == value, key
+    times, cols = read_columns(tmp_path / "sim.mcap", "/truth/swarm")
+    ours = [m.data for m in read_messages(tmp_path / "sim.mcap", ["/truth/swarm"])]
+    assert cols["positions_m"].shape == (101, 4, 3) and len(times) == 101
+    assert np.array_equal(cols["positions_m"], np.array([r["positions_m"] for r in ours]))
+    assert np.array_equal(cols["t_s"], [r["t_s"] for r in ours]) and cols["t_s"][50] == 1.0

@@ -76,7 +76,7 @@ from bpe_mav.mavlink.frames import EnuFrame, GeodeticOrigin
 from bpe_mav.mavlink.position import SharedPosition
 from bpe_mav.mavlink.transport import Address, Link, resolve_hosts
 from bpe_mav.mavlink.translate import PositionFix, command_long, full_target, position_fix, velocity_target
-from bpe_mav.record.schemas import STEP_SCHEMA
+from bpe_mav.record.schemas import STEP
 from bpe_mav.record.writer import Recorder
 
 log = logging.getLogger("bpe_mav.controller")
@@ -316,7 +316,7 @@ class Controller:
             "run": {"process": "controller", "vehicle": config.vehicle + 1, "link": config.link,
                     "mission_start_unix_us": config.mission_start_unix_us, "lockstep": config.lockstep},
         })
-        rec.channel("/controller/step", "bpe_mav.ControlStep", STEP_SCHEMA)
+        rec.channel("/controller/step", STEP.name, STEP.schema)
         rec.channel("/controller/events", "bpe_mav.Event", {"type": "object"})
         rec.channel("/controller/neighbour_fix", "bpe_mav.NeighbourFix", {"type": "object"})
         rec.channel("/controller/separation", "bpe_mav.SeparationBreach", {"type": "object"})
@@ -699,7 +699,7 @@ class Controller:
         else:
             target = Target(self._to_enu_velocity(v, fix))
         if self.recorder:
-            self.recorder.write("/controller/step", self._log_ns(), {
+            self.recorder.write("/controller/step", self._log_ns(), STEP.encode({
                 "t_s": t, "time_boot_ms": fix.time_boot_ms, "position_m": p_i.tolist(),
                 "desired_position_m": p_star_i.tolist(), "feedforward_m_s": feedforward.tolist(),
                 "command_enu_m_s": target.velocity.tolist(), "saturated": law.saturated, "command_lead_s": self.lead_s,
@@ -708,9 +708,10 @@ class Controller:
                 "velocity_drift_enu_m_s": None if (d := self.drift.drift()) is None or self.command_path != POSITION else d.tolist(),
                 "sigma_m": None if (ref := self.reference) is None or ref.sigma is None or self.command_path != POSITION else ref.sigma.tolist(),
                 "tracking_m": None if ref is None or ref.tracking_m is None or self.command_path != POSITION else ref.tracking_m.tolist(),
-                "bearings": [{"vehicle": b.index + 1, "g": b.g.tolist(), "age_s": b.age_s} for b in bearings],
+                "bearing_vehicle": [b.index + 1 for b in bearings], "bearing_g": [x for b in bearings for x in b.g.tolist()],
+                "bearing_age_s": [b.age_s for b in bearings],
                 "stale": [j + 1 for j in stale],
-            })
+            }))
         return target
 
     def _position_target(self, t: float, p_tilde: np.ndarray, v: np.ndarray, feedforward: np.ndarray, p_lead: np.ndarray,

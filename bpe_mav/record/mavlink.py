@@ -255,6 +255,40 @@ def frame(lay: Layout, data: bytes) -> bytes:
     return bytes((w.magic,)) + head + w.payload + struct.pack("<H", crc) + w.signature
 
 
+_FMT = {"int8_t": "b", "uint8_t": "B", "uint8_t_mavlink_version": "B", "char": "B", "int16_t": "h", "uint16_t": "H",
+        "int32_t": "i", "uint32_t": "I", "float": "f", "int64_t": "q", "uint64_t": "Q", "double": "d"}
+
+
+@lru_cache(maxsize=None)
+def _unpacker(lay: Layout) -> tuple[struct.Struct, tuple[tuple[str, int, bool], ...]]:
+    """An aligned layout's fields as one struct over the payload, and (name, count, float) per field."""
+    fmt = "<" + "".join(f"{f.length or ''}{_FMT[f.type]}" for f in lay.fields)
+    return struct.Struct(fmt), tuple((f.name, f.length, f.type in ("float", "double")) for f in lay.fields)
+
+
+def fields(lay: Layout, data: bytes) -> dict | None:
+    """An aligned record's fields as pymavlink decodes them (NaN as None), straight from the
+    record; None for a layout that is not aligned (decode its frame instead)."""
+    if not lay.aligned:
+        return None
+    unpacker, names = _unpacker(lay)
+    values = unpacker.unpack_from(data, 4)
+    out, k = {}, 0
+    for name, count, is_float in names:
+        if count:
+            v = list(values[k:k + count])
+            if is_float:
+                v = [None if x != x else x for x in v]
+            k += count
+        else:
+            v = values[k]
+            if is_float and v != v:
+                v = None
+            k += 1
+        out[name] = v
+    return out
+
+
 def dtype(lay: Layout) -> np.dtype | None:
     """A numpy record type of an aligned layout's records without a signature (every
     record of a topic of unsigned traffic has the same length), or None."""

@@ -1,8 +1,9 @@
 """MCAP reader: complete files through the index, truncated ones (a killed process) record by record.
 
-JSON messages are returned as they were written; MAVLink records (CDR, record/mavlink.py) as
-the dict every reader of this project takes (``mavlink_dict``: type, ids, pymavlink's fields
-and the frame's bytes), and a MAVLink topic asked for by its direction (``/mavlink/in``)
+JSON messages are returned as they were written, the project's CDR messages (record/cdr.py)
+as the dicts their JSON records were; MAVLink records (CDR, record/mavlink.py) as
+the dict every reader of this project takes (``mavlink_dict``: type, ids and pymavlink's
+fields; the frames themselves through ``mavlink_frames``), and a MAVLink topic asked for by its direction (``/mavlink/in``)
 gives every message type recorded under it (``/mavlink/in/HEARTBEAT``, ...). Files
 written before MAVLink was recorded as CDR (one JSON topic ``/mavlink/in``) read the same.
 """
@@ -14,6 +15,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, BinaryIO, Iterable, Iterator
 
+import numpy as np
 import orjson
 
 from mcap.exceptions import McapError
@@ -24,6 +26,7 @@ from mcap.stream_reader import StreamReader
 from bpe_mav.errors import BpeMavError
 from bpe_mav.mavlink.codec import mavlink
 from bpe_mav.record import mavlink as cdr
+from bpe_mav.record.schemas import STRUCTS
 
 
 class RecordingReadError(BpeMavError, OSError):
@@ -61,15 +64,20 @@ _PARSER = mavlink.MAVLink(None)
 _PARSER.robust_parsing = True
 
 
-def mavlink_dict(frame: bytes) -> dict[str, Any] | None:
-    """A MAVLink frame as this project's readers take it: type, msgid, sysid, compid, the
-    fields as pymavlink decodes them (NaN as None) and the frame's bytes in hex."""
+def mavlink_dict(lay: cdr.Layout, data: bytes) -> dict[str, Any] | None:
+    """A MAVLink record as this project's readers take it: type, msgid, sysid, compid and the
+    fields as pymavlink decodes them (NaN as None); an aligned one straight from the record,
+    any other through pymavlink's decoding of its frame. (The frame itself: ``mavlink_frames``.)"""
+    got = cdr.fields(lay, data)
+    if got is not None:
+        at = 4 + lay.size
+        return {"type": lay.name, "msgid": lay.msgid, "sysid": data[at + 1], "compid": data[at + 2], "fields": got}
     try:
-        msg = _PARSER.decode(bytearray(frame))
+        msg = _PARSER.decode(bytearray(cdr.frame(lay, data)))
     except Exception:  # pymavlink raises its own and struct's errors on a bad frame
         return None
     return {"type": msg.get_type(), "msgid": msg.get_msgId(), "sysid": msg.get_srcSystem(), "compid": msg.get_srcComponent(),
-            "fields": {name: _plain(getattr(msg, name)) for name in msg.get_fieldnames()}, "raw": frame.hex()}
+            "fields": {name: _plain(getattr(msg, name)) for name in msg.get_fieldnames()}}
 
 
 def _json(data: bytes) -> Any:
@@ -80,11 +88,17 @@ def _json(data: bytes) -> Any:
 
 
 def _decoder(channel: Channel, schema: Schema | None):
-    """How a channel's messages are read: JSON, or a MAVLink CDR record as ``mavlink_dict``."""
-    lay = cdr.layout_by_schema(schema.name) if schema is not None and channel.message_encoding == "cdr" else None
-    if lay is None:
+    """How a channel's messages are read: JSON, one of the project's CDR messages, or a
+    MAVLink CDR record as ``mavlink_dict``."""
+    if schema is None or channel.message_encoding != "cdr":
         return _json
-    return lambda data: mavlink_dict(cdr.frame(lay, data))
+    own = STRUCTS.get(schema.name)
+    if own is not None:
+        return own.decode
+    lay = cdr.layout_by_schema(schema.name)
+    if lay is None:
+        return lambda data: None  # another writer's CDR: not ours to read
+    return lambda data: mavlink_dict(lay, data)
 
 
 def _matches(topic: str, wanted: set[str] | None) -> bool:
@@ -103,14 +117,49 @@ def _summary_reader(f: BinaryIO) -> SeekingReader | None:
     return reader if summary is not None and summary.chunk_indexes else None
 
 
+def read_columns(path: str | Path, topic: str) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+    """One of the project's CDR topics of a file (``/truth/swarm``) as numpy columns, decoded
+    in one pass: (log times in ns, field -> array; record/cdr.py: Struct.columns). Records of
+    different lengths (a swarm that changed size) are decoded one by one and stacked; JSON
+    records of files written before are read through ``read_messages``."""
+    schema_of: dict[str, str] = {}
+
+    def raw(channel: Channel, schema: Schema | None):
+        if schema is not None and channel.message_encoding == "cdr":
+            schema_of[channel.topic] = schema.name
+            return bytes
+        return _json
+
+    times, records = [], []
+    for m in _read(path, [topic], raw):
+        times.append(m.log_time_ns)
+        records.append(m.data)
+    struct_ = STRUCTS.get(schema_of.get(topic, ""))
+    if not records:
+        return np.zeros(0, dtype=np.int64), {}
+    if struct_ is None:  # the JSON records of an older file
+        keys = records[0].keys()
+        return np.array(times), {k: np.array([r[k] for r in records]) for k in keys if not isinstance(records[0][k], (str, dict))}
+    try:
+        return np.array(times), struct_.columns(records)
+    except ValueError:
+        rows = [struct_.decode(r) for r in records]
+        return np.array(times), {k: np.array([r[k] for r in rows], dtype=object) for k in rows[0]}
+
+
 def read_messages(path: str | Path, topics: Iterable[str] | None = None) -> Iterator[RecordedMessage]:
-    """Decoded JSON messages of one file in file order (``log_time`` order within a process).
+    """Decoded messages of one file in file order (``log_time`` order within a process).
 
     A complete file asked for some topics is read through its indexes: only the chunks that
     hold them are decompressed, and in them only the records their message indexes point
     to are unpacked. Works on files cut short by a crash: everything before the damage is
     returned.
     """
+    return _read(path, topics, _decoder)
+
+
+def _read(path: str | Path, topics: Iterable[str] | None, decoder_for) -> Iterator[RecordedMessage]:
+    """read_messages with the decoder of each channel chosen by ``decoder_for(channel, schema)``."""
     p = Path(path)
     if not p.exists():
         raise RecordingReadError(f"{p}: no such recording")
@@ -121,7 +170,7 @@ def read_messages(path: str | Path, topics: Iterable[str] | None = None) -> Iter
             if reader is not None:
                 summary = reader.get_summary()
                 assert summary is not None  # (a summary reader has one)
-                channels = {c.id: (c.topic, _decoder(c, summary.schemas.get(c.schema_id)))
+                channels = {c.id: (c.topic, decoder_for(c, summary.schemas.get(c.schema_id)))
                             for c in summary.channels.values() if _matches(c.topic, wanted)}
                 if _indexed(summary):
                     yield from _by_message_index(f, summary, channels)
@@ -139,7 +188,7 @@ def read_messages(path: str | Path, topics: Iterable[str] | None = None) -> Iter
             schemas[rec.id] = rec
         elif isinstance(rec, Channel):
             if _matches(rec.topic, wanted):
-                streamed[rec.id] = (rec.topic, _decoder(rec, schemas.get(rec.schema_id)))
+                streamed[rec.id] = (rec.topic, decoder_for(rec, schemas.get(rec.schema_id)))
         elif isinstance(rec, Message):
             got = streamed.get(rec.channel_id)
             if got is None:

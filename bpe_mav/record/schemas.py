@@ -1,58 +1,70 @@
-"""JSON schemas of the project's own MCAP channels, shared by every process that writes
-them and by the tools that read them (Foxglove shows the descriptions).
+"""The project's own MCAP channels, shared by every process that writes them and by the tools
+that read them.
 
-- ``/truth/swarm`` (bpe_mav.SwarmState): the simulator's ground truth each frame, or a
-  telemetry log's positions (``convert``);
-- ``/truth/metrics`` (bpe_mav.FormationMetrics): |p~|, |delta| and the closest pair;
-- ``/sim/events``, ``/controller/events`` (bpe_mav.Event);
-- ``/controller/step`` (bpe_mav.ControlStep): one control step of a controller.
+Written every frame or step, so in CDR with a ros2msg schema (record/cdr.py; Foxglove plots
+their fields directly):
 
-MAVLink messages (``/mavlink/*``) have theirs beside their encoder, record/mavlink.py.
+- ``/truth/swarm`` (bpe_mav/msg/SwarmState): the simulator's ground truth each frame, or a
+  telemetry log's positions (``convert``), in the shared ENU frame (x east, y north, z up)
+  about the scenario origin: one [x, y, z] per vehicle in ``positions_m`` etc.;
+- ``/truth/metrics`` (bpe_mav/msg/FormationMetrics): |p~|, |delta| and the closest pair
+  (paper: p~ = p - p*, delta = p~ less the centroid of p~(0));
+- ``/controller/step`` (bpe_mav/msg/ControlStep): one control step of a controller: its
+  own position, the bearings used (unit vectors, with their ages), the desired state and
+  the command sent.
+
+Rare, so JSON with a JSON Schema: ``/sim/events``, ``/controller/events`` (bpe_mav.Event).
+MAVLink (``/mavlink/*``) is recorded as it went on the wire: record/mavlink.py.
 """
 
-SWARM_STATE_SCHEMA = {
-    "type": "object",
-    "description": "Ground truth of every vehicle at one frame, shared ENU frame (x east, y north, z up) about the scenario origin",
-    "properties": {
-        "t_s": {"type": "number", "description": "simulation time (s); equals mission time in a paper start"},
-        "time_boot_ms": {"type": "integer"},
-        "positions_m": {"type": "array", "items": {"type": "array", "items": {"type": "number"}}},
-        "velocities_m_s": {"type": "array", "items": {"type": "array", "items": {"type": "number"}}},
-        "fix_ages_s": {"type": "array", "items": {"type": "number"}, "description": "from a telemetry log: how old each vehicle's newest position is (s)"},
-        "commands_m_s": {"type": "array", "items": {"type": ["array", "null"], "items": {"type": "number"}}},
-        "armed": {"type": "array", "items": {"type": "boolean"}},
-        "modes": {"type": "array", "items": {"type": "string"}},
-    },
-}
-METRICS_SCHEMA = {
-    "type": "object",
-    "description": "Convergence scalars at one frame (paper: p_tilde = p - p*, delta = p_tilde - centroid of p_tilde(0))",
-    "properties": {"t_s": {"type": "number", "description": "mission time (s)"}, "p_tilde_norm": {"type": "number"},
-                   "delta_norm": {"type": "number"}, "min_distance_m": {"type": ["number", "null"]}},
-}
+from bpe_mav.record.cdr import Struct
+
+SWARM_STATE = Struct(
+    "bpe_mav/msg/SwarmState",
+    (("t_s", "float64"),  # simulation time (s); mission time in a paper start
+     ("time_boot_ms", "uint32"),
+     ("positions_m", "float64[]"),
+     ("velocities_m_s", "float64[]"),
+     ("fix_ages_s", "float64[]"),  # from a telemetry log: how old each vehicle's newest position is (s)
+     ("commands_m_s", "float64[]"),  # the velocity each vehicle flies to (NaN: none)
+     ("armed", "bool[]"),
+     ("modes", "string[]")),
+    rows={"positions_m": 3, "velocities_m_s": 3, "commands_m_s": 3},
+    nullable=frozenset({"fix_ages_s"}), nan_rows=frozenset({"commands_m_s"}),
+)
+METRICS = Struct(
+    "bpe_mav/msg/FormationMetrics",
+    (("t_s", "float64"),  # mission time (s)
+     ("p_tilde_norm", "float64"),
+     ("delta_norm", "float64"),
+     ("min_distance_m", "float64")),  # NaN (None when read): a single vehicle
+    nullable=frozenset({"min_distance_m"}),
+)
+STEP = Struct(
+    "bpe_mav/msg/ControlStep",
+    (("t_s", "float64"),  # mission time of the own position (s)
+     ("time_boot_ms", "uint32"),
+     ("position_m", "float64[]"),
+     ("desired_position_m", "float64[]"),
+     ("feedforward_m_s", "float64[]"),
+     ("command_enu_m_s", "float64[]"),
+     ("saturated", "bool"),
+     ("command_lead_s", "float64"),  # measured lag from the position's time to the command taking effect (TIMESYNC)
+     ("target_enu_m", "float64[]"),  # position target in the shared ENU frame (position command path), else empty
+     ("response_lead_s", "float64"),  # how far ahead the position target is taken for the vehicle's response
+     ("sigma_m", "float64[]"),  # the integral of the law's bearing feedback: rho = p*_i + sigma (position path)
+     ("tracking_m", "float64[]"),  # the tracking correction added to the position target (position path)
+     ("velocity_drift_enu_m_s", "float64[]"),  # the autopilot's velocity estimate less its position's rate (position path)
+     ("bearing_vehicle", "uint8[]"),  # the bearings used: to which neighbour,
+     ("bearing_g", "float64[]"),  # the unit vector (one row of the scenario's dimension each),
+     ("bearing_age_s", "float64[]"),  # and how old (read back as "bearings": [{vehicle, g, age_s}, ...])
+     ("stale", "uint8[]")),  # neighbours left out of this step
+    nullable=frozenset({"target_enu_m", "sigma_m", "tracking_m", "velocity_drift_enu_m_s"}),
+    zipped={"bearings": (("vehicle", "bearing_vehicle"), ("g", "bearing_g"), ("age_s", "bearing_age_s"))},
+)
+STRUCTS = {s.name: s for s in (SWARM_STATE, METRICS, STEP)}
+
 EVENT_SCHEMA = {
     "type": "object",
     "properties": {"t_s": {"type": "number"}, "vehicle": {"type": "integer"}, "text": {"type": "string"}},
-}
-
-STEP_SCHEMA = {
-    "type": "object",
-    "description": "One control step: own position, bearings used (unit vectors, with ages), desired state and the command sent",
-    "properties": {
-        "t_s": {"type": "number", "description": "mission time of the own position (s)"},
-        "time_boot_ms": {"type": "integer"},
-        "position_m": {"type": "array", "items": {"type": "number"}},
-        "desired_position_m": {"type": "array", "items": {"type": "number"}},
-        "feedforward_m_s": {"type": "array", "items": {"type": "number"}},
-        "command_enu_m_s": {"type": "array", "items": {"type": "number"}},
-        "saturated": {"type": "boolean"},
-        "command_lead_s": {"type": "number", "description": "measured lag from the position's time to the command taking effect (TIMESYNC); the feedforward is taken that much later"},
-        "target_enu_m": {"type": ["array", "null"], "items": {"type": "number"}, "description": "position target in the shared ENU frame (position command path), or null"},
-        "response_lead_s": {"type": "number", "description": "how far ahead the position target is taken for the vehicle's response (position command path)"},
-        "sigma_m": {"type": ["array", "null"], "items": {"type": "number"}, "description": "the integral of the law's bearing feedback: the reference is rho = p*_i + sigma (position command path)"},
-        "tracking_m": {"type": ["array", "null"], "items": {"type": "number"}, "description": "the tracking correction added to the position target (position command path, after the fade-in; command.py)"},
-        "velocity_drift_enu_m_s": {"type": ["array", "null"], "items": {"type": "number"}, "description": "the autopilot's velocity estimate less its position estimate's rate, added to the velocity target (position command path)"},
-        "bearings": {"type": "array", "items": {"type": "object"}},
-        "stale": {"type": "array", "items": {"type": "integer"}},
-    },
 }
