@@ -120,6 +120,9 @@ def layout(msgid: int) -> Layout | None:
     return Layout(msgid, cls.msgname, tuple(fields), offset, cls.crc_extra, aligned)
 
 
+_ZERO = [bytes(k) for k in range(256)]  # the zeros MAVLink 2 trimmed, by count
+
+
 def _signature(end: int, sig: bytes) -> bytes:
     """``uint8[] mav_signature`` at CDR body offset ``end``: padding to 4, length, bytes."""
     return bytes(_pad(end, 4)) + struct.pack("<I", len(sig)) + sig
@@ -138,9 +141,19 @@ def _encode_fields(lay: Layout, payload: bytes) -> bytearray:
     return out
 
 
+_HOT: dict[int, tuple[Layout, int, bytes]] = {}  # aligned msgid -> (layout, payload size, an unsigned record's tail)
+
+
 def record(frame: bytes) -> tuple[Layout, bytes] | None:
     """One whole MAVLink frame (v1 or v2, signed or not) as its recording layout and CDR
     record; None for a message id outside the dialect or a payload longer than its definition."""
+    if frame[0] == 0xFD and not frame[2] & 1:  # the usual case, in as few steps as it takes
+        hot = _HOT.get(frame[7] | frame[8] << 8 | frame[9] << 16)
+        if hot is not None and frame[1] <= hot[1]:
+            lay, size, tail = hot
+            length = frame[1]
+            return lay, b"".join((CDR_HEADER, frame[10:10 + length], _ZERO[size - length],
+                                  bytes((0xFD, frame[5], frame[6], frame[4], frame[2], frame[3], length)), tail))
     magic = frame[0]
     if magic == 0xFD:
         length, incompat, compat, seq, sysid, compid = frame[1], frame[2], frame[3], frame[4], frame[5], frame[6]
@@ -158,9 +171,9 @@ def record(frame: bytes) -> tuple[Layout, bytes] | None:
     sig = frame[start + length + 2:] if incompat & 1 else b""
     trailer = _TRAILER.pack(magic, sysid, compid, seq, incompat, compat, length)
     if lay.aligned:
-        body = payload + bytes(lay.size - length)
-        end = lay.size + 7
-        return lay, b"".join((CDR_HEADER, body, trailer, _signature(end, sig)))
+        if msgid not in _HOT:
+            _HOT[msgid] = (lay, lay.size, _signature(lay.size + 7, b""))
+        return lay, b"".join((CDR_HEADER, payload, _ZERO[lay.size - length], trailer, _signature(lay.size + 7, sig)))
     full = payload + bytes(max(0, lay.size - length))
     body = _encode_fields(lay, full)
     body += trailer

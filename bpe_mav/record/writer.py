@@ -90,6 +90,7 @@ class Recorder:
         self._offset = 0
         self._compressor = zstandard.ZstdCompressor(level=ZSTD_LEVEL)
         self._channels: dict[str, int] = {}
+        self._mavlink_topics: dict[tuple[str, int], str] = {}  # (direction, msgid) -> its topic
         self._schemas: dict[str, int] = {}
         self._schema_records: list[bytes] = []
         self._channel_records: list[bytes] = []
@@ -166,9 +167,11 @@ class Recorder:
     def write_mavlink(self, direction: str, log_time_ns: int, data: bytes) -> None:
         """Every MAVLink frame of a datagram, each on ``/mavlink/<direction>/<NAME>`` as a
         CDR record (record/mavlink.py); ids outside the dialect are left out."""
+        topics = self._mavlink_topics
         for lay, rec in records_of(data):
-            topic = f"/mavlink/{direction}/{lay.name}"
-            if topic not in self._channels:
+            topic = topics.get((direction, lay.msgid))
+            if topic is None:
+                topic = topics[(direction, lay.msgid)] = f"/mavlink/{direction}/{lay.name}"
                 self.channel(topic, lay.schema_name, lay.schema)
             self.write(topic, log_time_ns, rec)
 
