@@ -407,9 +407,9 @@ def cmd_controller(args: argparse.Namespace) -> int:
     signal.signal(signal.SIGINT, host.request_stop)
     t0 = time.monotonic()
     code = host.run()
-    for ctl in ctls:
-        st = ctl.stats()
-        log.info("controller %d: %d commands in %.1f s, latency p50 %.2f ms p99 %.2f ms", ctl.sysid,
+    for h in ctls:
+        st = h.core.stats()
+        log.info("controller %d: %d commands in %.1f s, latency p50 %.2f ms p99 %.2f ms", h.core.sysid,
                  st["commands_sent"], time.monotonic() - t0, st["latency_p50_ms"], st["latency_p99_ms"])
     return code
 

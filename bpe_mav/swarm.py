@@ -15,6 +15,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from bpe_mav.controller.core import Controller, ControllerConfig
+from bpe_mav.controller.host import Hosted, open_recording
 from bpe_mav.formation.response import ResponseModel
 from bpe_mav.formation.scenario import LinkImpairment, Scenario
 from bpe_mav.mavlink.transport import MemoryNetwork
@@ -64,15 +65,16 @@ class Swarm:
                         clock_offsets_s=opts.clock_offsets_s, impairment=opts.impairment,
                         progress_every_s=opts.progress_every_s)
         self.sim = Simulator(scenario, cfg, record=out / "sim.mcap" if out else None, links=sim_links)
-        self.controllers: list[Controller] = []
+        self.hosted: list[Hosted] = []
         for i in range(n):
             c = ControllerConfig(vehicle=i, link=ctl_links[i].url, mission_start_unix_us=self.mission_start_us,
                                  lockstep=opts.lockstep, response=opts.controller_response, command=opts.command,
                                  lead_s=opts.lead_s, stamp_bearings=opts.stamp_bearings)
-            rec = Controller.open_recording(out / f"controller_{i + 1}.mcap", scenario, c) if out else None
-            self.controllers.append(Controller(scenario, c, link=ctl_links[i], swarm=swarm_links[i],
-                                               addresses=swarm_addresses, recorder=rec))
-        self._ends = list(zip(self.controllers, ctl_links, swarm_links))  # each controller's own ends
+            rec = open_recording(out / f"controller_{i + 1}.mcap", scenario, c) if out else None
+            core = Controller(scenario, c, addresses=swarm_addresses, recording=rec is not None)
+            self.hosted.append(Hosted(core, ctl_links[i], swarm_links[i], rec))
+        self.controllers: list[Controller] = [h.core for h in self.hosted]
+        self._ends = list(zip(self.hosted, ctl_links, swarm_links))  # each controller's own (in-memory) ends
         self.sim.idle = self._idle
         self.wall_s = 0.0
 
@@ -89,20 +91,20 @@ class Swarm:
         moved = True
         while moved:
             moved = False
-            for c, link, swarm in self._ends:  # the vehicle's link first, as a lockstep host reads it
+            for h, link, swarm in self._ends:  # the vehicle's link first, as a lockstep host reads it
                 if link.inbox:
-                    c.on_vehicle(link.recv())
+                    h.on_vehicle()
                     moved = True
                 if swarm.inbox:
-                    c.on_swarm(swarm.recv())
+                    h.on_swarm()
                     moved = True
         now = time.monotonic()
         wait = MAX_IDLE_WAIT_S
-        for c in self.controllers:
-            c.tick()
+        for h in self.hosted:
+            h.tick()
             if self.sim.awaiting_answers:
-                c.end_wait()
-            wait = min(wait, c.wake_plan(now)[1])
+                h.end_wait()
+            wait = min(wait, h.core.wake_plan(now)[1])
         return wait
 
     def request_stop(self, *_: object) -> None:
@@ -114,9 +116,7 @@ class Swarm:
         try:
             frames = self.sim.run()
         finally:
-            for c in self.controllers:
-                c.close()
-            for link in (*(c.link for c in self.controllers), *(c.swarm for c in self.controllers)):
-                link.close()
+            for h in self.hosted:
+                h.close()
         self.wall_s = time.monotonic() - wall0
         return frames

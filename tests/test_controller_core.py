@@ -9,6 +9,7 @@ import pytest
 
 from bpe_mav.config import load_scenario
 from bpe_mav.controller.core import Controller, ControllerConfig, LinkTimeout
+from bpe_mav.controller.host import Hosted
 from bpe_mav.mavlink.autopilot import ARDUPILOT_MODES, PX4_MODES, SIMULATOR_CUSTOM_VERSION
 from bpe_mav.mavlink.codec import Codec, mavlink
 from bpe_mav.mavlink.frames import GeodeticOrigin, enu_to_geodetic
@@ -46,8 +47,9 @@ class Rig:
         self.peers = {j: self.net.link(f"controller {j + 1}", bind=self.addresses[j]) for j in range(1, self.sc.n)}
         config = ControllerConfig(vehicle=0, link="memory", mission_start_unix_us=MISSION_START_US, autopilot=autopilot,
                                   lockstep=lockstep, **cfg)
-        self.ctl = Controller(self.sc, config, link=self.net.link("memory", bind=("controller", 0)),
-                              swarm=self.net.link("swarm 1", bind=self.addresses[0]), addresses=self.addresses, clock=self.clock)
+        self.ctl = Controller(self.sc, config, addresses=self.addresses, clock=self.clock)
+        # what a host does with what the core gives back (controller/host.py), over in-memory links
+        self.host = Hosted(self.ctl, self.net.link("memory", bind=("controller", 0)), self.net.link("swarm 1", bind=self.addresses[0]))
         self.codecs = [Codec(j + 1, 1) for j in range(self.sc.n)]
         self.rx = Codec(200, 0)
         s = self.sc.site
@@ -84,11 +86,11 @@ class Rig:
 
     def deliver(self) -> None:
         """What reached the controller, handed over as a host does; then a tick."""
-        for link, handle in ((self.ctl.link, self.ctl.on_vehicle), (self.ctl.swarm, self.ctl.on_swarm)):
-            got = link.recv()
-            if got:
-                handle(got)
-        self.ctl.tick()
+        if self.host.link.inbox:
+            self.host.on_vehicle()
+        if self.host.swarm.inbox:
+            self.host.on_swarm()
+        self.host.tick()
 
     def sent(self) -> list:
         return [m for data, _ in self.autopilot.recv() for m in self.rx.decode(data)]
@@ -111,7 +113,7 @@ def _flying_px4(configs, **kw) -> Rig:
     rig.heartbeat(PX4_MODES["OFFBOARD"], armed=True)
     rig.position(0, -1.0, rig.desired_enu(0.0)[0])
     rig.deliver()  # the streams flow ...
-    rig.ctl.tick()  # ... and it is flying offboard: taken over as it is
+    rig.host.tick()  # ... and it is flying offboard: taken over as it is
     assert rig.ctl.phase == "fly"
     rig.sent()
     return rig
@@ -166,7 +168,7 @@ def test_a_host_that_knows_nothing_more_can_come_ends_the_wait_with_the_same_ste
     its deadline would have given, with no wall time passing; without a step, nothing."""
     rig = _flying_px4(configs)
     p, dt = rig.desired_enu(0.0), 1.0 / rig.sc.control.rate_hz
-    rig.ctl.end_wait()
+    rig.host.end_wait()
     assert _setpoints(rig.sent()) == []  # nothing pending: nothing to end
     rig.position(0, 0.0, p[0])
     rig.position(1, 0.0, p[1])
@@ -175,7 +177,7 @@ def test_a_host_that_knows_nothing_more_can_come_ends_the_wait_with_the_same_ste
     rig.position(0, dt, rig.desired_enu(dt)[0])  # neighbour 2's position of this instant does not come
     rig.deliver()
     assert _setpoints(rig.sent()) == [] and rig.ctl.pending is not None
-    rig.ctl.end_wait()
+    rig.host.end_wait()
     (sp,) = _setpoints(rig.sent())
     assert sp.time_boot_ms == BOOT_AT_START_MS + 20 and rig.ctl.wait_timeouts == 1 and rig.ctl.pending is None
     # the same step as after the deadline: the neighbour's position of the previous instant, stamped

@@ -40,3 +40,19 @@ def test_only_the_command_line_and_the_in_process_swarm_reach_into_the_simulator
                 [node.module] if isinstance(node, ast.ImportFrom) and node.module and node.level == 0 else [])
             offenders += [f"{f.relative_to(root)} imports {n}" for n in names if n.split(".")[0] == "sim"]
     assert offenders == []
+
+
+def test_the_controller_core_sends_records_and_reads_the_wall_clock_through_its_host_only():
+    """controller/core.py gives back what to send and what to record (Hosted does both): it
+    imports no socket, select or recording writer and calls no send, write or time.time."""
+    core = Path(bpe_mav.formation.__file__).parent.parent / "controller" / "core.py"
+    tree = ast.parse(core.read_text(), filename=str(core))
+    found = []
+    for node in ast.walk(tree):
+        if isinstance(node, (ast.Import, ast.ImportFrom)):
+            names = [a.name for a in node.names] if isinstance(node, ast.Import) else [node.module or ""]
+            found += [f"imports {n}" for n in names if n.split(".")[0] in ("socket", "select") or n == "bpe_mav.record.writer"]
+        if isinstance(node, ast.Call) and isinstance(node.func, ast.Attribute):
+            if node.func.attr in ("send", "send_to", "write", "write_mavlink", "recv", "time", "time_ns", "sleep"):
+                found.append(f"calls .{node.func.attr}() at line {node.lineno}")
+    assert found == []

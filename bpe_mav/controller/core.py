@@ -1,11 +1,12 @@
 """One vehicle's controller, without I/O: bring-up, neighbour relay and the control step.
 
-The controller is given its two links (mavlink/transport.py: any backend) and a clock; it
-never reads a socket, selects or sleeps. A host (controller/host.py) reads the links and
-hands each controller what arrived (``on_vehicle``, ``on_swarm``), calls ``tick`` and
-sleeps as ``wake_plan`` says; the controller answers through the links' ``send``. So the
-same controller flies one vehicle per process, many in one process, or a whole swarm
-over in-memory links.
+The controller is given datagrams and a clock and gives back datagrams and records: it
+never touches a socket, a file or the wall clock of its own. A host (controller/host.py)
+hands each controller what its links delivered (``on_vehicle``, ``on_swarm``), calls
+``tick`` and sleeps as ``wake_plan`` says; after each call it sends what the controller
+put in ``outbox`` (to its vehicle, or to a neighbour's controller) and writes what it put
+in ``records`` and ``mavlink_records`` to the recording. So the same controller flies
+one vehicle per process, many in one process, or a whole swarm over in-memory links.
 
 It speaks as the onboard computer (compid 191) of the vehicle's system with its own 1 Hz
 HEARTBEAT, and
@@ -40,7 +41,6 @@ controller keeps listening and recording but sends no more setpoints.
 from __future__ import annotations
 
 import dataclasses
-import json
 import logging
 import math
 import statistics
@@ -48,7 +48,7 @@ import time
 from collections.abc import Callable
 from collections import deque
 from dataclasses import dataclass
-from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -74,10 +74,9 @@ from bpe_mav.mavlink.clock import MissionClock
 from bpe_mav.mavlink.codec import MAV_COMP_ID_AUTOPILOT1, MAV_COMP_ID_ONBOARD_COMPUTER, Codec, mavlink, signing_timestamp
 from bpe_mav.mavlink.frames import EnuFrame, GeodeticOrigin
 from bpe_mav.mavlink.position import SharedPosition
-from bpe_mav.mavlink.transport import Address, Link, resolve_hosts
+from bpe_mav.mavlink.transport import Address, resolve_hosts
 from bpe_mav.mavlink.translate import PositionFix, command_long, full_target, position_fix, velocity_target
 from bpe_mav.record.schemas import STEP
-from bpe_mav.record.writer import Recorder
 
 log = logging.getLogger("bpe_mav.controller")
 
@@ -169,13 +168,15 @@ def swarm_addresses(scenario: Scenario, config: ControllerConfig) -> list[Addres
 
 
 class Controller:
-    """One vehicle's controller over its ``link`` to the vehicle and its ``swarm`` link to
-    the neighbours' controllers; ``clock`` gives monotonic seconds (time.monotonic, or a
-    test's); ``addresses``: where each controller sends from (the spoof filter)."""
+    """One vehicle's controller. ``clock`` gives monotonic seconds (time.monotonic, or a
+    test's), ``wall_ns`` Unix nanoseconds (records' times before the vehicle's are known,
+    signing); ``addresses``: where each controller sends from (the spoof filter);
+    ``stream``: the vehicle's link is a byte stream (TCP, serial), frames may split;
+    ``recording``: fill ``records`` and ``mavlink_records`` for the host to write."""
 
-    def __init__(self, scenario: Scenario, config: ControllerConfig, *, link: Link, swarm: Link,
-                 addresses: list[Address] | None = None, recorder: Recorder | None = None,
-                 clock: Callable[[], float] = time.monotonic) -> None:
+    def __init__(self, scenario: Scenario, config: ControllerConfig, *, addresses: list[Address] | None = None,
+                 recording: bool = False, stream: bool = False, clock: Callable[[], float] = time.monotonic,
+                 wall_ns: Callable[[], int] = time.time_ns) -> None:
         check_vehicle(scenario, config)
         self.scenario = scenario
         self.cfg = config
@@ -193,9 +194,17 @@ class Controller:
         key = config.signing_key
         self.codec = Codec(self.sysid, MAV_COMP_ID_ONBOARD_COMPUTER, signing_key=key)
         self.swarm_codec = Codec(self.sysid, MAV_COMP_ID_ONBOARD_COMPUTER, signing_key=key)
+        self.clock_s, self.wall_ns, self.stream = clock, wall_ns, stream
         if key is not None:
-            self.codec.set_signing_timestamp(signing_timestamp(time.time()))
-        self.link, self.swarm, self.clock_s = link, swarm, clock
+            self.codec.set_signing_timestamp(signing_timestamp(wall_ns() / 1e9))
+        # what the host is to do after each call: send (None: to the vehicle, else to that
+        # neighbour's controller), answer the vehicle where it now speaks from, record
+        self.outbox: list[tuple[Address | None, bytes]] = []
+        self.answer_to: Address | None = None
+        self.vehicle_address: Address | None = None
+        self.recording = recording
+        self.records: list[tuple[str, int, Any]] = []  # (topic, log time ns, payload: bytes or a dict for JSON)
+        self.mavlink_records: list[tuple[str, int, bytes]] = []  # (direction, log time ns, datagram)
         self.safety = scenario.safety
         # with the separation monitor on, every controller hears every vehicle (n^2 relays)
         heard = range(scenario.n) if self.safety.min_separation_m > 0 else self.neighbours
@@ -272,7 +281,6 @@ class Controller:
         self.last_timesync_ms: int | None = None
         self._log_fix: PositionFix | None = None  # the own fix _log_ns last timed, and its time
         self._log_fix_ns = 0
-        self.recorder = recorder
         self.started = clock()
         self._maybe_resolve_response()
 
@@ -308,20 +316,6 @@ class Controller:
 
     # ------------------------------------------------------------ recording
 
-    @staticmethod
-    def open_recording(path: Path, scenario: Scenario, config: ControllerConfig) -> Recorder:
-        """The controller's MCAP recording and its channels."""
-        rec = Recorder(path, flush_phase=(config.vehicle * 0.6180339887) % 1.0, metadata={
-            "scenario": {"json": json.dumps(scenario.to_dict()), "toml": scenario.text, "source": scenario.source},
-            "run": {"process": "controller", "vehicle": config.vehicle + 1, "link": config.link,
-                    "mission_start_unix_us": config.mission_start_unix_us, "lockstep": config.lockstep},
-        })
-        rec.channel("/controller/step", STEP.name, STEP.schema)
-        rec.channel("/controller/events", "bpe_mav.Event", {"type": "object"})
-        rec.channel("/controller/neighbour_fix", "bpe_mav.NeighbourFix", {"type": "object"})
-        rec.channel("/controller/separation", "bpe_mav.SeparationBreach", {"type": "object"})
-        return rec  # (MAVLink: a channel per message type on /mavlink/{in,out,neighbours}/, made as they come)
-
     def _log_ns(self) -> int:
         """Log time of a record: our vehicle's latest position time on the mission clock
         (Unix ns), or the wall clock before that is known."""
@@ -332,25 +326,28 @@ class Controller:
         if t is not None:
             self._log_fix, self._log_fix_ns = fix, int(self.cfg.mission_start_unix_us * 1000 + t * 1e9)
             return self._log_fix_ns
-        return time.time_ns()
+        return self.wall_ns()
+
+    def _record(self, topic: str, payload: Any) -> None:
+        if self.recording:
+            self.records.append((topic, self._log_ns(), payload))
 
     def event(self, text: str, level: int = logging.INFO) -> None:
         log.log(level, "vehicle %d: %s", self.sysid, text)
-        if self.recorder:
-            self.recorder.write("/controller/events", self._log_ns(), {"t_s": self.own_time_s, "vehicle": self.sysid, "phase": self.phase, "text": text})
+        self._record("/controller/events", {"t_s": self.own_time_s, "vehicle": self.sysid, "phase": self.phase, "text": text})
 
     # ------------------------------------------------------------ sending
 
     def _send(self, msg) -> None:
         data = self.codec.encode(msg)
-        self.link.send(data)
-        if self.recorder is not None:
-            self.recorder.write_mavlink("out", self._log_ns(), data)
+        self.outbox.append((None, data))
+        if self.recording:
+            self.mavlink_records.append(("out", self._log_ns(), data))
 
     def _log_mavlink(self, direction: str, msg) -> None:
         """Every MAVLink message in, as the bytes it came in (record/mavlink.py)."""
-        if self.recorder is not None:
-            self.recorder.write_mavlink(direction, self._log_ns(), msg.get_msgbuf())
+        if self.recording:
+            self.mavlink_records.append((direction, self._log_ns(), msg.get_msgbuf()))
 
     def _heartbeat(self, now: float) -> None:
         if now - self.last_heartbeat_sent >= 1.0:
@@ -511,8 +508,8 @@ class Controller:
                     self._heard_for_instant(src, fix)
                 self._clock_sample(src, fix)
                 self.positions[src] = self.scenario.from_enu(fix.enu_m)
-                if self.recorder:
-                    self.recorder.write("/controller/neighbour_fix", self._log_ns(), {
+                if self.recording:
+                    self._record("/controller/neighbour_fix", {
                         "vehicle": src + 1, "time_boot_ms": fix.time_boot_ms,
                         "t_s": self.table.mission_time_s(src), "position_m": self.positions[src].tolist()})
 
@@ -698,8 +695,8 @@ class Controller:
             target = self._position_target(t, p_i - p_star_i, v, feedforward, law.desired_lead, fix)
         else:
             target = Target(self._to_enu_velocity(v, fix))
-        if self.recorder:
-            self.recorder.write("/controller/step", self._log_ns(), STEP.encode({
+        if self.recording:
+            self._record("/controller/step", STEP.encode({
                 "t_s": t, "time_boot_ms": fix.time_boot_ms, "position_m": p_i.tolist(),
                 "desired_position_m": p_star_i.tolist(), "feedforward_m_s": feedforward.tolist(),
                 "command_enu_m_s": target.velocity.tolist(), "saturated": law.saturated, "command_lead_s": self.lead_s,
@@ -805,8 +802,8 @@ class Controller:
         for j, dist in new:
             self.event(f"separation breach: vehicle {j + 1} is {dist:.3g} m away (minimum {limit:g} m)"
                        + ("; holding" if self.safety.hold else ""), logging.WARNING)
-            if self.recorder:
-                self.recorder.write("/controller/separation", self._log_ns(), {
+            if self.recording:
+                self._record("/controller/separation", {
                     "t_s": t, "vehicle": self.sysid, "other": j + 1, "distance_m": dist, "min_separation_m": limit})
             if self.safety.hold and self.phase == "fly":
                 self._set_phase("hold")
@@ -950,13 +947,12 @@ class Controller:
         """What our vehicle's link delivered: relayed at once, then handled in order; if
         positions queued up, a step is taken for the newest only (the older ones are fused
         and recorded, but a command for them would already be late)."""
-        link = self.link
         batch = []
         for data, addr in datagrams:
-            msgs = self.codec.decode(data, stream=link.stream)
-            if addr is not None and link.peer != addr and any(
+            msgs = self.codec.decode(data, stream=self.stream)
+            if addr is not None and self.vehicle_address != addr and any(
                     m.get_srcSystem() == self.sysid and m.get_srcComponent() == MAV_COMP_ID_AUTOPILOT1 for m in msgs):
-                link.answer(addr)  # answer where our vehicle speaks from, never a stranger
+                self.vehicle_address = self.answer_to = addr  # answer where our vehicle speaks from, never a stranger
             self._relay(msgs)  # first: neighbours may be waiting
             batch += msgs
         own = [(msg.time_boot_ms, k) for k, msg in enumerate(batch)
@@ -973,10 +969,10 @@ class Controller:
         if ours:
             batch = b"".join(msg.get_msgbuf() for msg in ours)
             for peer in self.peers:
-                self.swarm.send_to(batch, peer)
+                self.outbox.append((peer, batch))
 
     def close(self) -> None:
-        """Hold the vehicle (one last setpoint) and close the recording; the host closes the links."""
+        """Hold the vehicle (one last setpoint); the host sends it, then closes the links and the recording."""
         if self.commanding and self.own_fix is not None:
             # hold at once rather than coasting on the last velocity until the autopilot's timeout
             if self.response is not None and self.command_path == POSITION:
@@ -985,9 +981,6 @@ class Controller:
             else:
                 self._send(velocity_target(np.zeros(3), self.own_fix.time_boot_ms, self.sysid))
             self.event("stopping: hold")
-        if self.recorder is not None and not self.recorder.closed:
-            self.recorder.metadata("stats", self.stats())
-            self.recorder.close()
 
     def stats(self) -> dict:
         import resource

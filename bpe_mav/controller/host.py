@@ -5,13 +5,14 @@ hosts K per process, so that the wakeup a process pays per control step (its cac
 cold after a sleep) is paid once for K vehicles. The host reads every link that is ready
 and hands what arrived to its controller (controller/core.py) - in lockstep the vehicle's
 link before the neighbours', in real time the neighbours' first -, ticks every
-controller, and sleeps as they plan. Nothing is shared between the controllers but the
-loop.
+controller, and sleeps as they plan; after each call it does what the controller gave
+back (``Hosted``: send, record). Nothing is shared between the controllers but the loop.
 """
 
 from __future__ import annotations
 
 import gc
+import json
 import logging
 import select
 import time
@@ -22,6 +23,8 @@ from bpe_mav.controller.core import Controller, ControllerConfig, check_vehicle,
 from bpe_mav.errors import BpeMavError
 from bpe_mav.formation.scenario import Scenario
 from bpe_mav.mavlink.transport import Address, Link, LinkError, UdpLink, open_link
+from bpe_mav.record.schemas import STEP
+from bpe_mav.record.writer import Recorder
 
 log = logging.getLogger("bpe_mav.controller")
 
@@ -29,7 +32,91 @@ READY_TEXT = "waiting for the HEARTBEAT"  # logged once the links are open (the 
 MAX_WAIT_S = 0.2  # the longest the loop waits for input without a tick
 
 
-def open_controller(scenario: Scenario, config: ControllerConfig, *, record: Path | None = None) -> Controller:
+def open_recording(path: Path, scenario: Scenario, config: ControllerConfig) -> Recorder:
+    """A controller's MCAP recording and its channels (MAVLink: a channel per message type on
+    /mavlink/{in,out,neighbours}/, made as they come)."""
+    rec = Recorder(path, flush_phase=(config.vehicle * 0.6180339887) % 1.0, metadata={
+        "scenario": {"json": json.dumps(scenario.to_dict()), "toml": scenario.text, "source": scenario.source},
+        "run": {"process": "controller", "vehicle": config.vehicle + 1, "link": config.link,
+                "mission_start_unix_us": config.mission_start_unix_us, "lockstep": config.lockstep},
+    })
+    rec.channel("/controller/step", STEP.name, STEP.schema)
+    rec.channel("/controller/events", "bpe_mav.Event", {"type": "object"})
+    rec.channel("/controller/neighbour_fix", "bpe_mav.NeighbourFix", {"type": "object"})
+    rec.channel("/controller/separation", "bpe_mav.SeparationBreach", {"type": "object"})
+    return rec
+
+
+class Hosted:
+    """A controller core with what it needs from outside: its link to the vehicle, its swarm
+    link and its recording. Each call hands the core its input and then does what it gave
+    back: answer the vehicle where it speaks from, send, record."""
+
+    def __init__(self, core: Controller, link: Link, swarm: Link, recorder: Recorder | None = None) -> None:
+        self.core, self.link, self.swarm, self.recorder = core, link, swarm, recorder
+
+    def flush(self) -> None:
+        c = self.core
+        if c.answer_to is not None:
+            self.link.answer(c.answer_to)
+            c.answer_to = None
+        if c.outbox:
+            link, swarm = self.link, self.swarm
+            for addr, data in c.outbox:
+                if addr is None:
+                    link.send(data)
+                else:
+                    swarm.send_to(data, addr)
+            c.outbox.clear()
+        rec = self.recorder
+        if rec is not None:
+            if c.mavlink_records:
+                for direction, ns, data in c.mavlink_records:
+                    rec.write_mavlink(direction, ns, data)
+                c.mavlink_records.clear()
+            if c.records:
+                for topic, ns, payload in c.records:
+                    rec.write(topic, ns, payload)
+                c.records.clear()
+
+    def on_vehicle(self) -> None:
+        self.core.on_vehicle(self.link.recv())
+        self.flush()
+
+    def on_swarm(self) -> None:
+        self.core.on_swarm(self.swarm.recv())
+        self.flush()
+
+    def tick(self) -> None:
+        try:
+            self.core.tick()
+        finally:
+            self.flush()
+
+    def end_wait(self) -> None:
+        self.core.end_wait()
+        self.flush()
+
+    def event(self, text: str, level: int = logging.INFO) -> None:
+        self.core.event(text, level)
+        self.flush()
+
+    def close(self) -> None:
+        """Hold the vehicle, send it, write the stats and close the recording and the links."""
+        try:
+            self.core.close()
+            self.flush()
+        finally:
+            try:
+                if self.recorder is not None and not self.recorder.closed:
+                    self.recorder.metadata("stats", self.core.stats())
+                    self.recorder.close()
+            finally:
+                self.link.close()
+                self.swarm.close()
+
+
+def open_controller(scenario: Scenario, config: ControllerConfig, *, record: Path | None = None) -> Hosted:
     """A controller with its links opened from its configuration: the vehicle's from
     ``config.link``, the swarm's on UDP swarm_base_port + vehicle. LinkError naming the flag."""
     check_vehicle(scenario, config)
@@ -47,8 +134,9 @@ def open_controller(scenario: Scenario, config: ControllerConfig, *, record: Pat
         raise
     recorder = None
     try:
-        recorder = Controller.open_recording(record, scenario, config) if record else None
-        return Controller(scenario, config, link=link, swarm=swarm, addresses=addresses, recorder=recorder)
+        recorder = open_recording(record, scenario, config) if record else None
+        core = Controller(scenario, config, addresses=addresses, recording=recorder is not None, stream=link.stream)
+        return Hosted(core, link, swarm, recorder)
     except BaseException:
         link.close()
         swarm.close()
@@ -96,14 +184,15 @@ class LocalSwarm(Link):
 class Host:
     """Runs ``controllers`` on one loop until stopped; each keeps its own links and recording."""
 
-    def __init__(self, controllers: list[Controller]) -> None:
+    def __init__(self, controllers: list[Hosted]) -> None:
         self.controllers = controllers
         self.stop_requested = False
         self.local: dict[Address, LocalSwarm] = {}
         self._local_of: dict[int, LocalSwarm] = {}  # vehicle index -> its controller's swarm link here
         if len(controllers) > 1:  # relays between the controllers hosted here stay in memory
-            for c in controllers:
-                c.swarm = self._local_of[c.index] = LocalSwarm(c.swarm, c.swarm_addresses[c.index], self.local)
+            for h in controllers:
+                c = h.core
+                h.swarm = self._local_of[c.index] = LocalSwarm(h.swarm, c.swarm_addresses[c.index], self.local)
 
     def request_stop(self, *_: object) -> None:
         self.stop_requested = True
@@ -113,23 +202,23 @@ class Host:
         ends the loop for all, after each has held its vehicle and closed its recording."""
         gc.collect()
         gc.freeze()  # the long-lived state (modules, scenario) is never scanned again
-        ctls = self.controllers
-        for c in ctls:
-            c.event(f"{READY_TEXT} of system {c.sysid} on {c.cfg.link}")
+        hosted = self.controllers
+        for h in hosted:
+            h.event(f"{READY_TEXT} of system {h.core.sysid} on {h.core.cfg.link}")
         try:
             while not self.stop_requested:
-                for c in ctls:
-                    c.tick()
+                for h in hosted:
+                    h.tick()
                 now = time.monotonic()
                 sleep_until, timeout = now + MAX_WAIT_S, MAX_WAIT_S
-                for c in ctls:
-                    quiet, wait = c.wake_plan(now)
+                for h in hosted:
+                    quiet, wait = h.core.wake_plan(now)
                     sleep_until, timeout = min(sleep_until, quiet), min(timeout, wait)
                 if sleep_until > now:
                     time.sleep(sleep_until - now)
                 fds: list[int] = []
-                for c in ctls:
-                    for link in (c.link, c.swarm):
+                for h in hosted:
+                    for link in (h.link, h.swarm):
                         fd = link.fileno()  # a TCP link reconnects with a new socket
                         if fd >= 0:
                             fds.append(fd)
@@ -137,44 +226,46 @@ class Host:
                     ready = set(select.select(fds, [], [], timeout)[0])
                 except InterruptedError:
                     continue
-                for c in ctls:
+                for h in hosted:
                     # lockstep: own first, as the pace of each neighbour is judged by whether
                     # its position was here before our next one; real time: neighbours first, so
                     # a position of theirs that waited with ours (controller/sleep.py) is used now
-                    own, swarm = c.link.fileno(), c.swarm.fileno()
-                    if c.cfg.lockstep:
+                    own, swarm = h.link.fileno(), h.swarm.fileno()
+                    if h.core.cfg.lockstep:
                         if own in ready:
-                            c.on_vehicle(c.link.recv())
-                        if swarm in ready or self._relayed(c):
-                            c.on_swarm(c.swarm.recv())
+                            h.on_vehicle()
+                        if swarm in ready or self._relayed(h):
+                            h.on_swarm()
                     else:
-                        if swarm in ready or self._relayed(c):
-                            c.on_swarm(c.swarm.recv())
+                        if swarm in ready or self._relayed(h):
+                            h.on_swarm()
                         if own in ready:
-                            c.on_vehicle(c.link.recv())
+                            h.on_vehicle()
                 moved = bool(self.local)
                 while moved:  # what the controllers relayed to each other meanwhile
                     moved = False
-                    for c in ctls:
-                        if self._relayed(c):
-                            c.on_swarm(c.swarm.recv())
+                    for h in hosted:
+                        if self._relayed(h):
+                            h.on_swarm()
                             moved = True
         except BpeMavError as exc:
-            for c in ctls:
-                c.event(f"error: {exc}", logging.DEBUG)  # recorded; the command line prints it once
+            for h in hosted:
+                h.event(f"error: {exc}", logging.DEBUG)  # recorded; the command line prints it once
             raise
         finally:
             self.close()
         return 0
 
-    def _relayed(self, c: Controller) -> bool:
-        local = self._local_of.get(c.index)
+    def _relayed(self, h: Hosted) -> bool:
+        local = self._local_of.get(h.core.index)
         return local is not None and bool(local.inbox)
 
     def close(self) -> None:
-        for c in self.controllers:
+        errors = []
+        for h in self.controllers:
             try:
-                c.close()
-            finally:
-                c.link.close()
-                c.swarm.close()
+                h.close()
+            except BpeMavError as exc:  # a recording that cannot be finished: the others still are
+                errors.append(exc)
+        if errors:
+            raise errors[0]
