@@ -18,6 +18,7 @@ that is not goes to passive (never commanded).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from enum import StrEnum
 
 from bpe_mav.errors import BpeMavError
 from bpe_mav.mavlink.autopilot import AutopilotProfile
@@ -30,6 +31,19 @@ TAKEOFF_DONE_M = 0.2  # ArduCopter's takeoff is taken as over this close to the 
 SETTLED_S = 1.0
 CLIMB_DONE_M = 0.3
 AIRBORNE_M = 0.5  # above home: flying
+
+
+class Phase(StrEnum):
+    """Where a controller is with its vehicle (the module docstring; hold: after a separation
+    breach; passive: not commanding, the vehicle someone else's). Recorded and logged by name."""
+
+    CONNECT = "connect"
+    ENGAGE = "engage"
+    TAKEOFF = "takeoff"
+    CLIMB = "climb"
+    FLY = "fly"
+    HOLD = "hold"
+    PASSIVE = "passive"
 
 
 class BringUpError(BpeMavError, RuntimeError):
@@ -62,17 +76,17 @@ class BringUp:
 
     def __init__(self, profile: AutopilotProfile | None, *, altitude_m: float, arm_timeout_s: float, takeoff: bool) -> None:
         self.profile, self.altitude_m, self.arm_timeout_s, self.takeoff = profile, altitude_m, arm_timeout_s, takeoff
-        self.phase = "connect"
+        self.phase: Phase = Phase.CONNECT
         self.since = 0.0  # autopilot seconds when the phase began
         self.last_request = -1e9  # autopilot seconds of the last request
         self.settled_since: float | None = None
 
-    def entered(self, phase: str, now: float) -> None:
+    def entered(self, phase: Phase, now: float) -> None:
         """The controller entered ``phase`` at ``now`` (this machine's choice, or its own:
         passive when a pilot takes over, hold on a separation breach)."""
         self.phase, self.since = phase, now
 
-    def step(self, now: float, v: VehicleState, acks: dict[int, int]) -> tuple[list[Command], str | None]:
+    def step(self, now: float, v: VehicleState, acks: dict[int, int]) -> tuple[list[Command], Phase | None]:
         """The commands due at ``now`` (autopilot seconds) and the phase to enter (None:
         stay). Raises BringUpError when the vehicle was not in offboard mode and armed
         within the arm timeout (``acks``: the last COMMAND_ACK result per command)."""
@@ -80,11 +94,11 @@ class BringUp:
         assert prof is not None, "the autopilot is known before its bring-up"
         offboard = prof.is_offboard(v.custom_mode)
         airborne = v.relative_alt_m > AIRBORNE_M
-        if phase == "connect":
+        if phase == Phase.CONNECT:
             if v.armed and offboard and airborne:
-                return [], "fly"
-            return [], "engage" if self.takeoff else "passive"
-        if phase == "engage":
+                return [], Phase.FLY
+            return [], Phase.ENGAGE if self.takeoff else Phase.PASSIVE
+        if phase == Phase.ENGAGE:
             if now - self.since > self.arm_timeout_s:
                 raise BringUpError(f"could not switch to {prof.offboard} and arm within {self.arm_timeout_s:.0f} s "
                                    f"(last ACK results {acks})")
@@ -98,23 +112,24 @@ class BringUp:
             if not v.armed:
                 return [Command(MAV_CMD_COMPONENT_ARM_DISARM, (1.0,))], None
             if airborne:
-                return [], "fly"
+                return [], Phase.FLY
             if prof.needs_takeoff:
-                return [self._takeoff()], "takeoff"
-            return [], "climb"
-        if phase not in ("takeoff", "climb"):
+                return [self._takeoff()], Phase.TAKEOFF
+            return [], Phase.CLIMB
+        if phase not in (Phase.TAKEOFF, Phase.CLIMB):
             return [], None
         if not v.armed:
-            return [], "engage"
-        if phase == "climb":
-            return [], "fly" if v.z_m >= self.altitude_m - CLIMB_DONE_M else None
-        out, nxt = [], None
+            return [], Phase.ENGAGE
+        if phase == Phase.CLIMB:
+            return [], Phase.FLY if v.z_m >= self.altitude_m - CLIMB_DONE_M else None
+        out: list[Command] = []
+        nxt: Phase | None = None
         if not (v.z_m >= self.altitude_m - TAKEOFF_DONE_M and abs(v.vz_m_s) < 0.1):
             self.settled_since = None
         elif self.settled_since is None:
             self.settled_since = now
         elif now - self.settled_since >= SETTLED_S:
-            nxt = "fly"
+            nxt = Phase.FLY
         if now - self.last_request > TAKEOFF_AGAIN_S and v.relative_alt_m < 0.2:
             self.last_request = now
             out.append(self._takeoff())

@@ -52,7 +52,7 @@ from typing import Any
 
 import numpy as np
 
-from bpe_mav.controller.bringup import BringUp, BringUpError, VehicleState
+from bpe_mav.controller.bringup import BringUp, BringUpError, Phase, VehicleState
 from bpe_mav.controller.cadence import Cadence
 from bpe_mav.controller.clocks import ClockOffsets
 from bpe_mav.controller.law import Law
@@ -358,11 +358,11 @@ class Controller:
         self._send(command_long(self.sysid, command, *params))
 
     @property
-    def phase(self) -> str:
-        """connect, engage, takeoff, climb, fly, hold or passive (controller/bringup.py)."""
+    def phase(self) -> Phase:
+        """Where the controller is with its vehicle (controller/bringup.py: Phase)."""
         return self.bringup.phase
 
-    def _set_phase(self, phase: str) -> None:
+    def _set_phase(self, phase: Phase) -> None:
         if phase != self.phase:
             self.bringup.entered(phase, self._autopilot_now())
             self.event(f"phase {phase}")
@@ -430,13 +430,13 @@ class Controller:
             self.event(f"mode {self.profile.mode_name(self.custom_mode)} -> {self.profile.mode_name(mode)}")
             if self.commanding and not self.profile.is_offboard(mode):
                 self.commanding = False
-                self._set_phase("passive")
+                self._set_phase(Phase.PASSIVE)
                 self.event(f"taken out of {self.profile.offboard} by someone else: no more commands", logging.WARNING)
         if armed != self.armed and self.custom_mode is not None:
             self.event("armed" if armed else "disarmed")
             if self.commanding and not armed:
                 self.commanding = False
-                self._set_phase("passive")
+                self._set_phase(Phase.PASSIVE)
         self.armed, self.custom_mode = armed, mode
 
     def _identified(self, firmware: str, why: str = "") -> None:
@@ -618,7 +618,7 @@ class Controller:
     def _maybe_finish(self) -> None:
         if self.pending is None:
             return
-        if self.phase == "fly" and self.own_time_s is not None:
+        if self.phase == Phase.FLY and self.own_time_s is not None:
             now = self.clock_s()
             expected = self.pending[3]
             if now < self.pending[1]:
@@ -649,28 +649,28 @@ class Controller:
             self.last_step_ms = boot_ms
             newest = max([received_wall, *(self.fix_wall.get(j, 0.0) for j in self.neighbours)])
             self.latencies.append(self.clock_s() - newest)
-            if not self.cfg.lockstep and self.phase == "fly":
+            if not self.cfg.lockstep and self.phase == Phase.FLY:
                 self.sleep.stepped(boot_ms, received_wall, self.step_cadence.next_ms)
 
     def _target(self) -> Target | None:
         """What to send for the latest own position, or None to send nothing."""
         fix, t = self.own_fix, self.own_time_s
-        if self.phase == "connect" and not self.cfg.lockstep and fix is not None and self.armed and self.profile is not None \
+        if self.phase == Phase.CONNECT and not self.cfg.lockstep and fix is not None and self.armed and self.profile is not None \
                 and self.custom_mode is not None and self.profile.is_offboard(self.custom_mode):
             # already flying offboard in real time: hold it while we learn the time, before its
             # setpoint-loss failsafe fires (in lockstep the simulator waits for us instead)
             return self._hold(fix)
-        if self.phase in ("connect", "passive", "takeoff") or fix is None:
+        if self.phase in (Phase.CONNECT, Phase.PASSIVE, Phase.TAKEOFF) or fix is None:
             return None  # nothing while ArduCopter takes off: any target cancels the takeoff
         if t is None:
-            return Target(np.zeros(3)) if self.phase != "fly" else None
-        if self.phase not in ("fly", "hold"):
+            return Target(np.zeros(3)) if self.phase != Phase.FLY else None
+        if self.phase not in (Phase.FLY, Phase.HOLD):
             return Target(self._bring_up_velocity(fix))
         p_i = self.scenario.from_enu(fix.enu_m)
         if self.safety.min_separation_m > 0:
             self._monitor_separation(p_i, t)
-        if t < 0.0 or self.phase == "hold":
-            return self._hold(fix, before_start=t < 0.0 and self.phase == "fly")  # before the mission starts, or after a breach
+        if t < 0.0 or self.phase == Phase.HOLD:
+            return self._hold(fix, before_start=t < 0.0 and self.phase == Phase.FLY)  # before the mission starts, or after a breach
         self.hold_enu = None
         self._remember(t, p_i)
         bearings, stale = self.table.bearings(self._own_at, t, self.positions, self.cfg.neighbour_timeout_s)
@@ -805,8 +805,8 @@ class Controller:
             if self.recording:
                 self._record("/controller/separation", {
                     "t_s": t, "vehicle": self.sysid, "other": j + 1, "distance_m": dist, "min_separation_m": limit})
-            if self.safety.hold and self.phase == "fly":
-                self._set_phase("hold")
+            if self.safety.hold and self.phase == Phase.FLY:
+                self._set_phase(Phase.HOLD)
         for j, dist in restored:
             self.event(f"separation restored: vehicle {j + 1} is {dist:.3g} m away")
 
@@ -846,7 +846,7 @@ class Controller:
         return float(self.scenario.to_enu(self.scenario.initial_positions())[self.index, 2])
 
     def _bring_up_velocity(self, fix) -> np.ndarray:
-        if self.phase == "climb":
+        if self.phase == Phase.CLIMB:
             return np.array([0.0, 0.0, float(np.clip(self._target_altitude_enu() - fix.enu_m[2], 0.3, 1.5))])
         return np.zeros(3)
 
@@ -894,16 +894,16 @@ class Controller:
             raise BringUpError(f"vehicle {self.sysid}: {exc}") from None
         for c in commands:
             self._command(c.command, *c.params)
-        if phase == "fly":
+        if phase == Phase.FLY:
             self._fly()
         elif phase is not None:
             self._set_phase(phase)
-            if phase == "passive" and was == "connect":
+            if phase == Phase.PASSIVE and was == Phase.CONNECT:
                 self.event("vehicle not flying in offboard mode and --no-takeoff given: not commanding", logging.WARNING)
 
     def _fly(self) -> None:
         self.commanding = True
-        self._set_phase("fly")
+        self._set_phase(Phase.FLY)
 
     # ------------------------------------------------------------ loop
 
