@@ -63,10 +63,8 @@ from bpe_mav.controller.separation import SeparationMonitor
 from bpe_mav.controller.sleep import SleepPlan
 from bpe_mav.errors import BpeMavError
 from bpe_mav.formation import response as plant
-from bpe_mav.formation.bearing import bearings as desired_bearings
 from bpe_mav.formation.command import (FADE_IN_S, POSITION, PositionReference, TrackingCorrection, choose, feedback_weight,
-                                      position_gain, tracking_gain)
-from bpe_mav.formation.control import fastest_rate
+                                      formation_gain, tracking_gain)
 from bpe_mav.formation.drift import VelocityDrift, compensation
 from bpe_mav.formation.scenario import Scenario
 from bpe_mav.mavlink.autopilot import PROFILES, AutopilotProfile, is_simulator, profile_for
@@ -308,8 +306,7 @@ class Controller:
         self.fade_in_s = 0.0 if self.response.ideal else FADE_IN_S
         kp = self.scenario.control.kp
         if self.command_path == POSITION and not self.response.ideal:
-            g = desired_bearings(self.motion.positions(0.0), self.graph.tails, self.graph.heads)
-            self.law = dataclasses.replace(self.law, kp=position_gain(kp, fastest_rate(self.graph, g), lead))
+            self.law = dataclasses.replace(self.law, kp=formation_gain(kp, self.graph, self.motion, lead))
         self.event(f"flying {self.command_path} targets for the {self.response.name} response"
                    + (f", led {lead:.3f} s" if self.command_path == POSITION else "")
                    + (f", gain k_p {self.law.kp:.3g} (the scenario's {kp:g}, capped against the lag)" if self.law.kp < kp else ""))

@@ -38,8 +38,11 @@ from __future__ import annotations
 
 import numpy as np
 
+from bpe_mav.formation.bearing import bearings
+from bpe_mav.formation.control import fastest_rate
 from bpe_mav.formation.drift import clip_symmetric
-from bpe_mav.formation.trajectory import rotation
+from bpe_mav.formation.graph import Graph
+from bpe_mav.formation.trajectory import SimilarityMotion, rotation
 
 
 VELOCITY, POSITION, AUTO = "velocity", "position", "auto"
@@ -99,6 +102,13 @@ def position_gain(kp: float, fastest_rate: float, lag_s: float) -> float:
     if lag_s <= 0 or fastest_rate <= 0:
         return kp
     return min(kp, PHASE_BUDGET_RAD / (fastest_rate * lag_s))
+
+
+def formation_gain(kp: float, graph: Graph, motion: SimilarityMotion, lag_s: float) -> float:
+    """``position_gain`` for a formation: at the fastest rate of its desired shape (at t = 0;
+    a similarity motion keeps it), the one gain ``simulate`` and every controller fly on the
+    position path."""
+    return position_gain(kp, fastest_rate(graph, bearings(motion.positions(0.0), graph.tails, graph.heads)), lag_s)
 
 
 class TrackingCorrection:

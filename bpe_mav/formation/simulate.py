@@ -22,8 +22,8 @@ import numpy as np
 from bpe_mav.formation import response as plant
 from bpe_mav.formation.bearing import bearings, edge_vectors
 from bpe_mav.formation.command import (POSITION, VELOCITY, FADE_IN_S, PositionReference, TrackingCorrection, feedback_weight,
-                                      position_gain, tracking_gain)
-from bpe_mav.formation.control import fastest_rate, formation_velocity, saturate
+                                      formation_gain, tracking_gain)
+from bpe_mav.formation.control import formation_velocity, saturate
 from bpe_mav.formation.drift import DriftProcess, VelocityDrift, compensation
 from bpe_mav.formation.graph import Graph
 from bpe_mav.formation.response import IDEAL, ResponseModel
@@ -110,7 +110,7 @@ def simulate_sampled(
         delay_k = plant.delay_steps(response.for_kind(command == POSITION), dt)
         if command == POSITION:
             if not response.ideal:  # the gain against the autopilot's lag, as the controllers take it
-                kp = position_gain(kp, fastest_rate(graph, bearings(motion.positions(0.0), tails, heads)), lead_s)
+                kp = formation_gain(kp, graph, motion, lead_s)
             t_lead = t + lead_s
             p_lead = motion.positions(t_lead)
             p_next = motion.positions(t_lead + dt)
