@@ -372,13 +372,13 @@ def test_on_real_firmware_the_controller_flies_its_autopilots_identified_respons
             rig._from(0, mavlink.MAVLink_command_ack_message(REQUEST_MESSAGE, 3))  # MAV_RESULT_UNSUPPORTED
         elif asked and answer == "git-hash":
             rig.version(bytes.fromhex("02e73e3b5f1c9a40"))  # where PX4 and ArduPilot put their git hash
-        if rig.ctl.response is None:
+        if rig.ctl.formation.response is None:
             assert [c for c in _commands(sent) if c not in (SET_MESSAGE_INTERVAL, REQUEST_MESSAGE)] == [] and not _setpoints(sent)
         rig.clock.t += 1.0
     assert asked[0].param1 == 148  # MAV_CMD_REQUEST_MESSAGE(AUTOPILOT_VERSION)
     assert len(asked) == {"none": 10, "refused": 1, "git-hash": 1}[answer]
     assert rig.ctl.profile.name == autopilot and rig.ctl.firmware == "real firmware"
-    assert rig.ctl.response.name == model and rig.ctl.command_path == "position"
+    assert rig.ctl.formation.response.name == model and rig.ctl.formation.command_path == "position"
 
 
 def test_on_the_built_in_simulator_the_controller_flies_the_scenarios_response(configs, tmp_path):

@@ -21,11 +21,10 @@ HEARTBEAT, and
    GUIDED, arm (retried until the position estimate is ready), NAV_TAKEOFF; PX4:
    setpoints first, then OFFBOARD, arm, climb;
 4. on every own GLOBAL_POSITION_INT: relays it (and SYSTEM_TIME) to the controllers of
-   its neighbours, makes bearings from the latest neighbour positions, runs the law
-   (eq. ui) with p*_ij at the bearings' measurement times and the exact desired
-   increment as feedforward, saturates (controller/law.py), and sends one
-   SET_POSITION_TARGET_LOCAL_NED (on the position path with the reference of
-   formation/command.py) whose time_boot_ms echoes the position it answers (the simulator's lockstep);
+   its neighbours, makes bearings from the latest neighbour positions and hands them to
+   the formation step (controller/formation_step.py: the law, eq. ui, and the command
+   path), and sends one SET_POSITION_TARGET_LOCAL_NED whose time_boot_ms echoes the
+   position it answers (the simulator's lockstep);
 5. once a second, just before a command, sends TIMESYNC with ts1 = the boot time of the
    position that command answers; the autopilot's reply carries in tc1 its boot time
    when the message arrived, so tc1 - ts1 is the lag from a position to the moment its
@@ -40,7 +39,6 @@ controller keeps listening and recording but sends no more setpoints.
 
 from __future__ import annotations
 
-import dataclasses
 import logging
 import math
 import statistics
@@ -55,7 +53,7 @@ import numpy as np
 from bpe_mav.controller.bringup import BringUp, BringUpError, Phase, VehicleState
 from bpe_mav.controller.cadence import Cadence
 from bpe_mav.controller.clocks import ClockOffsets
-from bpe_mav.controller.law import Law
+from bpe_mav.controller.formation_step import FormationStep, Target
 from bpe_mav.controller.neighbours import REBOOT_STEP_MS, NeighbourTable
 from bpe_mav.controller.pacing import PaceRecord
 from bpe_mav.controller.relay import RelayPolicy
@@ -63,9 +61,6 @@ from bpe_mav.controller.separation import SeparationMonitor
 from bpe_mav.controller.sleep import SleepPlan
 from bpe_mav.errors import BpeMavError
 from bpe_mav.formation import response as plant
-from bpe_mav.formation.command import (FADE_IN_S, POSITION, PositionReference, TrackingCorrection, choose, feedback_weight,
-                                      formation_gain, tracking_gain)
-from bpe_mav.formation.drift import VelocityDrift, compensation
 from bpe_mav.formation.scenario import Scenario
 from bpe_mav.mavlink.autopilot import PROFILES, AutopilotProfile, is_simulator, profile_for
 from bpe_mav.mavlink.clock import MissionClock
@@ -73,7 +68,7 @@ from bpe_mav.mavlink.codec import MAV_COMP_ID_AUTOPILOT1, MAV_COMP_ID_ONBOARD_CO
 from bpe_mav.mavlink.frames import EnuFrame, GeodeticOrigin
 from bpe_mav.mavlink.position import SharedPosition
 from bpe_mav.mavlink.transport import Address, resolve_hosts
-from bpe_mav.mavlink.translate import PositionFix, command_long, full_target, position_fix, velocity_target
+from bpe_mav.mavlink.translate import PositionFix, command_long, position_fix
 from bpe_mav.record.schemas import STEP
 
 log = logging.getLogger("bpe_mav.controller")
@@ -87,11 +82,8 @@ SIMULATOR, FIRMWARE = "the built-in simulator", "real firmware"
 # Real time: the longest wait for a neighbour's position of our instant (its controller
 # relays it as soon as it has it): 5 ms, at most a quarter of a control step.
 REALTIME_WAIT_S, REALTIME_WAIT_SHARE = 0.005, 0.25
-TRACK_STEPS = 64  # own positions kept to pair with late neighbour fixes (over a second at 50 Hz)
 LEAD_SAMPLES = 5  # command lags kept; the median is used
 MAX_LEAD_S = 2.0  # a longer lag is a stale reply, not a link
-ALTITUDE_GAIN = 1.0  # 1/s, vertical hold of 2-D formations
-HOLD_REACH_M = 5.0  # before mission start, a vehicle this close to its initial position holds there
 
 
 class LinkTimeout(BpeMavError, TimeoutError):
@@ -139,16 +131,6 @@ class ControllerConfig:
     response: str | None = None  # the vehicle's response model (default: see resolve_response_name)
     command: str | None = None  # "position" or "velocity" (default: the scenario's [vehicle] command)
     lead_s: float | None = None  # command lead (default: the scenario's, else the response's phase lag)
-
-
-@dataclass(frozen=True, slots=True)
-class Target:
-    """What one SET_POSITION_TARGET_LOCAL_NED asks for, in the shared ENU frame: a velocity,
-    and with the position command path a position and an acceleration."""
-
-    velocity: np.ndarray
-    position: np.ndarray | None = None
-    acceleration: np.ndarray | None = None
 
 
 def check_vehicle(scenario: Scenario, config: ControllerConfig) -> None:
@@ -210,28 +192,14 @@ class Controller:
         self.peers = [self.swarm_addresses[j] for j in heard if j != self.index]
         self.spoofed = 0  # swarm messages from the wrong address or for a system that is not a neighbour
         self.spoof_reported = False
-        self.track: deque[tuple[float, np.ndarray]] = deque(maxlen=TRACK_STEPS)  # own (mission time, position)
         self.others: dict[int, tuple[float, np.ndarray]] = {}  # non-neighbour -> (mission time, position), for the monitor
         self.separation = SeparationMonitor(scenario.safety.min_separation_m, config.neighbour_timeout_s)
         self.profile: AutopilotProfile | None = PROFILES[config.autopilot] if config.autopilot else None
-        self.command_path = config.command or scenario.vehicle.command  # "auto" is resolved with the response
-        self.response: plant.ResponseModel | None = None  # known once the autopilot is (see _resolve_response)
+        # the law and the command path (controller/formation_step.py), configured once the response is known
+        self.formation = FormationStep(scenario, self.index, command=config.command or scenario.vehicle.command,
+                                       stamp_bearings=config.stamp_bearings, report=self.event)
         self.firmware: str | None = None  # SIMULATOR or FIRMWARE, from AUTOPILOT_VERSION
         self.version_requests = 0
-        self.response_lead_s = 0.0
-        self.fade_in_s = 0.0  # the bearing feedback's fade-in on the position path (command.py)
-        # the position path's reference p*_i + sigma (command.py; None: it (re)starts at the
-        # next step, where the vehicle is) and the mission time of its latest step
-        self.reference: PositionReference | None = None
-        self.reference_t: float | None = None
-        self.law = Law(self.motion, self.index, kp=scenario.control.kp, dt_s=self.dt, max_speed_m_s=scenario.control.max_speed_m_s,
-                       stamp_bearings=config.stamp_bearings)  # its gain capped once the response is known
-        self.hold_enu: np.ndarray | None = None  # the point held before the mission and after a breach
-        self.drift = VelocityDrift()  # the autopilot's velocity estimate against its position's (formation/drift.py)
-        # shared -> local frame offset frozen when the reference (or the hold) starts: the fused
-        # offset keeps converging, and following it would move the vehicle by its corrections
-        self.ref_offset: np.ndarray | None = None
-        self.no_local_reported = False
         self.own_fix_wall = 0.0  # wall time our latest position arrived
         self.clocks = ClockOffsets(self.neighbours)
         self.table.clock_offset_s = self.clocks.offset_s  # the table re-times by them
@@ -258,10 +226,7 @@ class Controller:
         self.streams_ok = False
         self.stale_reported: set[int] = set()
         self.last_statustext = ""
-        self.saturated = False
         self.commands_sent = 0
-        self.steps = 0
-        self.saturated_steps = 0
         self.latencies: list[float] = []  # newest input (own or neighbour position) -> command sent
         self.fix_wall: dict[int, float] = {}  # wall time each neighbour's latest position arrived
         self.last_step_ms: int | None = None
@@ -285,7 +250,7 @@ class Controller:
     def _maybe_resolve_response(self) -> None:
         """Resolve the response once the autopilot is known and, unless one was given, what
         firmware it is (AUTOPILOT_VERSION)."""
-        if self.response is None and self.profile is not None and (self.cfg.response is not None or self.firmware is not None):
+        if self.formation.response is None and self.profile is not None and (self.cfg.response is not None or self.firmware is not None):
             self._resolve_response()
 
     def _resolve_response(self) -> None:
@@ -293,23 +258,12 @@ class Controller:
         v = self.scenario.vehicle
         assert self.profile is not None
         name = resolve_response_name(self.cfg.response, v.response, self.firmware)
-        self.response = plant.for_vehicle(name, self.profile.name)
+        model = plant.for_vehicle(name, self.profile.name)
         if self.cfg.response is None:
-            self.event(f"{self.firmware}: flying the {self.response.name} response"
+            self.event(f"{self.firmware}: flying the {model.name} response"
                        + (" (the scenario's [vehicle] response)" if self.firmware == SIMULATOR else
                           f" identified on {self.profile.name} (--response overrides)"))
-        self.command_path = choose(self.command_path, self.response.ideal)
-        lead = self.cfg.lead_s if self.cfg.lead_s is not None else v.lead_s
-        if lead is None:
-            lead = plant.command_lead_s(self.response, self.scenario.desired.rotation_rate_rad_s, self.dt)
-        self.response_lead_s = lead if self.command_path == POSITION else 0.0
-        self.fade_in_s = 0.0 if self.response.ideal else FADE_IN_S
-        kp = self.scenario.control.kp
-        if self.command_path == POSITION and not self.response.ideal:
-            self.law = dataclasses.replace(self.law, kp=formation_gain(kp, self.graph, self.motion, lead))
-        self.event(f"flying {self.command_path} targets for the {self.response.name} response"
-                   + (f", led {lead:.3f} s" if self.command_path == POSITION else "")
-                   + (f", gain k_p {self.law.kp:.3g} (the scenario's {kp:g}, capped against the lag)" if self.law.kp < kp else ""))
+        self.formation.configure(model, self.cfg.lead_s if self.cfg.lead_s is not None else v.lead_s)
 
     # ------------------------------------------------------------ recording
 
@@ -385,10 +339,7 @@ class Controller:
         elif kind == "LOCAL_POSITION_NED":
             own = self.fused[self.index]
             own.on_local(msg.time_boot_ms, (msg.x, msg.y, msg.z), (msg.vx, msg.vy, msg.vz))
-            if self.command_path == POSITION:  # only the position path adds the drift to its targets
-                local = own.local
-                assert local is not None  # just set
-                self.drift.update(msg.time_boot_ms / 1000.0, local[1], local[2])
+            self.formation.on_local(msg.time_boot_ms / 1000.0, own)
         elif kind == "SYSTEM_TIME":
             self.clock.observe(self.sysid, msg.time_unix_usec, msg.time_boot_ms)
         elif kind == "HEARTBEAT":
@@ -539,7 +490,7 @@ class Controller:
         t_prev, self.step_t_s = self.step_t_s, self.own_time_s
         ms_prev, self.step_boot_ms = self.step_boot_ms, time_boot_ms
         wait, expected = 0.0, set()
-        if self.steps and t_prev is not None and ms_prev is not None:
+        if self.formation.steps and t_prev is not None and ms_prev is not None:
             # wait (bounded) for the neighbours that keep pace: whose position of our previous
             # instant is already here, as it was in nearly all recent steps. Over a lossy or
             # jittery link it is not, and waiting for them would only stall the swarm: then the
@@ -641,7 +592,7 @@ class Controller:
         target = self._target()
         if target is not None:
             self._timesync(boot_ms)  # first, so it arrives with the command, not a frame after it (lockstep)
-            self._send(self._setpoint(target, boot_ms))
+            self._send(self.formation.setpoint(target, boot_ms, self.fused[self.index], self.own_fix))
             self.commands_sent += 1
             self.last_step_ms = boot_ms
             newest = max([received_wall, *(self.fix_wall.get(j, 0.0) for j in self.neighbours)])
@@ -656,7 +607,7 @@ class Controller:
                 and self.custom_mode is not None and self.profile.is_offboard(self.custom_mode):
             # already flying offboard in real time: hold it while we learn the time, before its
             # setpoint-loss failsafe fires (in lockstep the simulator waits for us instead)
-            return self._hold(fix)
+            return self.formation.hold(fix)
         if self.phase in (Phase.CONNECT, Phase.PASSIVE, Phase.TAKEOFF) or fix is None:
             return None  # nothing while ArduCopter takes off: any target cancels the takeoff
         if t is None:
@@ -667,10 +618,10 @@ class Controller:
         if self.safety.min_separation_m > 0:
             self._monitor_separation(p_i, t)
         if t < 0.0 or self.phase == Phase.HOLD:
-            return self._hold(fix, before_start=t < 0.0 and self.phase == Phase.FLY)  # before the mission starts, or after a breach
-        self.hold_enu = None
-        self._remember(t, p_i)
-        bearings, stale = self.table.bearings(self._own_at, t, self.positions, self.cfg.neighbour_timeout_s)
+            return self.formation.hold(fix, before_start=t < 0.0 and self.phase == Phase.FLY)  # before the mission starts, or after a breach
+        step = self.formation
+        step.remember(t, p_i)
+        bearings, stale = self.table.bearings(step.own_at, t, self.positions, self.cfg.neighbour_timeout_s)
         fresh = {b.index for b in bearings}
         for j in stale:
             if j not in self.stale_reported:
@@ -680,113 +631,10 @@ class Controller:
             if j in fresh:
                 self.stale_reported.discard(j)
                 self.event(f"neighbour {j + 1} back")
-        law = self.law.step(t, bearings, lead_s=self.lead_s, response_lead_s=self.response_lead_s)
-        v, feedforward, p_star_i = law.velocity, law.feedforward, law.desired
-        self.steps += 1
-        self.saturated_steps += int(law.saturated)
-        if law.saturated != self.saturated:
-            self.saturated = law.saturated
-            self.event(f"speed limit {'reached: command saturated' if self.saturated else 'no longer reached'}", logging.DEBUG)
-        if self.command_path == POSITION:
-            v = feedforward + feedback_weight(t, self.fade_in_s) * (v - feedforward)  # faded in from mission start
-            target = self._position_target(t, p_i - p_star_i, v, feedforward, law.desired_lead, fix)
-        else:
-            target = Target(self._to_enu_velocity(v, fix))
+        target, law = step.step(t, p_i, fix, bearings, self.lead_s, self.fused[self.index])
         if self.recording:
-            self._record("/controller/step", STEP.encode({
-                "t_s": t, "time_boot_ms": fix.time_boot_ms, "position_m": p_i.tolist(),
-                "desired_position_m": p_star_i.tolist(), "feedforward_m_s": feedforward.tolist(),
-                "command_enu_m_s": target.velocity.tolist(), "saturated": law.saturated, "command_lead_s": self.lead_s,
-                "target_enu_m": None if target.position is None else target.position.tolist(),
-                "response_lead_s": self.response_lead_s,
-                "velocity_drift_enu_m_s": None if (d := self.drift.drift()) is None or self.command_path != POSITION else d.tolist(),
-                "sigma_m": None if (ref := self.reference) is None or ref.sigma is None or self.command_path != POSITION else ref.sigma.tolist(),
-                "tracking_m": None if ref is None or ref.tracking_m is None or self.command_path != POSITION else ref.tracking_m.tolist(),
-                "bearing_vehicle": [b.index + 1 for b in bearings], "bearing_g": [x for b in bearings for x in b.g.tolist()],
-                "bearing_age_s": [b.age_s for b in bearings],
-                "stale": [j + 1 for j in stale],
-            }))
+            self._record("/controller/step", STEP.encode(step.record(t, fix, p_i, law, target, self.lead_s, bearings, stale)))
         return target
-
-    def _position_target(self, t: float, p_tilde: np.ndarray, v: np.ndarray, feedforward: np.ndarray, p_lead: np.ndarray,
-                         fix) -> Target:
-        """Position + velocity + acceleration targets (formation/command.py) for the law's velocity
-        ``v``; p_tilde: p_i - p*_i now (where a new reference starts); p_lead: p*_i one period
-        before, at and one period after t + lead."""
-        dt = self.dt
-        if self.fused[self.index].samples == 0:
-            self._no_local()
-            self.reference = None  # started once the local frame is known, from a fused position
-            return Target(self._to_enu_velocity(v, fix))
-        ref, last = self.reference, self.reference_t
-        if ref is None or last is None or not 0 < t - last <= 1.0:
-            assert self.response is not None  # resolved with the autopilot
-            ref = self.reference = PositionReference(None if self.response.ideal else TrackingCorrection(
-                self.motion, start_s=self.fade_in_s, gain=tracking_gain(self.response.drift.rms_m_s)))
-            self.ref_offset = None  # (re)start the reference where the vehicle is
-            step = 0.0
-        else:
-            step = t - last
-        self.reference_t = t
-        a_star = (p_lead[2] - 2 * p_lead[1] + p_lead[0]) / (dt * dt)
-        ff_lead = (p_lead[2] - p_lead[1]) / dt
-        r, u, a = ref.targets(t, p_tilde, v - feedforward, step, p_lead[1], ff_lead, a_star, self.lead_s + self.response_lead_s)
-        return Target(self._pad(u), self.scenario.to_enu(r), self._pad(a))
-
-    def _no_local(self) -> None:
-        if not self.no_local_reported:
-            self.no_local_reported = True
-            self.event("no LOCAL_POSITION_NED from the vehicle yet: velocity targets until its local frame is known", logging.WARNING)
-
-    def _pad(self, x: np.ndarray) -> np.ndarray:
-        """A scenario-frame velocity or acceleration as ENU (3,): 2-D formations hold their altitude."""
-        return np.asarray(x, dtype=float) if self.scenario.dimension == 3 else np.array([x[0], x[1], 0.0])
-
-    def _setpoint(self, target: Target, boot_ms: int):
-        """The SET_POSITION_TARGET_LOCAL_NED for a target: positions go out in the vehicle's own
-        LOCAL_NED frame (its EKF origin), placed from the shared frame with the offset that
-        position fusion measured (mavlink/position.py); without a local position stream,
-        the velocity alone."""
-        if target.position is None:
-            return velocity_target(target.velocity, boot_ms, self.sysid)
-        fused = self.fused[self.index]
-        if fused.samples == 0:  # a hold before the local frame is known
-            self._no_local()
-            v = target.velocity.copy()
-            if self.own_fix is not None:
-                v[2] = ALTITUDE_GAIN * (target.position[2] - self.own_fix.enu_m[2])
-            return velocity_target(v, boot_ms, self.sysid)
-        if self.ref_offset is None:
-            self.ref_offset = fused.offset
-        local = target.position - self.ref_offset
-        acc = target.acceleration if target.acceleration is not None else np.zeros(3)
-        assert self.response is not None  # known before any position target
-        dv, da = compensation(self.drift.drift(), self.drift.rate(), self.response.drift.gain)  # the position moves at v - gain x b
-        return full_target(local, target.velocity + dv, acc + da, boot_ms, self.sysid)
-
-    def _remember(self, t: float, p: np.ndarray) -> None:
-        """Keep our own recent track (mission time, scenario position) for _own_at."""
-        track = self.track
-        if track and t <= track[-1][0]:
-            if t == track[-1][0]:
-                track.pop()  # the same instant again
-            else:
-                track.clear()  # time went back: a reboot
-        track.append((t, p))
-
-    def _own_at(self, t: float) -> np.ndarray:
-        """Our own position at mission time ``t``: interpolated on the recent track (under a
-        zero-order hold the track is piecewise linear), the latest one if ``t`` is newer,
-        the oldest kept if it is older."""
-        track = self.track
-        if t >= track[-1][0]:
-            return track[-1][1]
-        for k in range(len(track) - 1, 0, -1):
-            t0, p0 = track[k - 1]
-            if t0 <= t:
-                t1, p1 = track[k]
-                return p0 + (p1 - p0) * ((t - t0) / (t1 - t0))
-        return track[0][1]
 
     def _monitor_separation(self, p_i: np.ndarray, t: float) -> None:
         """The separation monitor (controller/separation.py) over every vehicle heard; a new
@@ -806,36 +654,6 @@ class Controller:
                 self._set_phase(Phase.HOLD)
         for j, dist in restored:
             self.event(f"separation restored: vehicle {j + 1} is {dist:.3g} m away")
-
-    def _to_enu_velocity(self, v: np.ndarray, fix) -> np.ndarray:
-        if self.scenario.dimension == 3:
-            return np.asarray(v, dtype=float)
-        return np.array([v[0], v[1], ALTITUDE_GAIN * (self.scenario.site.altitude_m - fix.enu_m[2])])
-
-    def _hold(self, fix, *, before_start: bool = False) -> Target:
-        """Hold where the vehicle is (2-D: at the formation's altitude). With the position
-        path as a position (PX4's velocity estimate wanders by 0.3-0.5 m/s: a vehicle held with
-        zero velocity drifted metres), else with zero velocity. Before the mission starts
-        the hold is the vehicle's initial position when that is within HOLD_REACH_M, so
-        that the mission starts from the scenario's initial conditions: real PX4 SIH
-        vehicles, climbing above their homes, came up 1.3 m off on average (the EKF's drift)
-        and two came within 0.02 m of each other in the first seconds."""
-        if self.command_path != POSITION:
-            out = np.zeros(3)
-            if self.scenario.dimension == 2:
-                out[2] = ALTITUDE_GAIN * (self.scenario.site.altitude_m - fix.enu_m[2])
-            return Target(out)
-        if self.hold_enu is None:
-            self.ref_offset = None
-            self.hold_enu = np.array(fix.enu_m, dtype=float)
-            if before_start:
-                start = self.scenario.to_enu(self.scenario.initial_positions())[self.index]
-                if float(np.linalg.norm(start[:2] - self.hold_enu[:2])) <= HOLD_REACH_M:
-                    self.hold_enu = np.array(start, dtype=float)
-            if self.scenario.dimension == 2:
-                self.hold_enu[2] = self.scenario.site.altitude_m
-        self.reference = None  # the reference restarts where the vehicle is when the mission (re)starts
-        return Target(np.zeros(3), self.hold_enu.copy(), np.zeros(3))
 
     # ------------------------------------------------------------ bring-up
 
@@ -863,7 +681,7 @@ class Controller:
         if prof is None or self.custom_mode is None:
             return
         if not self.streams_ok:
-            if self.own_fix is not None and self.clock.knows(self.sysid) and self.response is not None:
+            if self.own_fix is not None and self.clock.knows(self.sysid) and self.formation.response is not None:
                 self.streams_ok = True
                 self.event("position and time streams flowing")
                 self.bringup.entered(self.phase, self._autopilot_now())  # its timers now on the vehicle's clock
@@ -971,12 +789,7 @@ class Controller:
     def close(self) -> None:
         """Hold the vehicle (one last setpoint); the host sends it, then closes the links and the recording."""
         if self.commanding and self.own_fix is not None:
-            # hold at once rather than coasting on the last velocity until the autopilot's timeout
-            if self.response is not None and self.command_path == POSITION:
-                self.hold_enu = None
-                self._send(self._setpoint(self._hold(self.own_fix), self.own_fix.time_boot_ms))
-            else:
-                self._send(velocity_target(np.zeros(3), self.own_fix.time_boot_ms, self.sysid))
+            self._send(self.formation.stop(self.own_fix, self.fused[self.index]))
             self.event("stopping: hold")
 
     def stats(self) -> dict:
@@ -985,7 +798,7 @@ class Controller:
         lat = np.array(self.latencies) if self.latencies else np.zeros(1)
         return {
             "cpu_s": time.process_time(), "max_rss_kb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss,  # of the process
-            "commands_sent": self.commands_sent, "steps": self.steps, "saturated_steps": self.saturated_steps,
+            "commands_sent": self.commands_sent, "steps": self.formation.steps, "saturated_steps": self.formation.saturated_steps,
             "neighbour_fixes": self.table.fixes_in, "lockstep_wait_timeouts": self.wait_timeouts, "spoofed": self.spoofed, "reordered_positions": self.reordered,
  "malformed": self.codec.stats.malformed + self.swarm_codec.stats.malformed,
             "bad_signature": self.codec.stats.bad_signature + self.swarm_codec.stats.bad_signature,
