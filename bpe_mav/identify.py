@@ -88,10 +88,18 @@ def read_tracks(paths: list[Path]) -> dict[int, Track]:
             from bpe_mav.record.reader import RecordingReadError, read_messages
 
             try:
-                for rec in read_messages(path, ("/mavlink/in", "/mavlink/out")):
-                    d = rec.data
-                    if d.get("type") in (SETPOINT, LOCAL, GLOBAL):
-                        _add(tracks, d["type"], d["fields"], int(d.get("sysid", 0)))
+                # only the three message types (a recording keeps one topic per type), else a
+                # file of the JSON format before (one topic per direction)
+                wanted = [f"/mavlink/{d}/{kind}" for d in ("in", "out") for kind in (SETPOINT, LOCAL, GLOBAL)]
+                found = False
+                for topics in (wanted, ["/mavlink/in", "/mavlink/out"]):
+                    for rec in read_messages(path, topics):
+                        found = True
+                        d = rec.data
+                        if d.get("type") in (SETPOINT, LOCAL, GLOBAL):
+                            _add(tracks, d["type"], d["fields"], int(d.get("sysid", 0)))
+                    if found:
+                        break
             except RecordingReadError as exc:
                 raise ConfigError(str(exc)) from None
         else:

@@ -170,3 +170,29 @@ def test_a_recording_of_the_json_format_before_is_read_the_same(tmp_path):
     new.close()
     (a,), (b,) = (list(read_messages(tmp_path / p, ["/mavlink/in"])) for p in ("old.mcap", "new.mcap"))
     assert {k: v for k, v in a.data.items() if k != "raw"} == b.data and b.topic == "/mavlink/in/LOCAL_POSITION_NED"
+
+
+def test_a_mavlink_topic_reads_into_numpy_columns_in_one_pass_as_its_records_decode(tmp_path):
+    """read_columns of a flight's /mavlink/in/<NAME> (unsigned, aligned: one numpy view over
+    the records) equals pymavlink's decoding record by record; a message with a string
+    (STATUSTEXT, field by field) reads the same way through its frames."""
+    import numpy as np
+
+    from bpe_mav.record.reader import read_columns
+
+    bpe_mav.fly("paper_2d_square", duration_s=2, out=tmp_path)
+    for topic in ("/mavlink/in/LOCAL_POSITION_NED", "/mavlink/in/GLOBAL_POSITION_INT", "/mavlink/out/SET_POSITION_TARGET_LOCAL_NED"):
+        times, cols = read_columns(tmp_path / "controller_2.mcap", topic)
+        rows = [m.data for m in read_messages(tmp_path / "controller_2.mcap", [topic])]
+        assert len(times) == len(rows) > 90
+        for name in rows[0]["fields"]:
+            want = np.array([np.nan if r["fields"][name] is None else r["fields"][name] for r in rows])
+            assert np.array_equal(cols[name], want.astype(cols[name].dtype), equal_nan=True), (topic, name)
+        assert (cols["mav_sysid"] == [r["sysid"] for r in rows]).all() and (cols["mav_compid"] == [r["compid"] for r in rows]).all()
+    rec = Recorder(tmp_path / "text.mcap")
+    tx = Codec(3, 1)
+    for k in range(3):
+        rec.write_mavlink("in", k, tx.encode(mavlink.MAVLink_statustext_message(6, f"line {k}".encode())))
+    rec.close()
+    _, cols = read_columns(tmp_path / "text.mcap", "/mavlink/in/STATUSTEXT")
+    assert list(cols["text"]) == ["line 0", "line 1", "line 2"] and list(cols["mav_sysid"]) == [3, 3, 3]

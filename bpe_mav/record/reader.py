@@ -118,10 +118,13 @@ def _summary_reader(f: BinaryIO) -> SeekingReader | None:
 
 
 def read_columns(path: str | Path, topic: str) -> tuple[np.ndarray, dict[str, np.ndarray]]:
-    """One of the project's CDR topics of a file (``/truth/swarm``) as numpy columns, decoded
-    in one pass: (log times in ns, field -> array; record/cdr.py: Struct.columns). Records of
-    different lengths (a swarm that changed size) are decoded one by one and stacked; JSON
-    records of files written before are read through ``read_messages``."""
+    """One CDR topic of a file as numpy columns, decoded in one pass: (log times in ns,
+    field -> array). The project's topics (``/truth/swarm``; record/cdr.py: Struct.columns),
+    and a MAVLink message type (``/mavlink/in/LOCAL_POSITION_NED``: pymavlink's field names
+    and the frame's ``mav_sysid``, ``mav_seq``, ...; record/mavlink.py: dtype). Records that
+    do not share one layout (a swarm that changed size, signed frames, a message with a
+    string) are decoded one by one and stacked; JSON records of files written before are
+    read through ``read_messages``."""
     schema_of: dict[str, str] = {}
 
     def raw(channel: Channel, schema: Schema | None):
@@ -137,6 +140,9 @@ def read_columns(path: str | Path, topic: str) -> tuple[np.ndarray, dict[str, np
     struct_ = STRUCTS.get(schema_of.get(topic, ""))
     if not records:
         return np.zeros(0, dtype=np.int64), {}
+    lay = cdr.layout_by_schema(schema_of.get(topic, ""))
+    if lay is not None:
+        return np.array(times), _mavlink_columns(lay, records)
     if struct_ is None:  # the JSON records of an older file
         keys = records[0].keys()
         return np.array(times), {k: np.array([r[k] for r in records]) for k in keys if not isinstance(records[0][k], (str, dict))}
@@ -145,6 +151,19 @@ def read_columns(path: str | Path, topic: str) -> tuple[np.ndarray, dict[str, np
     except ValueError:
         rows = [struct_.decode(r) for r in records]
         return np.array(times), {k: np.array([r[k] for r in rows], dtype=object) for k in rows[0]}
+
+
+def _mavlink_columns(lay: cdr.Layout, records: list[bytes]) -> dict[str, np.ndarray]:
+    dt = cdr.dtype(lay)
+    if dt is not None and all(len(r) == dt.itemsize for r in records):
+        table = np.frombuffer(b"".join(records), dtype=dt)
+        return {name: table[name].copy() for name in dt.names or ()}
+    rows = [mavlink_dict(lay, r) for r in records]
+    fields = {name: np.array([np.nan if (v := r["fields"][name]) is None else v for r in rows if r is not None])
+              for name in rows[0]["fields"]} if rows and rows[0] is not None else {}
+    fields["mav_sysid"] = np.array([r["sysid"] for r in rows if r is not None])
+    fields["mav_compid"] = np.array([r["compid"] for r in rows if r is not None])
+    return fields
 
 
 def read_messages(path: str | Path, topics: Iterable[str] | None = None) -> Iterator[RecordedMessage]:
