@@ -396,3 +396,44 @@ def test_on_the_built_in_simulator_the_controller_flies_the_scenarios_response(c
         assert f"the built-in simulator: flying the {want} response (the scenario's [vehicle] response)" in events
         predicted = bpe_mav.simulate(s, duration_s=2).delta_norm[-1]
         assert abs(flown.summary.delta_norm[-1] - predicted) < (2e-3 if want == "ideal" else 0.25 * predicted)
+
+
+def test_in_real_time_a_step_waits_up_to_5_ms_for_a_neighbour_in_pace_then_goes_on(configs, tmp_path):
+    """Real time, the clock the test's: vehicle 2's position of our instant coming 3 ms after
+    our own is waited for (the command goes when it comes, its bearing of the same instant);
+    one coming 8 ms after is not: the command goes at 5 ms, with vehicle 2's position of the
+    frame before (a bearing 20 ms old). So both ends of an edge use one instant whenever the
+    neighbour is on time, whatever the machine is doing between."""
+    from bpe_mav.controller.host import open_recording
+
+    rig = _flying_px4(configs, lockstep=False)
+    rig.ctl.recording = True
+    rig.host.recorder = open_recording(tmp_path / "c.mcap", rig.sc, rig.ctl.cfg)
+    dt = 1.0 / rig.sc.control.rate_hz
+    log = []
+    for k in range(40):
+        t = k * dt
+        p = rig.desired_enu(t)
+        rig.position(0, t, p[0])
+        rig.deliver()
+        waited = len(_setpoints(rig.sent())) == 0
+        late = 0.008 if k in (20, 30) else 0.003
+        rig.clock.t += 0.005 if late > 0.005 else late
+        rig.deliver()  # the wait ends here for the late one
+        sent_before = len(_setpoints(rig.sent()))
+        rig.clock.t += late - 0.005 if late > 0.005 else 0.0
+        rig.position(1, t, p[1])
+        rig.deliver()
+        sent_after = len(_setpoints(rig.sent()))
+        log.append((k, waited, sent_before, sent_after))
+        rig.clock.t += dt - late
+    rig.host.recorder.close()
+    ages = {round(r.data["t_s"] / dt): max((b["age_s"] for b in r.data["bearings"]), default=None)
+            for r in read_messages(tmp_path / "c.mcap", ["/controller/step"])}
+    for k, waited, before, after in log[1:]:
+        if k in (20, 30):
+            assert (waited, before, after) == (True, 1, 0), k  # went at the end of the wait, without it
+            assert ages[k] == pytest.approx(dt), k  # its position of the frame before
+        else:
+            assert (waited, before, after) == (True, 0, 1), k  # went when it came
+            assert ages[k] == 0.0, k

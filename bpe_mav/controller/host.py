@@ -69,15 +69,16 @@ class Hosted:
                     swarm.send_to(data, addr)
             c.outbox.clear()
         rec = self.recorder
-        if rec is not None:
-            if c.mavlink_records:
+        if c.mavlink_records:
+            if rec is not None:
                 for direction, ns, data in c.mavlink_records:
                     rec.write_mavlink(direction, ns, data)
-                c.mavlink_records.clear()
-            if c.records:
+            c.mavlink_records.clear()
+        if c.records:
+            if rec is not None:
                 for topic, ns, payload in c.records:
                     rec.write(topic, ns, payload)
-                c.records.clear()
+            c.records.clear()
 
     def on_vehicle(self) -> None:
         self.core.on_vehicle(self.link.recv())
