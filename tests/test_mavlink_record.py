@@ -83,6 +83,15 @@ def test_every_message_of_the_dialect_reads_back_through_mcaps_ros2_decoder_and_
         sent[mid] = frame
         rec.write_mavlink("in", 1_700_000_000_000_000_000 + mid, frame)
     rec.close()
+    # each message type a second time, trimmed to its first byte or not (the writer's path for
+    # a type it has seen, which the first pass only prepared), rebuilt byte for byte too
+    again = Recorder(tmp_path / "again.mcap")
+    for mid, frame in sent.items():
+        again.write_mavlink("in", 1, frame)
+        again.write_mavlink("in", 2, frame)
+    again.close()
+    rebuilt = [f for _, _, f in mavlink_frames(tmp_path / "again.mcap")]
+    assert rebuilt == [f for frame in sent.values() for f in (frame, frame)]
     rx = mavlink.MAVLink(None)
     checked = mismatched = 0
     for lay, topic, data, decoded in _read_back(tmp_path / "all.mcap"):
@@ -111,12 +120,14 @@ def test_a_mavlink_1_frame_and_a_datagram_of_frames_are_recorded_as_they_came(tm
     tx = Codec(3, 1)
     gpi = tx.encode(mavlink.MAVLink_global_position_int_message(1234, 473977420, 85455940, 498000, 10000, 1, -2, 3, 9000))
     text = tx.encode(mavlink.MAVLink_statustext_message(6, b"EKF3 IMU0 is using GPS"))
-    datagram = hb + gpi + text + gpi[:7]
+    trimmed = tx.encode(mavlink.MAVLink_local_position_ned_message(1234, 1.5, -2.25, 0.0, 0.0, 0.0, 0.0))  # 3 zero floats trimmed
+    assert trimmed[1] < 28
+    datagram = hb + gpi + trimmed + trimmed + text + gpi[:7]
     rec = Recorder(tmp_path / "d.mcap")
     rec.write_mavlink("in", 1, datagram)
     rec.close()
     frames = [f for _, _, f in mavlink_frames(tmp_path / "d.mcap")]
-    assert frames == [hb, gpi, text]
+    assert frames == [hb, gpi, trimmed, trimmed, text]
     decoded = {lay.name: d for lay, _, _, d in _read_back(tmp_path / "d.mcap")}
     assert decoded["STATUSTEXT"].text == "EKF3 IMU0 is using GPS" and decoded["GLOBAL_POSITION_INT"].lat == 473977420
     assert decoded["HEARTBEAT"].mav_magic == 0xFE and decoded["HEARTBEAT"].custom_mode == 4
