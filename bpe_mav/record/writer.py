@@ -90,7 +90,7 @@ class Recorder:
         self._offset = 0
         self._compressor = zstandard.ZstdCompressor(level=ZSTD_LEVEL)
         self._channels: dict[str, int] = {}
-        self._mavlink_topics: dict[tuple[str, int], str] = {}  # (direction, msgid) -> its topic
+        self._mavlink_channels: dict[tuple[str, int], int] = {}  # (direction, msgid) -> its channel
         self._schemas: dict[str, int] = {}
         self._schema_records: list[bytes] = []
         self._channel_records: list[bytes] = []
@@ -167,13 +167,33 @@ class Recorder:
     def write_mavlink(self, direction: str, log_time_ns: int, data: bytes) -> None:
         """Every MAVLink frame of a datagram, each on ``/mavlink/<direction>/<NAME>`` as a
         CDR record (record/mavlink.py); ids outside the dialect are left out."""
-        topics = self._mavlink_topics
-        for lay, rec in records_of(data):
-            topic = topics.get((direction, lay.msgid))
-            if topic is None:
-                topic = topics[(direction, lay.msgid)] = f"/mavlink/{direction}/{lay.name}"
-                self.channel(topic, lay.schema_name, lay.schema)
-            self.write(topic, log_time_ns, rec)
+        records = records_of(data)
+        if not records:
+            return
+        ids = self._mavlink_channels
+        t, now = int(log_time_ns), time.time_ns()
+        chunk, index, seqs = self._chunk, self._index, self._seq
+        if chunk:
+            if t < self._chunk_start:
+                self._chunk_start = t
+            elif t > self._chunk_end:
+                self._chunk_end = t
+        else:
+            self._chunk_start = self._chunk_end = t
+        for lay, rec in records:  # write's steps, once for the datagram where they can be
+            cid = ids.get((direction, lay.msgid))
+            if cid is None:
+                cid = ids[(direction, lay.msgid)] = self.channel(f"/mavlink/{direction}/{lay.name}", lay.schema_name, lay.schema)
+            seq = seqs[cid] = seqs[cid] + 1
+            entries = index.get(cid)
+            if entries is None:
+                entries = index[cid] = []
+            entries += (t, len(chunk))
+            chunk += _MESSAGE.pack(OP_MESSAGE, _MESSAGE_HEAD + len(rec), cid, seq & 0xFFFFFFFF, t, now)
+            chunk += rec
+        self.messages += len(records)
+        if len(chunk) >= CHUNK_SIZE or time.monotonic() - self._last_flush >= self._flush_interval:
+            self.flush()
 
     def flush(self) -> None:
         """Close the current chunk and push it to the OS (what a SIGKILL cannot take back)."""
