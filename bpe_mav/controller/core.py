@@ -162,7 +162,6 @@ class Controller:
         self.cfg = config
         self.index = config.vehicle
         self.sysid = config.vehicle + 1
-        self.motion = scenario.motion()
         self.dt = 1.0 / scenario.control.rate_hz
         self.frame = EnuFrame(GeodeticOrigin(scenario.site.origin_lat_deg, scenario.site.origin_lon_deg, scenario.site.origin_alt_m))
         self.graph = scenario.graph()
