@@ -142,37 +142,26 @@ class Recorder:
 
     def write(self, topic: str, log_time_ns: int, payload: dict[str, Any] | bytes) -> None:
         """Append one message (a dict, or bytes already encoded) to a registered topic."""
-        cid = self._channels[topic]
         data = payload if isinstance(payload, bytes) else orjson.dumps(payload, option=_ORJSON)
-        t = int(log_time_ns)
-        seq = self._seq[cid] = self._seq[cid] + 1
-        chunk = self._chunk
-        index = self._index.get(cid)
-        if index is None:
-            index = self._index[cid] = []
-        if chunk:
-            if t < self._chunk_start:
-                self._chunk_start = t
-            elif t > self._chunk_end:
-                self._chunk_end = t
-        else:
-            self._chunk_start = self._chunk_end = t
-        index += (t, len(chunk))
-        chunk += _MESSAGE.pack(OP_MESSAGE, _MESSAGE_HEAD + len(data), cid, seq & 0xFFFFFFFF, t, time.time_ns())
-        chunk += data
-        self.messages += 1
-        if len(chunk) >= CHUNK_SIZE or time.monotonic() - self._last_flush >= self._flush_interval:
-            self.flush()
+        self._append(int(log_time_ns), ((self._channels[topic], data),))
 
     def write_mavlink(self, direction: str, log_time_ns: int, data: bytes) -> None:
         """Every MAVLink frame of a datagram, each on ``/mavlink/<direction>/<NAME>`` as a
         CDR record (record/mavlink.py); ids outside the dialect are left out."""
-        records = records_of(data)
-        if not records:
-            return
         ids = self._mavlink_channels
-        t, now = int(log_time_ns), time.time_ns()
-        chunk, index, seqs = self._chunk, self._index, self._seq
+        out = []
+        for lay, rec in records_of(data):
+            cid = ids.get((direction, lay.msgid))
+            if cid is None:
+                cid = ids[(direction, lay.msgid)] = self.channel(f"/mavlink/{direction}/{lay.name}", lay.schema_name, lay.schema)
+            out.append((cid, rec))
+        if out:
+            self._append(int(log_time_ns), out)
+
+    def _append(self, t: int, messages) -> None:
+        """Messages (channel id, bytes) of one log time into the current chunk, with their
+        index entries; the chunk is flushed when full or due."""
+        chunk, index, seqs, now = self._chunk, self._index, self._seq, time.time_ns()
         if chunk:
             if t < self._chunk_start:
                 self._chunk_start = t
@@ -180,18 +169,15 @@ class Recorder:
                 self._chunk_end = t
         else:
             self._chunk_start = self._chunk_end = t
-        for lay, rec in records:  # write's steps, once for the datagram where they can be
-            cid = ids.get((direction, lay.msgid))
-            if cid is None:
-                cid = ids[(direction, lay.msgid)] = self.channel(f"/mavlink/{direction}/{lay.name}", lay.schema_name, lay.schema)
+        for cid, data in messages:
             seq = seqs[cid] = seqs[cid] + 1
             entries = index.get(cid)
             if entries is None:
                 entries = index[cid] = []
             entries += (t, len(chunk))
-            chunk += _MESSAGE.pack(OP_MESSAGE, _MESSAGE_HEAD + len(rec), cid, seq & 0xFFFFFFFF, t, now)
-            chunk += rec
-        self.messages += len(records)
+            chunk += _MESSAGE.pack(OP_MESSAGE, _MESSAGE_HEAD + len(data), cid, seq & 0xFFFFFFFF, t, now)
+            chunk += data
+            self.messages += 1
         if len(chunk) >= CHUNK_SIZE or time.monotonic() - self._last_flush >= self._flush_interval:
             self.flush()
 
