@@ -124,6 +124,19 @@ def _wait_for(path: Path, timeout_s: float = 20.0) -> None:
         time.sleep(0.1)
 
 
+def _wait_for_frames(path: Path, sc, timeout_s: float = 20.0) -> int:
+    """Truth frames in the recording once its first chunk is on disk (the file's header,
+    schemas and metadata are written at open, before the first frame)."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        if path.exists():
+            frames = load_truth(path, sc).frames
+            if frames:
+                return frames
+        assert time.monotonic() < deadline, f"{path} holds no frame after {timeout_s:.0f} s"
+        time.sleep(0.1)
+
+
 def _run_killing_a_controller(cfg, out: Path, base: int, flags: list[str], after_s: float, *links: str) -> str:
     """``run CONFIG --speedup 1 --restart FLAGS`` with the controller process on ``links``
     killed by SIGKILL ``after_s`` wall seconds after the simulator's recording appears;
@@ -241,8 +254,7 @@ def test_controllers_ride_out_a_simulator_killed_and_restarted(configs, tmp_path
                                       "--record", str(tmp_path / name)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
         first = sim("sim1.mcap", 60)
-        time.sleep(1.0)
-        _wait_for(tmp_path / "sim1.mcap")
+        frames_before = _wait_for_frames(tmp_path / "sim1.mcap", sc)  # its first chunk: frames are flowing
         started = time.monotonic()
         time.sleep(4.0)
         first.send_signal(signal.SIGKILL)
@@ -260,7 +272,8 @@ def test_controllers_ride_out_a_simulator_killed_and_restarted(configs, tmp_path
     assert codes == [0, 0, 0, 0]
 
     first_truth = load_truth(tmp_path / "sim1.mcap", sc)
-    assert not is_complete(tmp_path / "sim1.mcap") and first_truth.frames > 50 * (alive_s - 1.0)
+    # at most the last flush interval (1 s) of the 4 s it lived on is lost
+    assert not is_complete(tmp_path / "sim1.mcap") and first_truth.frames - frames_before > 50 * (alive_s - 1.0)
     for i in range(1, 5):
         log = (tmp_path / f"controller_{i}.log").read_text()
         assert "link lost: no HEARTBEAT for 3 s" in log and "link back" in log and "Traceback" not in log
