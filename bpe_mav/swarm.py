@@ -4,7 +4,8 @@ The same simulator (sim/server.py) and controllers (controller/core.py) as ``bpe
 flies with one process each, speaking the same MAVLink bytes, recording the same MCAP
 files; only the links are in memory (mavlink/transport.py: MemoryNetwork) and one thread
 runs everything: whenever the simulator waits for input, the controllers handle what
-reached them until nothing more moves, and are ticked. In lockstep the run is
+reached them until nothing more moves, and are ticked; the steps due meanwhile are
+stepped together (controller/host.py: complete). In lockstep the run is
 deterministic and equals the multi-process one frame by frame.
 """
 
@@ -15,7 +16,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from bpe_mav.controller.core import Controller, ControllerConfig
-from bpe_mav.controller.host import Hosted, open_recording
+from bpe_mav.controller.host import Hosted, complete, open_recording
 from bpe_mav.formation.response import ResponseModel
 from bpe_mav.formation.scenario import LinkImpairment, Scenario
 from bpe_mav.mavlink.transport import MemoryNetwork
@@ -73,6 +74,7 @@ class Swarm:
             rec = open_recording(out / f"controller_{i + 1}.mcap", scenario, c) if out else None
             core = Controller(scenario, c, addresses=swarm_addresses, recording=rec is not None)
             self.hosted.append(Hosted(core, ctl_links[i], swarm_links[i], rec))
+            self.hosted[-1].batched = True
         self.controllers: list[Controller] = [h.core for h in self.hosted]
         self._ends = list(zip(self.hosted, ctl_links, swarm_links))  # each controller's own (in-memory) ends
         self.sim.idle = self._idle
@@ -98,6 +100,7 @@ class Swarm:
                 if swarm.inbox:
                     h.on_swarm()
                     moved = True
+        complete(self.hosted)
         now = time.monotonic()
         wait = MAX_IDLE_WAIT_S
         for h in self.hosted:
@@ -105,6 +108,7 @@ class Swarm:
             if self.sim.awaiting_answers:
                 h.end_wait()
             wait = min(wait, h.core.wake_plan(now)[1])
+        complete(self.hosted)  # every step due in this pass, in one evaluation
         return wait
 
     def request_stop(self, *_: object) -> None:

@@ -244,14 +244,12 @@ def test_the_law_step_is_the_stacked_law_of_the_same_instant_plus_the_exact_incr
 
 @pytest.mark.parametrize("n", [4, 12])
 def test_the_law_step_pairs_each_bearing_with_p_star_at_its_two_ends_in_small_and_large_formations(n):
-    """Eq. ui with every bearing stamped at its own instants, in a formation small enough
-    for p* of every agent (4) and one where the step evaluates only the agents it needs
-    (12, 3-D, scaling and rotating): v = v*_i - k_p sum_j pi_g (p*_j(t_j) - p*_i(t_self)),
-    against p* evaluated agent by agent."""
-    from bpe_mav.controller.law import ALL_AGENTS_UP_TO, Law
+    """Eq. ui with every bearing stamped at its own instants, in formations of 4 and 12
+    (3-D, scaling and rotating): v = v*_i - k_p sum_j pi_g (p*_j(t_j) - p*_i(t_self)),
+    against p* evaluated for the whole formation at each instant."""
+    from bpe_mav.controller.law import Law
     from bpe_mav.formation.trajectory import SimilarityMotion
 
-    assert 4 <= ALL_AGENTS_UP_TO < 12
     rng = np.random.default_rng(n)
     motion = SimilarityMotion(shape_m=rng.normal(0.0, 3.0, (n, 3)), center_m=np.array([0.5, -1.0, 0.2]),
                               velocity_m_s=np.array([0.3, 0.1, -0.05]), rotation_rate_rad_s=0.2,
@@ -270,6 +268,46 @@ def test_the_law_step_pairs_each_bearing_with_p_star_at_its_two_ends_in_small_an
     assert np.allclose(step.desired, motion.positions(t)[i], atol=1e-12)
     assert np.allclose(step.desired_lead, motion.positions(t + lead + np.array([-dt, 0.0, dt]))[:, i], atol=1e-12)
     assert np.abs(step.velocity - ff).max() > 0.05  # the feedback is there to check
+
+
+def test_vehicles_stepped_together_get_each_the_command_it_gets_alone_bit_for_bit():
+    """A host's vehicles due together are stepped in one evaluation (law.step_laws): with
+    0 to 3 bearings each, stamped and naive, different gains, leads and speed limits, two
+    motions made apart but equal and one different, each vehicle's output equals, bit for
+    bit, its step alone, in any order of the batch."""
+    from bpe_mav.controller.law import Law, LawInput, step_laws
+    from bpe_mav.formation.trajectory import SimilarityMotion
+
+    rng = np.random.default_rng(11)
+    shape = rng.normal(0.0, 3.0, (6, 3))
+
+    def motion(rate):
+        return SimilarityMotion(shape_m=shape.copy(), center_m=np.array([0.5, -1.0, 0.2]), velocity_m_s=np.array([0.3, 0.1, -0.05]),
+                                rotation_rate_rad_s=rate, axis=np.array([0.0, 0.6, 0.8]), scale_rate_per_s=0.01)
+
+    motions = [motion(0.2), motion(0.2), motion(-0.1)]
+    laws, inputs = [], []
+    for r in range(9):
+        m, i = motions[r % 3], r % 6
+        laws.append(Law(m, i, kp=0.5 + 0.3 * r, dt_s=0.02, max_speed_m_s=0.3 if r % 3 == 1 else None, stamp_bearings=r != 5))
+        t = 10.0 + 0.37 * r
+        nbrs = [j for j in range(6) if j != i][: r % 4]
+        bs = []
+        for j in nbrs:
+            age = float(rng.uniform(0.0, 0.3))
+            bs.append(_bearing(j, m.positions(t - age)[i] + rng.normal(0.0, 0.3, 3), m.positions(t - age)[j], t - age, t))
+        inputs.append(LawInput(t, bs, lead_s=0.01 * r, response_lead_s=0.1 if r % 2 else 0.0))
+    together = step_laws(laws, inputs)
+    alone = [step_laws([law], [x])[0] for law, x in zip(laws, inputs)]
+    order = rng.permutation(len(laws))
+    shuffled = step_laws([laws[k] for k in order], [inputs[k] for k in order])
+    fields = ("velocity", "feedforward", "desired", "desired_lead")
+    for a, b in zip(together, alone):
+        assert all(np.array_equal(getattr(a, f), getattr(b, f)) for f in fields) and a.saturated == b.saturated
+    for k, c in zip(order, shuffled):
+        assert all(np.array_equal(getattr(c, f), getattr(alone[k], f)) for f in fields)
+    assert any(s.saturated for s in together) and not all(s.saturated for s in together)
+    assert [np.array_equal(s.velocity, np.zeros(3)) for s in together] == [len(x.bearings) == 0 for x in inputs]  # holds
 
 
 def test_a_late_bearing_is_paired_with_p_star_of_its_own_instant():

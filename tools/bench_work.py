@@ -5,9 +5,9 @@
 Flies the paper's 2-D square in one process (``bpe_mav.swarm``: lockstep, recording on),
 once as it is, then once with the primitives that every hosting runs counted and timed
 where they run: MAVLink decoding and framing (mavlink/codec.py), messages made into
-records (record/mavlink.py), records written (record/writer.py), the law step
-(controller/law.py), the fleet's physics and its telemetry (sim/physics.py,
-sim/telemetry.py). Then times each primitive again on inputs kept from the flight,
+records (record/mavlink.py), records written (record/writer.py), the law (controller/
+law.py: step_laws, the steps due together in one call), the fleet's physics and its
+telemetry (sim/physics.py, sim/telemetry.py). Then times each primitive again on inputs kept from the flight,
 warm, in a tight loop.
 
 Prints, per frame: each primitive's calls, its cost in the flight and warm; the rest of
@@ -32,7 +32,7 @@ sys.path.insert(0, str(ROOT))
 
 import sim.telemetry as telemetry  # noqa: E402
 from bpe_mav.api import load  # noqa: E402
-from bpe_mav.controller.law import Law  # noqa: E402
+import bpe_mav.controller.core as core  # noqa: E402
 from bpe_mav.mavlink.codec import Codec  # noqa: E402
 import bpe_mav.record.writer as writer  # noqa: E402
 from bpe_mav.record.writer import Recorder  # noqa: E402
@@ -105,9 +105,10 @@ def main() -> None:
     probes = {
         "decode (per datagram)": (Codec, "decode"), "encode (a message)": (Codec, "encode"),
         "frame (a packed payload)": (Codec, "frame"), "write a record": (Recorder, "write"),
-        "law step": (Law, "step"), "physics step": (FleetPhysics, "step"),
+        "physics step": (FleetPhysics, "step"),
     }
-    functions = {"datagram -> CDR records": [(writer, "records_of")], "telemetry payloads": [(telemetry, "payloads")]}
+    functions = {"law (the steps due, at once)": [(core, "step_laws")],
+                 "datagram -> CDR records": [(writer, "records_of")], "telemetry payloads": [(telemetry, "payloads")]}
     made: dict[str, Probe] = {}
     saved = []
     for name, (owner, attr) in probes.items():

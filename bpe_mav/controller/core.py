@@ -43,7 +43,7 @@ import logging
 import math
 import statistics
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from collections import deque
 from dataclasses import dataclass
 from typing import Any
@@ -54,6 +54,7 @@ from bpe_mav.controller.bringup import BringUp, BringUpError, Phase, VehicleStat
 from bpe_mav.controller.cadence import Cadence
 from bpe_mav.controller.clocks import ClockOffsets
 from bpe_mav.controller.formation_step import FormationStep, Target
+from bpe_mav.controller.law import LawInput, LawStep, step_laws
 from bpe_mav.controller.neighbours import REBOOT_STEP_MS, NeighbourTable
 from bpe_mav.controller.pacing import PaceRecord
 from bpe_mav.controller.relay import RelayPolicy
@@ -98,6 +99,31 @@ def resolve_response_name(given: str | None, scenario: str, firmware: str | None
     if given is not None:
         return given
     return scenario if firmware == SIMULATOR else "autopilot"
+
+
+@dataclass(frozen=True, slots=True)
+class StepPlan:
+    """A control step made up to the law: own position ``p_i`` (scenario frame) at mission
+    time ``t`` from ``fix``, its bearings, the neighbours left out (``stale``) and what the
+    law is given (controller/law.py)."""
+
+    t: float
+    p_i: np.ndarray
+    fix: PositionFix
+    bearings: list
+    stale: list[int]
+    law_input: LawInput
+
+
+def complete_steps(controllers: Iterable["Controller"]) -> None:
+    """Finish every step that awaits its law among ``controllers``, with the law evaluated
+    for all of them at once (controller/law.py: step_laws): a host calls it once it has
+    handed its controllers what arrived; a controller alone is a batch of one."""
+    due = [c for c in controllers if c.awaiting is not None]
+    if due:
+        laws = step_laws([c.formation.law for c in due], [c.awaiting[2].law_input for c in due])  # type: ignore[index]
+        for c, law in zip(due, laws):
+            c.complete_step(law)
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -216,6 +242,9 @@ class Controller:
         self.commanding = False
         # a step waiting for neighbours: (time_boot_ms, wall deadline, wall received, neighbours awaited)
         self.pending: tuple[int, float, float, set[int]] | None = None
+        # a step made up to its law, for the host to evaluate with others (complete_steps):
+        # (time_boot_ms, wall received, plan); finished before anything else reaches the controller
+        self.awaiting: tuple[int, float, StepPlan] | None = None
         self.step_t_s: float | None = None  # own mission time of the latest step started
         self.step_boot_ms: int | None = None  # ... and its time_boot_ms
         self.reordered = 0  # own positions older than one already had
@@ -322,6 +351,7 @@ class Controller:
     def _on_vehicle(self, msg, *, step: bool = True) -> None:
         """One message from the link to our vehicle; a GLOBAL_POSITION_INT starts a control
         step unless ``step`` is False (a newer one came in the same read)."""
+        self._settle()
         if msg.get_srcSystem() != self.sysid or msg.get_srcComponent() != MAV_COMP_ID_AUTOPILOT1:
             return
         kind = msg.get_type()
@@ -421,6 +451,7 @@ class Controller:
     def _on_swarm(self, msg, addr: Address | None) -> None:
         """A vehicle's message relayed by its controller, which sends only from its own
         swarm port: anything claiming that sysid from another address is a spoof, dropped."""
+        self._settle()
         src = msg.get_srcSystem() - 1
         if not 0 <= src < self.scenario.n or src == self.index or msg.get_srcComponent() != MAV_COMP_ID_AUTOPILOT1:
             self.spoofed += 1
@@ -585,22 +616,46 @@ class Controller:
             self._maybe_finish()
 
     def _finish_step(self) -> None:
+        self._settle()
         assert self.pending is not None
         boot_ms, _, received_wall, _ = self.pending
         self.pending = None
-        target = self._target()
-        if target is not None:
-            self._timesync(boot_ms)  # first, so it arrives with the command, not a frame after it (lockstep)
-            self._send(self.formation.setpoint(target, boot_ms, self.fused[self.index], self.own_fix))
-            self.commands_sent += 1
-            self.last_step_ms = boot_ms
-            newest = max([received_wall, *(self.fix_wall.get(j, 0.0) for j in self.neighbours)])
-            self.latencies.append(self.clock_s() - newest)
-            if not self.cfg.lockstep and self.phase == Phase.FLY:
-                self.sleep.stepped(boot_ms, received_wall, self.step_cadence.next_ms)
+        plan = self._plan()
+        if isinstance(plan, StepPlan):
+            self.awaiting = (boot_ms, received_wall, plan)  # the law is evaluated by complete_steps
+        elif plan is not None:
+            self._command_out(plan, boot_ms, received_wall)
 
-    def _target(self) -> Target | None:
-        """What to send for the latest own position, or None to send nothing."""
+    def complete_step(self, law: LawStep) -> None:
+        """The step that awaits its law (``awaiting``), finished with the law's output for its
+        ``law_input``: its target, its record and its command."""
+        assert self.awaiting is not None
+        boot_ms, received_wall, plan = self.awaiting
+        self.awaiting = None
+        step, fix = self.formation, plan.fix
+        target = step.finish(plan.t, plan.p_i, fix, law, self.lead_s, self.fused[self.index])
+        if self.recording:
+            self._record("/controller/step", STEP.encode(step.record(plan.t, fix, plan.p_i, law, target, self.lead_s,
+                                                                     plan.bearings, plan.stale)))
+        self._command_out(target, boot_ms, received_wall)
+
+    def _settle(self) -> None:
+        """Finish the step that awaits its law, alone, before anything else changes the controller."""
+        if self.awaiting is not None:
+            complete_steps([self])
+
+    def _command_out(self, target: Target, boot_ms: int, received_wall: float) -> None:
+        self._timesync(boot_ms)  # first, so it arrives with the command, not a frame after it (lockstep)
+        self._send(self.formation.setpoint(target, boot_ms, self.fused[self.index], self.own_fix))
+        self.commands_sent += 1
+        self.last_step_ms = boot_ms
+        newest = max([received_wall, *(self.fix_wall.get(j, 0.0) for j in self.neighbours)])
+        self.latencies.append(self.clock_s() - newest)
+        if not self.cfg.lockstep and self.phase == Phase.FLY:
+            self.sleep.stepped(boot_ms, received_wall, self.step_cadence.next_ms)
+
+    def _plan(self) -> "Target | StepPlan | None":
+        """What to send for the latest own position: a Target, a StepPlan for the law, or None to send nothing."""
         fix, t = self.own_fix, self.own_time_s
         if self.phase == Phase.CONNECT and not self.cfg.lockstep and fix is not None and self.armed and self.profile is not None \
                 and self.custom_mode is not None and self.profile.is_offboard(self.custom_mode):
@@ -630,10 +685,7 @@ class Controller:
             if j in fresh:
                 self.stale_reported.discard(j)
                 self.event(f"neighbour {j + 1} back")
-        target, law = step.step(t, p_i, fix, bearings, self.lead_s, self.fused[self.index])
-        if self.recording:
-            self._record("/controller/step", STEP.encode(step.record(t, fix, p_i, law, target, self.lead_s, bearings, stale)))
-        return target
+        return StepPlan(t, p_i, fix, bearings, stale, step.law_input(t, bearings, self.lead_s))
 
     def _monitor_separation(self, p_i: np.ndarray, t: float) -> None:
         """The separation monitor (controller/separation.py) over every vehicle heard; a new
@@ -725,6 +777,7 @@ class Controller:
         """What is due without input: the 1 Hz HEARTBEAT, the connect and link-lost timeouts,
         a step whose wait for neighbours ends, the bring-up. Raises LinkTimeout when no
         HEARTBEAT came within the connect timeout."""
+        self._settle()
         now = self.clock_s()
         self._heartbeat(now)
         if self.heartbeat_wall is None and now - self.started > self.cfg.connect_timeout_s:
@@ -752,6 +805,7 @@ class Controller:
 
     def on_swarm(self, datagrams: list[tuple[bytes, Address | None]]) -> None:
         """Neighbours' messages, relayed by their controllers."""
+        self._settle()
         for datagram, addr in datagrams:
             for msg in self.swarm_codec.decode(datagram):
                 self._log_mavlink("neighbours", msg)
@@ -761,6 +815,7 @@ class Controller:
         """What our vehicle's link delivered: relayed at once, then handled in order; if
         positions queued up, a step is taken for the newest only (the older ones are fused
         and recorded, but a command for them would already be late)."""
+        self._settle()
         batch = []
         for data, addr in datagrams:
             msgs = self.codec.decode(data, stream=self.stream)
@@ -787,6 +842,7 @@ class Controller:
 
     def close(self) -> None:
         """Hold the vehicle (one last setpoint); the host sends it, then closes the links and the recording."""
+        self._settle()
         if self.commanding and self.own_fix is not None:
             self._send(self.formation.stop(self.own_fix, self.fused[self.index]))
             self.event("stopping: hold")

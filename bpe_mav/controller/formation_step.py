@@ -21,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from bpe_mav.controller.law import Law, LawStep
+from bpe_mav.controller.law import Law, LawInput, LawStep
 from bpe_mav.formation import response as plant
 from bpe_mav.formation.command import (FADE_IN_S, POSITION, PositionReference, TrackingCorrection, choose, feedback_weight,
                                       formation_gain, tracking_gain)
@@ -47,7 +47,8 @@ class Target:
 
 class FormationStep:
     """The formation step of vehicle ``index``: ``configure`` it once the vehicle's response
-    is known, then ``step`` at every own position of the mission (``hold`` before it)."""
+    is known, then at every own position of the mission give the law its ``law_input`` and
+    ``finish`` with what it says (``hold`` before the mission)."""
 
     def __init__(self, scenario: Scenario, index: int, *, command: str, stamp_bearings: bool,
                  report: Callable[[str, int], None]) -> None:
@@ -95,12 +96,16 @@ class FormationStep:
 
     # ------------------------------------------------------------ the step
 
-    def step(self, t: float, p_i: np.ndarray, fix: Any, bearings: list, lead_s: float, local: SharedPosition) -> tuple[Target, LawStep]:
+    def law_input(self, t: float, bearings: list, lead_s: float) -> LawInput:
+        """What the law (controller/law.py: step_laws) is given for the step at mission time
+        ``t`` with the bearings of this step; ``lead_s``: the measured lag of the link."""
+        return LawInput(t, bearings, lead_s, self.response_lead_s)
+
+    def finish(self, t: float, p_i: np.ndarray, fix: Any, law: LawStep, lead_s: float, local: SharedPosition) -> Target:
         """The target for own position ``p_i`` (scenario frame; ``fix`` its PositionFix) at
-        mission time ``t`` with the bearings of this step; ``lead_s``: the measured lag of
-        the link; ``local``: the vehicle's local frame as fused (mavlink/position.py)."""
+        mission time ``t``, from the law's output for ``law_input``; ``local``: the
+        vehicle's local frame as fused (mavlink/position.py)."""
         self.hold_enu = None
-        law = self.law.step(t, bearings, lead_s=lead_s, response_lead_s=self.response_lead_s)
         v, feedforward = law.velocity, law.feedforward
         self.steps += 1
         self.saturated_steps += int(law.saturated)
@@ -109,8 +114,8 @@ class FormationStep:
             self.report(f"speed limit {'reached: command saturated' if self.saturated else 'no longer reached'}", logging.DEBUG)
         if self.command_path == POSITION:
             v = feedforward + feedback_weight(t, self.fade_in_s) * (v - feedforward)  # faded in from mission start
-            return self._position_target(t, p_i - law.desired, v, feedforward, law.desired_lead, fix, lead_s, local), law
-        return Target(self.to_enu_velocity(v, fix)), law
+            return self._position_target(t, p_i - law.desired, v, feedforward, law.desired_lead, fix, lead_s, local)
+        return Target(self.to_enu_velocity(v, fix))
 
     def _position_target(self, t: float, p_tilde: np.ndarray, v: np.ndarray, feedforward: np.ndarray, p_lead: np.ndarray,
                          fix: Any, lead_s: float, local: SharedPosition) -> Target:

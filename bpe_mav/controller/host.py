@@ -19,7 +19,7 @@ import time
 from collections import deque
 from pathlib import Path
 
-from bpe_mav.controller.core import Controller, ControllerConfig, check_vehicle, swarm_addresses
+from bpe_mav.controller.core import Controller, ControllerConfig, check_vehicle, complete_steps, swarm_addresses
 from bpe_mav.errors import BpeMavError
 from bpe_mav.formation.scenario import Scenario
 from bpe_mav.mavlink.transport import Address, Link, LinkError, UdpLink, open_link
@@ -50,13 +50,18 @@ def open_recording(path: Path, scenario: Scenario, config: ControllerConfig) -> 
 class Hosted:
     """A controller core with what it needs from outside: its link to the vehicle, its swarm
     link and its recording. Each call hands the core its input and then does what it gave
-    back: answer the vehicle where it speaks from, send, record."""
+    back: answer the vehicle where it speaks from, send, record. A step that awaits its
+    law is finished at once, alone, unless ``batched``: then the host finishes the steps of
+    all its controllers together (``complete``) once it has handed them what arrived."""
 
     def __init__(self, core: Controller, link: Link, swarm: Link, recorder: Recorder | None = None) -> None:
         self.core, self.link, self.swarm, self.recorder = core, link, swarm, recorder
+        self.batched = False
 
     def flush(self) -> None:
         c = self.core
+        if c.awaiting is not None and not self.batched:
+            complete_steps([c])
         if c.answer_to is not None:
             self.link.answer(c.answer_to)
             c.answer_to = None
@@ -182,11 +187,24 @@ class LocalSwarm(Link):
         self.udp.close()
 
 
+def complete(hosted: list[Hosted]) -> None:
+    """The steps of ``hosted`` that await their law, finished together (controller/core.py:
+    complete_steps), and what they gave back done."""
+    due = [h for h in hosted if h.core.awaiting is not None]
+    if due:
+        complete_steps([h.core for h in due])
+        for h in due:
+            h.flush()
+
+
 class Host:
-    """Runs ``controllers`` on one loop until stopped; each keeps its own links and recording."""
+    """Runs ``controllers`` on one loop until stopped; each keeps its own links and recording.
+    Their steps due in one pass of the loop are stepped together (``complete``)."""
 
     def __init__(self, controllers: list[Hosted]) -> None:
         self.controllers = controllers
+        for h in controllers:
+            h.batched = True
         self.stop_requested = False
         self.local: dict[Address, LocalSwarm] = {}
         self._local_of: dict[int, LocalSwarm] = {}  # vehicle index -> its controller's swarm link here
@@ -210,6 +228,7 @@ class Host:
             while not self.stop_requested:
                 for h in hosted:
                     h.tick()
+                complete(hosted)
                 now = time.monotonic()
                 sleep_until, timeout = now + MAX_WAIT_S, MAX_WAIT_S
                 for h in hosted:
@@ -249,6 +268,7 @@ class Host:
                         if self._relayed(h):
                             h.on_swarm()
                             moved = True
+                complete(hosted)
         except BpeMavError as exc:
             for h in hosted:
                 h.event(f"error: {exc}", logging.DEBUG)  # recorded; the command line prints it once

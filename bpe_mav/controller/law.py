@@ -1,4 +1,4 @@
-"""One vehicle's control step, without I/O: the paper's law from its measured bearings.
+"""The control step of a host's vehicles, without I/O: the paper's law from their measured bearings.
 
     v_i = v*_i - k_p sum_j pi_{g_ij} p*_ij                                  (eq. ui)
 
@@ -15,21 +15,24 @@ evaluated as a sampled controller flies it:
 It also gives what the position path (formation/command.py) needs of p*_i: now, and one
 period before, at and after t_a + the response's lead. The caller makes the bearings
 (controller/neighbours.py) and sends the result.
+
+``step_laws`` steps several vehicles in one evaluation (a host's vehicles whose steps are
+due together: every p* they need in one call, the law over all their bearings at once);
+a vehicle alone is a batch of one. Each row's arithmetic is the same whatever the batch,
+so a vehicle's command does not depend on who it was stepped with.
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from bpe_mav.controller.neighbours import Bearing
-from bpe_mav.formation.control import agent_velocity
+from bpe_mav.formation.control import agent_velocities
 from bpe_mav.formation.trajectory import SimilarityMotion
-
-
-ALL_AGENTS_UP_TO = 8  # p* of every agent up to this many (picking rows costs more than it saves)
 
 
 @dataclass(frozen=True, slots=True)
@@ -57,39 +60,78 @@ class Law:
     stamp_bearings: bool = True
 
     def step(self, t_s: float, bearings: list[Bearing], *, lead_s: float = 0.0, response_lead_s: float = 0.0) -> LawStep:
-        """The command for mission time ``t_s`` from ``bearings``; with none (no fresh
-        neighbour) zero velocity, a hold. ``lead_s``: the command's measured lag;
-        ``response_lead_s``: the position path's lead (0 on the velocity path)."""
-        i, dt = self.index, self.dt_s
-        t_apply = t_s + lead_s  # when this command takes effect on the vehicle
-        t_lead = t_apply + response_lead_s  # when the vehicle's position answers it (position path)
-        # p* at every instant this step needs, in one evaluation: now, when the command applies
-        # and one period later, about the response's lead, and each bearing's two ends; of every
-        # agent in a small formation, else of the agents the step needs (row 0 this one, row
-        # 1 + m bearing m's neighbour)
-        times = [t_s, t_apply, t_apply + dt, t_lead - dt, t_lead, t_lead + dt]
-        if self.stamp_bearings:
-            for b in bearings:
-                times += (b.t_neighbour_s, b.t_self_s)
-        rows: Sequence[int]
-        if self.motion.n > ALL_AGENTS_UP_TO:
-            p_star = self.motion.positions(np.array(times), [i, *(b.index for b in bearings)])
-            own, rows = p_star[:, 0], range(1, len(bearings) + 1)
-        else:
-            p_star = self.motion.positions(np.array(times))
-            own, rows = p_star[:, i], [b.index for b in bearings]
-        feedforward = (own[2] - own[1]) / dt
-        if bearings:
-            if self.stamp_bearings:  # p*_ij at the instants of the bearing's two ends
-                rel = [p_star[6 + 2 * m, j] - own[7 + 2 * m] for m, j in enumerate(rows)]
-            else:
-                rel = [p_star[1, j] - own[1] for j in rows]
-            v = agent_velocity([b.g for b in bearings], rel, feedforward, kp=self.kp)
-        else:
-            v = np.zeros(self.motion.d)  # no fresh neighbour: hold
-        limit, saturated = self.max_speed_m_s, False
-        if limit is not None:  # formation/control.saturate, for one row
-            speed = float(np.sqrt(v @ v))
-            if speed > limit:
-                v, saturated = v * (limit / speed), True
-        return LawStep(v, saturated, feedforward, own[0], own[3:6])
+        """This vehicle alone: ``step_laws`` for a batch of one."""
+        return step_laws([self], [LawInput(t_s, bearings, lead_s, response_lead_s)])[0]
+
+
+@dataclass(frozen=True, slots=True)
+class LawInput:
+    """One vehicle's step for the law: mission time ``t_s``, its ``bearings`` (none: no fresh
+    neighbour, zero velocity, a hold), ``lead_s`` the command's measured lag and
+    ``response_lead_s`` the position path's lead (0 on the velocity path)."""
+
+    t_s: float
+    bearings: list[Bearing] = field(default_factory=list)
+    lead_s: float = 0.0
+    response_lead_s: float = 0.0
+
+
+def step_laws(laws: Sequence[Law], inputs: Sequence[LawInput]) -> list[LawStep]:
+    """Eq. ui for each vehicle ``laws[r]`` at ``inputs[r]``, in one evaluation per desired motion."""
+    if len({law.motion.key for law in laws}) > 1:
+        out: list[LawStep | None] = [None] * len(laws)
+        groups: dict[tuple, list[int]] = {}
+        for r, law in enumerate(laws):
+            groups.setdefault(law.motion.key, []).append(r)
+        for rows in groups.values():
+            for r, one in zip(rows, _step_group([laws[r] for r in rows], [inputs[r] for r in rows])):
+                out[r] = one
+        return out  # type: ignore[return-value]
+    return _step_group(laws, inputs)
+
+
+def _step_group(laws: Sequence[Law], inputs: Sequence[LawInput]) -> list[LawStep]:
+    """Eq. ui for vehicles of one motion. p* at every (time, agent) the steps need, in one
+    call: per vehicle now, when the command applies and one period later, about the
+    response's lead, then each bearing's two ends (stamped: their own instants; else both
+    when the command applies); then the law over every bearing at once (formation/
+    control.py: agent_velocities) and each command saturated."""
+    k = len(laws)
+    motion = laws[0].motion
+    d = motion.d
+    times: list[float] = []
+    agents: list[int] = []
+    dts: list[float] = []
+    for law, x in zip(laws, inputs):
+        t, dt = x.t_s, law.dt_s
+        t_apply = t + x.lead_s  # when this command takes effect on the vehicle
+        t_lead = t_apply + x.response_lead_s  # when the vehicle's position answers it (position path)
+        times += (t, t_apply, t_apply + dt, t_lead - dt, t_lead, t_lead + dt)
+        agents += (law.index,) * 6
+        dts.append(dt)
+    owners: list[int] = []
+    g: list[np.ndarray] = []
+    for r, (law, x) in enumerate(zip(laws, inputs)):
+        t_apply = times[6 * r + 1]
+        for b in x.bearings:
+            times += (b.t_neighbour_s, b.t_self_s) if law.stamp_bearings else (t_apply, t_apply)
+            agents += (b.index, law.index)
+            owners.append(r)
+            g.append(b.g)
+    p_star = motion.positions_at(np.array(times), np.array(agents))
+    own = p_star[:6 * k].reshape(k, 6, d)
+    feedforward = (own[:, 2] - own[:, 1]) / np.array(dts)[:, None]
+    ends = p_star[6 * k:].reshape(-1, 2, d)
+    v = agent_velocities(np.array(g), ends[:, 0] - ends[:, 1], owners, feedforward, kp=[law.kp for law in laws])  # p*_ij
+    out = []
+    rows = v.tolist()
+    for r, (law, x) in enumerate(zip(laws, inputs)):
+        row, saturated = rows[r], False
+        if not x.bearings:
+            row = [0.0] * d  # no fresh neighbour: hold
+        elif law.max_speed_m_s is not None:  # formation/control.saturate, for one row
+            speed = math.sqrt(sum(c * c for c in row))
+            if speed > law.max_speed_m_s:
+                row, saturated = [c * (law.max_speed_m_s / speed) for c in row], True
+        out.append(LawStep(np.array(row), saturated, feedforward[r], own[r, 0], own[r, 3:6]))
+    return out

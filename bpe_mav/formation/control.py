@@ -27,37 +27,56 @@ def _not_unit(norm: float) -> None:
     raise ValueError(f"the control law takes unit bearings only; got a vector of norm {norm:.6g}")
 
 
-def agent_velocity(
+PLAIN_UP_TO = 24  # bearings: up to this many the terms are made in plain floats, not numpy
+
+
+def agent_velocities(
     bearings: ArrayLike,
     desired_relative: ArrayLike,
-    desired_velocity: ArrayLike,
+    owners: list[int],
+    desired_velocities: ArrayLike,
     *,
-    kp: float,
+    kp: list[float],
 ) -> np.ndarray:
-    """Velocity command of one agent (eq. ui).
+    """Velocity commands of k agents, each from its own bearings (eq. ui, agent by agent).
 
-    bearings: (k, d) unit vectors g_ij to the agent's k neighbours used this step.
-    desired_relative: (k, d) p*_ij = p*_j - p*_i for the same neighbours (m), each
-        evaluated at the time its bearing was measured.
-    desired_velocity: (d,) feedforward v*_i (m/s).
-    kp: gain k_p > 0 (1/s).
-    Returns (d,) velocity command (m/s).
+    bearings: (m, d) unit vectors g_ij, the bearings every agent uses this step.
+    desired_relative: (m, d) p*_ij = p*_j - p*_i for the same bearings (m), each evaluated
+        at the time its bearing was measured.
+    owners: (m,) the row (0..k-1) of the agent each bearing belongs to.
+    desired_velocities: (k, d) feedforward v*_i (m/s).
+    kp: (k,) gain k_p > 0 of each agent (1/s).
+    Returns (k, d) velocity commands (m/s).
 
-    Plain floats: one agent has a few neighbours in 2 or 3 dimensions, where numpy's cost
-    per call was most of the work (16 -> 3 us for two neighbours in 2-D).
+    Each bearing's term k_p pi_g p*_ij = k_p (y - g (g . y)) is subtracted from its agent's
+    v*_i, one after the other in the order given: an agent's command is the same
+    arithmetic whatever other agents it is computed with. The terms of many bearings are
+    made by numpy at once; of a few, in plain floats (numpy's cost per call would be most
+    of the work: 16 -> 3 us for two neighbours in 2-D), to the same bits.
     """
-    v = np.asarray(desired_velocity, dtype=float).tolist()
-    d = len(v)
-    for g, y in zip(np.asarray(bearings, dtype=float).tolist(), np.asarray(desired_relative, dtype=float).tolist()):
+    rows = np.asarray(desired_velocities, dtype=float).tolist()
+    if len(owners) > PLAIN_UP_TO:
+        g = np.asarray(bearings, dtype=float)
+        y = np.asarray(desired_relative, dtype=float)
+        _require_unit(g)
+        gain = np.array([kp[r] for r in owners])
+        terms = (gain[:, None] * (y - g * (g * y).sum(axis=1)[:, None])).tolist()
+        for r, term in zip(owners, terms):
+            row = rows[r]
+            for c, x in enumerate(term):
+                row[c] -= x
+        return np.array(rows)
+    for r, g_e, y_e in zip(owners, np.asarray(bearings, dtype=float).tolist(), np.asarray(desired_relative, dtype=float).tolist()):
         sq = dot = 0.0
-        for a, b in zip(g, y):
+        for a, b in zip(g_e, y_e):
             sq += a * a
             dot += a * b
         if not 1.0 - 2 * UNIT_TOLERANCE < sq < 1.0 + 2 * UNIT_TOLERANCE:
             _not_unit(sq ** 0.5)
-        for k in range(d):  # - k_p pi_g y = - k_p (y - g (g . y))
-            v[k] -= kp * (y[k] - g[k] * dot)
-    return np.array(v)
+        row, gain_r = rows[r], kp[r]
+        for c, (a, b) in enumerate(zip(g_e, y_e)):
+            row[c] -= gain_r * (b - a * dot)
+    return np.array(rows)
 
 
 def formation_velocity(

@@ -58,11 +58,16 @@ class SimilarityMotion:
     # R(a) (q_i - c) = rel + sin(a) rel K^T + (1 - cos a) rel (K^2)^T (Rodrigues), the three
     # terms (3, n, d) fixed per motion: p*(t) is then broadcasting, with no matrix per instant
     _terms: np.ndarray = field(init=False, repr=False, compare=False)
+    # the motion's parameters as bytes: equal motions, made apart, share a batch (controller/law.py)
+    key: tuple = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         k = self.generator
         rel = self.shape_m - self.center_m
         object.__setattr__(self, "_terms", np.stack([rel, rel @ k.T, rel @ (k @ k).T]))
+        object.__setattr__(self, "key", (self.shape_m.tobytes(), self.center_m.tobytes(), self.velocity_m_s.tobytes(),
+                                         float(self.rotation_rate_rad_s), np.asarray(self.axis, dtype=float).tobytes(),
+                                         float(self.scale_rate_per_s)))
 
     @property
     def n(self) -> int:
@@ -87,6 +92,17 @@ class SimilarityMotion:
         if self.scale_rate_per_s:
             rotated = np.exp(self.scale_rate_per_s * t)[..., None, None] * rotated
         return self.center_m + self.velocity_m_s * t[..., None, None] + rotated
+
+    def positions_at(self, t_s: np.ndarray, agents: np.ndarray) -> np.ndarray:
+        """p*_agents[k](t_s[k]) for N (time, agent) pairs: (N, d) (m); element for element the
+        same arithmetic as positions(), so each pair equals its entry there."""
+        t = np.asarray(t_s, dtype=float)
+        a = (self.rotation_rate_rad_s * t)[:, None]
+        rel, rel_k, rel_k2 = self._terms[:, agents]
+        rotated = rel + np.sin(a) * rel_k + (1.0 - np.cos(a)) * rel_k2
+        if self.scale_rate_per_s:
+            rotated = np.exp(self.scale_rate_per_s * t)[:, None] * rotated
+        return self.center_m + self.velocity_m_s * t[:, None] + rotated
 
     def velocities(self, t_s: float | np.ndarray) -> np.ndarray:
         """v*(t): (n, d) or (N, n, d) (m/s), the exact time derivative of positions()."""
