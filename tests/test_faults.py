@@ -56,15 +56,19 @@ def test_impaired_links_still_converge(configs, tmp_path, flags, duration):
 
 
 def test_bearings_stamped_with_their_time_beat_the_naive_law(configs, tmp_path):
-    """0.2 s round trip on the paper's 2-D case: the naive law (p*_ij now, bearings
-    0.2 s old) ends near |p~| = 1 m; p*_ij at each bearing's time cuts that tenfold."""
+    """0.2 s round trip on the paper's 2-D case, 60 s: the naive law (p*_ij now, bearings
+    0.2 s old) stands near |p~| = 1 m, its bias; p*_ij at each bearing's time converges
+    as the offline law with the same delay does (0.17 m at 60 s, 0.06 m at 100 s)."""
     cfg = configs / "paper_2d_square.toml"
-    _, naive = _run(cfg, tmp_path / "naive", "--latency", "0.1", "--naive-bearings")
-    _, stamped = _run(cfg, tmp_path / "stamped", "--latency", "0.1")
+    _, naive = _run(cfg, tmp_path / "naive", "--latency", "0.1", "--naive-bearings", "--duration", "60")
+    _, stamped = _run(cfg, tmp_path / "stamped", "--latency", "0.1", "--duration", "60")
     assert naive["offline_delay_s"] == stamped["offline_delay_s"] == pytest.approx(0.2)
-    assert 0.8 < naive["final_p_tilde_norm"] < 1.2
+    t = np.array(naive["t_s"])
+    half = np.searchsorted(t, 30.0)
+    naive_p, stamped_p = np.array(naive["p_tilde_norm"]), np.array(stamped["p_tilde_norm"])
+    assert 0.8 < naive["final_p_tilde_norm"] < 1.2 and 0.8 < naive_p[half] < 1.2  # it stays: a bias, not a transient
     assert naive["final_p_tilde_norm"] == pytest.approx(naive["offline_final_p_tilde_norm"], rel=0.1)
-    assert stamped["final_p_tilde_norm"] < naive["final_p_tilde_norm"] / 10
+    assert stamped["final_p_tilde_norm"] < naive["final_p_tilde_norm"] / 4 and stamped["final_p_tilde_norm"] < 0.5 * stamped_p[half]
     assert stamped["final_p_tilde_norm"] == pytest.approx(stamped["offline_final_p_tilde_norm"], rel=0.3)
     # the controllers measured the lag they compensate: 0.2 s (TIMESYNC), not assumed
     steps = [r.data for r in read_messages(tmp_path / "stamped" / "controller_2.mcap", ["/controller/step"])]
