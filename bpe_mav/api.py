@@ -33,8 +33,24 @@ DEFAULT_WINDOW_S = 10.0  # the PE window T of bpe-mav check
 
 
 def load(scenario: str | Path) -> Scenario:
-    """A scenario from a TOML file, or a shipped one by name (``bpe-mav scenarios``).
-    Raises ConfigError naming the file and key of anything invalid."""
+    """Read a scenario.
+
+    Parameters
+    ----------
+    scenario
+        A TOML file, or the name of a scenario shipped with the package
+        (``bpe-mav scenarios`` lists them).
+
+    Returns
+    -------
+    Scenario
+        The validated scenario (frozen dataclasses; change one with ``dataclasses.replace``).
+
+    Raises
+    ------
+    ConfigError
+        Naming the file and the key of anything invalid.
+    """
     from bpe_mav.config import load_scenario
 
     return load_scenario(scenario)
@@ -45,9 +61,26 @@ def _scenario(scenario: Scenario | str | Path) -> Scenario:
 
 
 def check(scenario: Scenario | str | Path, *, window_s: float = DEFAULT_WINDOW_S, horizon_s: float | None = None) -> ExcitationReport:
-    """Whether the desired formation is bearing persistently exciting (BPE) over windows of
-    ``window_s`` starting in [0, horizon - window] (default horizon: the scenario's
-    duration): each edge's PE margin, mu(T) and the lemma that applies."""
+    """Whether the desired formation is bearing persistently exciting (BPE).
+
+    The margins of Definitions 2 and 3 of the paper over windows of ``window_s`` starting
+    in [0, horizon - window]: each edge's PE margin, mu(T) and the lemma that applies.
+
+    Parameters
+    ----------
+    scenario
+        A scenario, a TOML file or a shipped scenario's name.
+    window_s
+        The PE window T in seconds.
+    horizon_s
+        The span of window starts (default: the scenario's duration).
+
+    Returns
+    -------
+    ExcitationReport
+        ``bpe`` (the verdict), ``mu``, the per-edge margins and the lemma, as
+        ``bpe-mav check`` prints them.
+    """
     sc = _scenario(scenario)
     return desired_excitation(sc.graph(), sc.motion(), horizon_s=horizon_s if horizon_s is not None else sc.duration_s,
                               window_s=window_s)
@@ -55,20 +88,48 @@ def check(scenario: Scenario | str | Path, *, window_s: float = DEFAULT_WINDOW_S
 
 @dataclass(frozen=True, slots=True)
 class VehicleFlight:
-    """How the vehicles follow targets (the response model), the command path and its lead."""
+    """How the vehicles follow targets, and what the controllers send them.
+
+    Attributes
+    ----------
+    model
+        The response model (formation/response.py).
+    command
+        ``"position"`` or ``"velocity"``: the command path.
+    lead_s
+        The position path's command lead (s).
+    """
 
     model: ResponseModel
     command: str
     lead_s: float
 
     def describe(self) -> str:
+        """In words, as ``run`` prints it."""
         return f"{self.model.name} response, {self.command} targets" + (f" led {self.lead_s:.3g} s" if self.command == "position" else "")
 
 
 def vehicle_flight(scenario: Scenario, *, response: str | None = None, command: str | None = None, lead_s: float | None = None,
                    autopilot: str = "px4", rate_hz: float | None = None) -> VehicleFlight:
-    """The response, command path and lead flown: those given, else the scenario's [vehicle],
-    the lead by default the response's phase lag at the formation's rotation rate."""
+    """The vehicle response, command path and lead a flight uses.
+
+    Parameters
+    ----------
+    scenario
+        The scenario; its ``[vehicle]`` table gives what is not given here.
+    response, command, lead_s
+        As for `simulate`.
+    autopilot
+        ``"px4"`` or ``"ardupilot"``: whose identified model ``autopilot`` means.
+    rate_hz
+        The control rate (default: the scenario's).
+
+    Returns
+    -------
+    VehicleFlight
+        The model, the command path and the lead (by default the response's phase lag at
+        the formation's rotation rate).
+    """
     v = scenario.vehicle
     model = for_vehicle(response or v.response, autopilot)
     path = choose(command or v.command, model.ideal)
@@ -81,8 +142,36 @@ def vehicle_flight(scenario: Scenario, *, response: str | None = None, command: 
 def simulate(scenario: Scenario | str | Path, *, duration_s: float | None = None, rate_hz: float | None = None,
              response: str | None = None, command: str | None = None, lead_s: float | None = None,
              autopilot: str = "px4") -> Summary:
-    """The offline sampled law (eq. ui at the control rate, zero-order hold) flown by the
-    given vehicle response: the prediction ``run`` prints beside a flight."""
+    """Fly the law offline, without MAVLink: the prediction ``run`` prints beside a flight.
+
+    The sampled law (eq. ui at the control rate, zero-order hold, the exact desired
+    increment as feedforward) flown by the given vehicle response through the command
+    path the controllers use.
+
+    Parameters
+    ----------
+    scenario
+        A scenario, a TOML file or a shipped scenario's name.
+    duration_s
+        Seconds of mission (default: the scenario's).
+    rate_hz
+        The control rate (default: the scenario's).
+    response
+        ``"ideal"``, ``"arducopter"``, ``"px4-sih"``, ``"autopilot"`` or a model file
+        (default: the scenario's ``[vehicle] response``).
+    command
+        ``"position"``, ``"velocity"`` or ``"auto"`` (default: the scenario's).
+    lead_s
+        The position path's command lead (default: the response's phase lag).
+    autopilot
+        ``"px4"`` or ``"ardupilot"``: whose identified model ``"autopilot"`` means.
+
+    Returns
+    -------
+    Summary
+        The formation's errors over time (``delta_norm``, ``p_tilde_norm``, every 0.1 s)
+        and the figures of ``simulate --json``.
+    """
     sc = _scenario(scenario)
     rate = rate_hz or sc.control.rate_hz
     flown = vehicle_flight(sc, response=response, command=command, lead_s=lead_s, autopilot=autopilot, rate_hz=rate)
@@ -95,10 +184,25 @@ def simulate(scenario: Scenario | str | Path, *, duration_s: float | None = None
 
 @dataclass(frozen=True, slots=True)
 class Flight:
-    """What ``fly`` measured: the formation's errors from the simulator's ground truth
-    (``summary``), the offline law flown by the same plant (``predicted``), the report
-    ``run`` writes to summary.json (``report``), where the recordings are (None when not
-    kept), the wall time, the frames and each controller's commands."""
+    """What ``fly`` measured.
+
+    Attributes
+    ----------
+    summary
+        The formation's errors from the simulator's ground truth.
+    predicted
+        The offline law flown by the same plant.
+    report
+        What ``run`` writes to summary.json.
+    out
+        Where the recordings are (None when not kept).
+    wall_s
+        The flight's wall time (s).
+    frames
+        Frames simulated.
+    commands_sent
+        Each controller's commands.
+    """
 
     summary: Summary
     predicted: Summary
@@ -113,12 +217,44 @@ def fly(scenario: Scenario | str | Path, *, duration_s: float | None = None, out
         lockstep: bool = True, speedup: float = 1.0, flavour: str = "px4", start: str = "paper",
         response: str | None = None, command: str | None = None, lead_s: float | None = None,
         impairment: LinkImpairment | None = None, stamp_bearings: bool = True) -> Flight:
-    """Fly the scenario: the built-in simulator (flavour "px4" or "ardupilot", starting
-    "paper": airborne at the initial positions, or "ground") and one controller per vehicle,
-    speaking MAVLink over in-memory links in this process; in lockstep by default, else in
-    real time times ``speedup``. ``out``: a directory for the MCAP recordings (default: not
-    kept). ``response``, ``command``, ``lead_s`` as for ``simulate``; ``impairment`` on
-    every vehicle link (default: the scenario's [link])."""
+    """Fly the scenario through MAVLink, in this process.
+
+    The built-in simulator and one controller per vehicle, the same as ``bpe-mav run``
+    starts, speaking MAVLink over in-memory links; the answer is read back from the
+    recordings, as ``run`` does.
+
+    Parameters
+    ----------
+    scenario
+        A scenario, a TOML file or a shipped scenario's name.
+    duration_s
+        Seconds of mission (default: the scenario's).
+    out
+        A directory for the MCAP recordings (default: not kept).
+    lockstep
+        Simulated time waits for every controller (deterministic, as fast as the machine
+        allows); False: real time times ``speedup``.
+    speedup
+        Real time's multiple, without lockstep.
+    flavour
+        ``"px4"`` or ``"ardupilot"``: which autopilot the simulator speaks as.
+    start
+        ``"paper"``: airborne at the initial positions; ``"ground"``: on the ground,
+        taken up by the controllers.
+    response, command, lead_s
+        As for `simulate`.
+    impairment
+        Loss, delay, duplication and reordering on every vehicle link (default: the
+        scenario's ``[link]``).
+    stamp_bearings
+        False: the naive law, pairing each bearing with the current p*_ij.
+
+    Returns
+    -------
+    Flight
+        The errors from the simulator's ground truth, the offline prediction for the same
+        plant, the run's report, the wall time, the frames and each controller's commands.
+    """
     from bpe_mav.report import report_run
     from bpe_mav.swarm import Swarm, SwarmOptions
 

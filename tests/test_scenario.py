@@ -101,3 +101,27 @@ def test_cli_prints_one_line_and_no_traceback(name):
 def test_missing_file_is_one_line():
     proc = subprocess.run([sys.executable, "-m", "bpe_mav.cli", "check", "nope.toml"], capture_output=True, text=True, timeout=60)
     assert proc.returncode == 2 and proc.stderr.strip() == "bpe-mav check: error: nope.toml: no such scenario file"
+
+
+def test_the_manual_documents_every_key_a_scenario_file_takes(configs):
+    """docs/scenarios.md's table names exactly the keys the reader accepts: each table's
+    allowed keys, as its error for an unknown key lists them."""
+    import re
+    import tomllib
+
+    from bpe_mav.formation.scenario import parse_scenario
+
+    text = (configs / "paper_2d_square.toml").read_text()
+    data = tomllib.loads(text)
+    accepted = set()
+    for table in ("", "graph", "initial", "desired", "control", "site", "link", "safety", "vehicle"):
+        probe = text.replace("[graph]", "bogus_key = 1\n\n[graph]", 1) if not table else (
+            text + f"\n[{table}]\nbogus_key = 1\n" if table not in data else text.replace(f"[{table}]\n", f"[{table}]\nbogus_key = 1\n", 1))
+        with pytest.raises(ConfigError, match="unknown key") as err:
+            parse_scenario(probe, "probe.toml")
+        allowed = str(err.value).split("allowed here: ", 1)[1].rstrip(")").split(", ")
+        accepted |= {f"{table}.{k}" if table else k for k in allowed if k not in ("graph", "initial", "desired", "control", "site",
+                                                                                     "link", "safety", "vehicle")}
+    manual = (Path(__file__).parent.parent / "docs" / "scenarios.md").read_text().split("## Every key", 1)[1]
+    documented = set(re.findall(r"^\| `([a-z_.]+)` \|", manual, flags=re.M))
+    assert documented == accepted, (sorted(accepted - documented), sorted(documented - accepted))

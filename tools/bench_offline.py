@@ -52,4 +52,7 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    from figures import figures  # --figures: what it prints also goes to docs/figures/ (tools/figures.py)
+
+    with figures("bench_offline"):
+        main()

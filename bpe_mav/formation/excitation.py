@@ -140,11 +140,27 @@ MARGIN_FLOPS = 2e11
 class ExcitationReport:
     """Everything ``bpe-mav check`` states about a formation trajectory.
 
-    window_s: T (s). sample_s: the bearings' sample step (s). mu: BPE margin (s), min over the window starts searched, which are
-    ``mu_stride_s`` apart (the sample step unless the graph is too large for every start).
-    edge_margins: (m,) per-bearing PE margins (s), over every window start.
-    bearing_laplacian_rank: min over sampled instants of rank L_B. rigid_rank: dn - d - 1.
-    acyclic, connected: graph facts. lemma: which structural result applies, in words.
+    Attributes
+    ----------
+    window_s
+        The PE window T (s).
+    sample_s
+        The bearings' sample step (s).
+    mu
+        The BPE margin (Definition 3, s): the minimum over the window starts searched, which
+        are ``mu_stride_s`` apart (the sample step unless the graph is too large for every start).
+    mu_stride_s
+        The spacing of the window starts searched (s).
+    edge_margins
+        (m,) each bearing's PE margin (Definition 2, s), over every window start.
+    bearing_laplacian_rank
+        The minimum over sampled instants of rank L_B.
+    rigid_rank
+        dn - d - 1, the rank of a bearing-rigid formation's L_B.
+    connected, acyclic
+        Facts of the graph.
+    lemma
+        Which structural result applies, in words.
     """
 
     window_s: float

@@ -133,17 +133,31 @@ def linearised_rate(graph: Graph, motion: SimilarityMotion, kp: float) -> float:
 
 @dataclass(frozen=True, slots=True)
 class Summary:
-    """The figures ``bpe-mav simulate`` reports (JSON keys in parentheses).
+    """The figures ``bpe-mav simulate`` reports (``to_json`` gives its JSON keys).
 
-    t_s, p_tilde_norm, delta_norm: series (s, m, m). centroid: (d,) centroid of
-    p_tilde at the end (m); centroid_drift_m: its largest change from t = 0.
-    shape_error_m: |p_tilde - its centroid| at the end, the part of |delta| that bearings
-    see: |delta|^2 = n |centroid - centroid(0)|^2 + shape_error^2. The ideal law keeps the
-    centroid (it is in the null space of the bearings); a real swarm can move it (a drift
-    the vehicles' estimates share, say), and no bearing-only law brings it back.
-    min_distance_m, min_distance_time_s, min_distance_pair: Assumption 3.
-    time_to_delta_1e-2_s (time_to_delta): s or None. decay_rate_per_s: 1/s or None.
-    saturated_fraction: share of agent-steps whose command was saturated.
+    |delta|^2 = n |centroid - centroid(0)|^2 + shape_error^2: the ideal law keeps the
+    centroid of p~ (it is in the null space of the bearings); a real swarm can move it (a
+    drift the vehicles' estimates share, say), and no bearing-only law brings it back.
+
+    Attributes
+    ----------
+    t_s, p_tilde_norm, delta_norm
+        Series: time (s), |p~| and |delta| (m).
+    centroid
+        (d,) the centroid of p~ at the end (m).
+    centroid_drift_m
+        Its largest change from t = 0 (m).
+    min_distance_m, min_distance_time_s, min_distance_pair
+        The closest approach of two agents (Assumption 3), when, and which (0-based).
+    time_to_delta
+        The time after which |delta| stays below 1e-2 m (s), or None (JSON:
+        ``time_to_delta_1e-2_s``).
+    decay_rate_per_s
+        Least squares on log|delta| between 30% of |delta(0)| and the error floor (1/s), or None.
+    saturated_fraction
+        The share of agent-steps whose command was saturated.
+    shape_error_m
+        |p~ - its centroid| at the end: the part of |delta| that bearings see (m).
     """
 
     t_s: np.ndarray
