@@ -12,7 +12,8 @@
         print(kp, predicted.delta_norm[-1], flown.summary.delta_norm[-1])
 
 ``fly`` runs the same simulator and controllers as ``bpe-mav run``, over in-memory links
-(bpe_mav/swarm.py), and reads its answer back from the recording, as ``run`` does.
+(bpe_mav/swarm.py), from a run plan as ``run`` makes one (bpe_mav/plan.py), and reads its
+answer back from the recordings, as ``run`` does.
 """
 
 from __future__ import annotations
@@ -22,12 +23,13 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from bpe_mav.formation.command import choose
 from bpe_mav.formation.excitation import ExcitationReport, desired_excitation
 from bpe_mav.formation.metrics import Summary, summarize
-from bpe_mav.formation.response import ResponseModel, command_lead_s, for_vehicle
 from bpe_mav.formation.scenario import LinkImpairment, Scenario
 from bpe_mav.formation.simulate import simulate_sampled
+from bpe_mav.plan import RunPlan, VehicleFlight, bringup_s, vehicle_flight
+
+__all__ = ["DEFAULT_WINDOW_S", "Flight", "VehicleFlight", "check", "fly", "load", "simulate", "vehicle_flight"]
 
 DEFAULT_WINDOW_S = 10.0  # the PE window T of bpe-mav check
 
@@ -84,59 +86,6 @@ def check(scenario: Scenario | str | Path, *, window_s: float = DEFAULT_WINDOW_S
     sc = _scenario(scenario)
     return desired_excitation(sc.graph(), sc.motion(), horizon_s=horizon_s if horizon_s is not None else sc.duration_s,
                               window_s=window_s)
-
-
-@dataclass(frozen=True, slots=True)
-class VehicleFlight:
-    """How the vehicles follow targets, and what the controllers send them.
-
-    Attributes
-    ----------
-    model
-        The response model (formation/response.py).
-    command
-        ``"position"`` or ``"velocity"``: the command path.
-    lead_s
-        The position path's command lead (s).
-    """
-
-    model: ResponseModel
-    command: str
-    lead_s: float
-
-    def describe(self) -> str:
-        """In words, as ``run`` prints it."""
-        return f"{self.model.name} response, {self.command} targets" + (f" led {self.lead_s:.3g} s" if self.command == "position" else "")
-
-
-def vehicle_flight(scenario: Scenario, *, response: str | None = None, command: str | None = None, lead_s: float | None = None,
-                   autopilot: str = "px4", rate_hz: float | None = None) -> VehicleFlight:
-    """The vehicle response, command path and lead a flight uses.
-
-    Parameters
-    ----------
-    scenario
-        The scenario; its ``[vehicle]`` table gives what is not given here.
-    response, command, lead_s
-        As for `simulate`.
-    autopilot
-        ``"px4"`` or ``"ardupilot"``: whose identified model ``autopilot`` means.
-    rate_hz
-        The control rate (default: the scenario's).
-
-    Returns
-    -------
-    VehicleFlight
-        The model, the command path and the lead (by default the response's phase lag at
-        the formation's rotation rate).
-    """
-    v = scenario.vehicle
-    model = for_vehicle(response or v.response, autopilot)
-    path = choose(command or v.command, model.ideal)
-    if lead_s is None:
-        dt = 1.0 / (rate_hz or scenario.control.rate_hz)
-        lead_s = v.lead_s if v.lead_s is not None else command_lead_s(model, scenario.desired.rotation_rate_rad_s, dt)
-    return VehicleFlight(model, path, lead_s)
 
 
 def simulate(scenario: Scenario | str | Path, *, duration_s: float | None = None, rate_hz: float | None = None,
@@ -255,25 +204,16 @@ def fly(scenario: Scenario | str | Path, *, duration_s: float | None = None, out
         The errors from the simulator's ground truth, the offline prediction for the same
         plant, the run's report, the wall time, the frames and each controller's commands.
     """
-    from bpe_mav.report import report_run
-    from bpe_mav.swarm import Swarm, SwarmOptions
+    from bpe_mav.launcher import fly_plan
 
     sc = _scenario(scenario)
-    duration = duration_s if duration_s is not None else sc.duration_s
-    link = impairment if impairment is not None else sc.link
-    opts = SwarmOptions(lockstep=lockstep, speedup=speedup, flavour=flavour, start=start,
-                        bringup_s=0.0 if start == "paper" else (60.0 if flavour == "ardupilot" else 20.0),
-                        response=for_vehicle(response or sc.vehicle.response, flavour), controller_response=response,
-                        command=command, lead_s=lead_s, stamp_bearings=stamp_bearings, impairment=link)
-    flown = vehicle_flight(sc, response=response, command=command, lead_s=lead_s, autopilot=flavour)
-    mode = "lockstep" if lockstep else f"real time x{speedup:g}"
+    plan = RunPlan(scenario_toml=sc.to_toml(), scenario_source=sc.source, duration_s=duration_s if duration_s is not None else sc.duration_s,
+                   lockstep=lockstep, speedup=speedup, flavour=flavour, start=start, bringup_s=bringup_s(flavour, start, sitl=False),
+                   response=response, command=command, lead_s=lead_s, stamp_bearings=stamp_bearings,
+                   impairment=impairment if impairment is not None else sc.link, hosting="in-process", gcs_port=None)
     with tempfile.TemporaryDirectory(prefix="bpe-mav-") as tmp:
         where = Path(out) if out is not None else Path(tmp)
         where.mkdir(parents=True, exist_ok=True)
-        swarm = Swarm(sc, duration, opts, out=where)
-        frames = swarm.run()
-        rep = report_run(sc, where, where / "sim.mcap", duration_s=duration, flown=flown, link=link, stamp_bearings=stamp_bearings,
-                         mode=f"mavlink {mode} in process", extra={"flavour": flavour, "start": start, "wall_s": swarm.wall_s,
-                                                                    "controller_processes": 0})
-    return Flight(summary=rep.summary, predicted=rep.predicted, report=rep.data, out=Path(out) if out is not None else None,
-                  wall_s=swarm.wall_s, frames=frames, commands_sent=tuple(c.commands_sent for c in swarm.controllers))
+        flown = fly_plan(plan, where, progress=None)
+    return Flight(summary=flown.summary, predicted=flown.predicted, report=flown.data, out=Path(out) if out is not None else None,
+                  wall_s=flown.data["wall_s"], frames=flown.frames, commands_sent=flown.commands_sent)

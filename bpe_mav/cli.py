@@ -19,7 +19,8 @@ from bpe_mav.formation.excitation import ExcitationReport, desired_excitation
 from bpe_mav.formation.metrics import Summary, linearised_rate, summarize
 from bpe_mav.formation.scenario import Scenario, grid_scenario
 from bpe_mav.formation.simulate import simulate_continuous, simulate_sampled
-from bpe_mav.report import report_run, summary_json
+from bpe_mav.plan import PACK_AUTO_FROM, PACK_AUTO_PROCESSES
+from bpe_mav.report import summary_json
 
 log = logging.getLogger("bpe_mav")
 
@@ -230,8 +231,8 @@ def _add_vehicle_flags(p: argparse.ArgumentParser, *, lead: bool = True, default
 
 def vehicle_flight(scenario: Scenario, args: argparse.Namespace, autopilot: str, rate_hz: float):
     """The response, command path and lead flown: the scenario's [vehicle] with the command
-    line's overrides (bpe_mav/api.py: vehicle_flight)."""
-    from bpe_mav.api import vehicle_flight as flight
+    line's overrides (bpe_mav/plan.py: vehicle_flight)."""
+    from bpe_mav.plan import vehicle_flight as flight
 
     return flight(scenario, response=getattr(args, "response", None), command=getattr(args, "command_path", None),
                   lead_s=getattr(args, "lead", None), autopilot=autopilot, rate_hz=rate_hz)
@@ -291,22 +292,8 @@ def _add_impairment_flags(p: argparse.ArgumentParser) -> None:
     g.add_argument("--seed", type=int, metavar="N", help="seed of the impairment")
 
 
-def _impairment_argv(args: argparse.Namespace) -> list[str]:
-    out = []
-    for flag in ("loss", "latency", "jitter", "duplicate", "reorder", "seed"):
-        value = getattr(args, flag)
-        if value is not None:
-            out += [f"--{flag}", str(value)]
-    return out
-
-
-def _vehicle_argv(args: argparse.Namespace) -> list[str]:
-    out = []
-    for flag, dest in (("response", "response"), ("command", "command_path"), ("lead", "lead")):
-        value = getattr(args, dest, None)
-        if value is not None:
-            out += [f"--{flag}", str(value)]
-    return out
+def _impairment_given(args: argparse.Namespace) -> bool:
+    return any(getattr(args, flag) is not None for flag in ("loss", "latency", "jitter", "duplicate", "reorder", "seed"))
 
 
 def _link_spec(args: argparse.Namespace, scenario: Scenario):
@@ -323,11 +310,20 @@ def cmd_sim(args: argparse.Namespace) -> int:
 
     from sim.server import SimConfig, Simulator, install_signal_handlers
 
+    from bpe_mav.mavlink.codec import load_key
+
+    epoch = args.epoch_us if args.epoch_us is not None else int(time.time()) * 1_000_000
+    key = load_key(args.key_file) if args.key_file else None
+    if args.plan is not None:
+        plan = _plan_only(args, "sim", {"epoch_us", "mission_start_us", "record", "key_file", "stats"})
+        scenario = plan.scenario()
+        cfg = plan.sim_config(scenario, epoch_unix_us=epoch, signing_key=key,
+                              mission_start_unix_us=args.mission_start_us if args.mission_start_us is not None else epoch)
+        return _simulate(scenario, cfg, args)
     if (args.config is None) == (args.count is None):
         raise ConfigError("give a scenario file or --count N (not both)")
     scenario = load_scenario(args.config) if args.config is not None else grid_scenario(args.count)
     _port_block("--base-port", args.base_port, scenario.n)
-    epoch = args.epoch_us if args.epoch_us is not None else int(time.time()) * 1_000_000
     cfg = SimConfig(
         flavour=args.flavour, start=args.start, lockstep=args.lockstep, speedup=args.speedup or 1.0,
         rate_hz=args.rate, duration_s=args.duration, base_port=args.base_port,
@@ -338,13 +334,31 @@ def cmd_sim(args: argparse.Namespace) -> int:
     )
     from dataclasses import replace
 
-    from bpe_mav.mavlink.codec import load_key
-
-    cfg = replace(cfg, impairment=_link_spec(args, scenario), signing_key=load_key(args.key_file) if args.key_file else None)
     from bpe_mav.formation.response import for_vehicle
 
-    cfg = replace(cfg, response=for_vehicle(args.response or scenario.vehicle.response, args.flavour),
-                  clock_offsets_s=args.clock_offsets or ())
+    cfg = replace(cfg, impairment=_link_spec(args, scenario), signing_key=key,
+                  response=for_vehicle(args.response or scenario.vehicle.response, args.flavour), clock_offsets_s=args.clock_offsets or ())
+    return _simulate(scenario, cfg, args)
+
+
+def _plan_only(args: argparse.Namespace, command: str, allowed: set[str]):
+    """The run plan of ``COMMAND --plan FILE`` (a process of ``run``, which writes it); any
+    setting the plan holds given as well is refused."""
+    from bpe_mav.plan import RunPlan
+
+    if getattr(args, "config", None) is not None:
+        raise ConfigError(f"--plan {args.plan}: the plan holds its scenario; give no CONFIG")
+    defaults = vars(build_parser().parse_args([command, "--plan", str(args.plan)] + (["--vehicle", "1"] if command == "controller" else [])))
+    given = sorted(k for k, v in vars(args).items()
+                   if k not in allowed | {"plan", "command", "func", "vehicle", "link"} and defaults.get(k) != v)
+    if given:
+        raise ConfigError(f"--plan {args.plan}: the plan holds the run's settings (got --{given[0].replace('_', '-')} as well)")
+    return RunPlan.read(args.plan)
+
+
+def _simulate(scenario: Scenario, cfg, args: argparse.Namespace) -> int:
+    from sim.server import Simulator, install_signal_handlers
+
     sim = Simulator(scenario, cfg, record=args.record)
     install_signal_handlers(sim)
     mode = "lockstep" if cfg.lockstep else f"real time x{cfg.speedup:g}"
@@ -369,7 +383,10 @@ def cmd_controller(args: argparse.Namespace) -> int:
     from bpe_mav.controller.host import Host, open_controller
     from bpe_mav.mavlink.codec import load_key
 
-    scenario = load_scenario(args.config)
+    plan = _plan_only(args, "controller", {"record", "mission_start_us", "mission_start", "key_file"}) if args.plan is not None else None
+    if plan is None and args.config is None:
+        raise ConfigError("give a scenario (CONFIG), or a run's plan (--plan)")
+    scenario = plan.scenario() if plan is not None else load_scenario(args.config)
     vehicles = args.vehicle
     for flag, given in (("--link", args.link), ("--record", args.record)):
         if given and len(given) != len(vehicles):
@@ -389,8 +406,13 @@ def cmd_controller(args: argparse.Namespace) -> int:
     ctls = []
     try:
         for k, v in enumerate(vehicles):
+            link = args.link[k] if args.link else f"udpin:0.0.0.0:{14540 + v - 1}"
+            if plan is not None:
+                cfg = plan.controller_config(v - 1, link=link, mission_start_unix_us=start, signing_key=key)
+                ctls.append(open_controller(scenario, cfg, record=args.record[k] if args.record else None))
+                continue
             cfg = ControllerConfig(
-                vehicle=v - 1, link=args.link[k] if args.link else f"udpin:0.0.0.0:{14540 + v - 1}",
+                vehicle=v - 1, link=link,
                 mission_start_unix_us=start, autopilot=args.autopilot, lockstep=args.lockstep,
                 swarm_hosts=tuple(args.swarm_hosts.split(",")) if args.swarm_hosts else (),
                 swarm_base_port=args.swarm_base_port, connect_timeout_s=args.connect_timeout,
@@ -418,11 +440,13 @@ def cmd_controller(args: argparse.Namespace) -> int:
 
 
 MAX_SYSID = 255  # MAVLink system ids are one byte; 0 is broadcast
-SITL_BRINGUP_S = {"ardupilot": 90.0, "px4": 30.0}  # boot, EKF, arming and the climb, with margin
+PLAN_FLAGS_ALLOWED = {"plan", "out", "overwrite", "command", "func"}  # what run --plan may be given besides the plan
 
 
-def _sitl_args(args: argparse.Namespace):
-    """The firmware to start, and the flags that do not apply to real firmware refused."""
+def _sitl_spec(args: argparse.Namespace):
+    """The firmware flown (bpe_mav/plan.py: SitlSpec), located; the flags that do not apply
+    to real firmware refused."""
+    from bpe_mav.plan import SitlSpec
     from bpe_mav.sitl import Firmware
 
     if args.sitl_bin is None:
@@ -430,118 +454,104 @@ def _sitl_args(args: argparse.Namespace):
     if args.lockstep:
         raise ConfigError("--lockstep: real firmware runs in its own time; use --speedup K (default 1)")
     for flag, value in (("--clock-offsets", args.clock_offsets),
-                        ("--loss/--latency/--jitter/--duplicate/--reorder", _impairment_argv(args) or None)):
+                        ("--loss/--latency/--jitter/--duplicate/--reorder", _impairment_given(args))):
         if value:
             raise ConfigError(f"{flag}: only for the built-in simulator (with --sitl the vehicles start on the ground and the link is real)")
-    return Firmware.locate(args.sitl, args.sitl_bin, args.sitl_data)
+    fw = Firmware.locate(args.sitl, args.sitl_bin, args.sitl_data)
+    return SitlSpec(args.sitl, str(fw.binary), str(fw.data) if fw.data else None)
 
 
-def _homes(scenario: Scenario) -> list[tuple[float, float, float]]:
-    """Each vehicle's home: the ground point below its initial position."""
-    from bpe_mav.mavlink.frames import GeodeticOrigin, enu_to_geodetic
-
-    site = scenario.site
-    p0 = scenario.to_enu(scenario.initial_positions())
-    p0[:, 2] = 0.0
-    lat, lon, alt = enu_to_geodetic(p0, GeodeticOrigin(site.origin_lat_deg, site.origin_lon_deg, site.origin_alt_m))
-    return [(float(lat[i]), float(lon[i]), float(alt[i])) for i in range(scenario.n)]
-
-
-def cmd_run(args: argparse.Namespace) -> int:
-    import time
-
-    from bpe_mav.analysis import convert_tlog
-    from bpe_mav.launcher import RunOptions, launch, launch_sitl
+def run_plan(args: argparse.Namespace):
+    """``run``'s command line resolved into the plan every process of the run starts from
+    (bpe_mav/plan.py); the ports taken are checked free, or moved to a free block."""
+    from bpe_mav.plan import RunPlan, bringup_s, pack_size
 
     scenario = load_scenario(args.config)
     if scenario.n > MAX_SYSID:
         raise ConfigError(f"{args.config}: {scenario.n} vehicles; one controller per vehicle needs a MAVLink system id each (1-{MAX_SYSID})")
-    firmware = _sitl_args(args) if args.sitl else None
+    sitl = _sitl_spec(args) if args.sitl else None
     if args.in_process:
         clash = [flag for flag, on in (("--sitl", args.sitl), ("--sign", args.sign), ("--restart", args.restart),
                                        ("--pack", args.pack != "auto")) if on]
         if clash:
             raise ConfigError(f"--in-process: not with {', '.join(clash)} (one process, no sockets to sign or restart)")
     taken: list[tuple[int, int]] = []
-    args.swarm_base_port = _run_ports("--swarm-base-port", args.swarm_base_port, 15540, scenario.n, taken)
-    if firmware is None:
-        args.base_port = _run_ports("--base-port", args.base_port, 14540, scenario.n, taken)
-    duration = args.duration if args.duration is not None else scenario.duration_s
-    require_offline_memory(scenario, duration, scenario.control.rate_hz, "run")  # its prediction, before anything starts
+    swarm_base = _run_ports("--swarm-base-port", args.swarm_base_port, 15540, scenario.n, taken)
+    base = _run_ports("--base-port", args.base_port, 14540, scenario.n, taken) if sitl is None else 14540
     flavour = args.sitl or args.flavour
-    if firmware is not None:
-        bringup = args.bringup if args.bringup is not None else SITL_BRINGUP_S[flavour]
-        if args.response is None:
-            args.response = "autopilot"  # fly (and predict) the identified response of the firmware flown
-    else:
-        bringup = args.bringup if args.bringup is not None else (0.0 if args.start == "paper" else (60.0 if flavour == "ardupilot" else 20.0))
-    from bpe_mav.launcher import prepare_out
+    return RunPlan(
+        scenario_toml=scenario.to_toml(), scenario_source=scenario.source,
+        duration_s=args.duration if args.duration is not None else scenario.duration_s,
+        lockstep=not args.speedup and sitl is None, speedup=args.speedup or 1.0, flavour=flavour,
+        start="ground" if sitl else args.start,
+        bringup_s=args.bringup if args.bringup is not None else bringup_s(flavour, args.start, sitl=sitl is not None),
+        # real firmware: fly (and predict) the identified response of the firmware flown
+        response=args.response if args.response is not None or sitl is None else "autopilot",
+        command=args.command_path, lead_s=args.lead, stamp_bearings=not args.naive_bearings,
+        impairment=_link_spec(args, scenario), clock_offsets_s=tuple(args.clock_offsets or ()),
+        hosting="in-process" if args.in_process else "processes", pack=pack_size(args.pack, scenario.n),
+        base_port=base, swarm_base_port=swarm_base, gcs_port=None if args.in_process else (args.gcs_port or None),
+        sign=args.sign, restart=args.restart, sitl=sitl)
 
+
+def _replayed_plan(args: argparse.Namespace):
+    """``run --plan FILE``: the plan a run wrote, to fly again; any other setting given is
+    refused (the plan holds them all); its ports, when taken now, moved to free ones."""
+    from dataclasses import replace
+
+    from bpe_mav.plan import RunPlan
+
+    if args.config is not None:
+        raise ConfigError(f"--plan {args.plan}: the plan holds its scenario; give no CONFIG")
+    defaults = vars(build_parser().parse_args(["run", "--plan", str(args.plan)]))
+    given = sorted(k for k, v in vars(args).items() if k not in PLAN_FLAGS_ALLOWED and defaults.get(k) != v)
+    if given:
+        raise ConfigError(f"--plan {args.plan}: the plan holds every setting of the run; give only --out and --overwrite "
+                          f"(got --{given[0].replace('_', '-')})")
+    plan = RunPlan.read(args.plan)
+    if plan.hosting == "in-process" or plan.sitl is not None:
+        return plan
+    n = plan.scenario().n
+    taken: list[tuple[int, int]] = []
+    ports = {"swarm_base_port": _run_ports("--swarm-base-port", None, plan.swarm_base_port, n, taken),
+             "base_port": _run_ports("--base-port", None, plan.base_port, n, taken)}
+    return replace(plan, **ports)
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    from bpe_mav.launcher import fly_plan, prepare_out
+
+    if args.plan is None and args.config is None:
+        raise ConfigError("give a scenario (CONFIG) or a run's plan (--plan runs/NAME/plan.json)")
+    plan = _replayed_plan(args) if args.plan is not None else run_plan(args)
+    scenario = plan.scenario()
+    require_offline_memory(scenario, plan.duration_s, scenario.control.rate_hz, "run")  # its prediction, before anything starts
     out = prepare_out(args.out or Path("runs") / scenario.name, explicit=args.out is not None, overwrite=args.overwrite)
-    opts = RunOptions(
-        config=args.config, out=out, lockstep=not args.speedup and firmware is None, speedup=args.speedup or 1.0,
-        duration_s=duration, flavour=flavour, start="ground" if firmware else args.start, bringup_s=bringup,
-        base_port=args.base_port, swarm_base_port=args.swarm_base_port, gcs_port=args.gcs_port or None,
-        sign=args.sign,
-        controller_args=(*(("--naive-bearings",) if args.naive_bearings else ()), *_vehicle_argv(args)),
-        sim_args=(*_impairment_argv(args), *(("--response", args.response) if args.response else ()),
-                  *((f"--clock-offsets={','.join(map(repr, args.clock_offsets))}",) if args.clock_offsets else ())),
-        restart=args.restart, pack=pack_size(args.pack, scenario.n),
-    )
     warn_if_unstable(scenario, scenario.control.rate_hz)
-    mode = "lockstep" if opts.lockstep else f"real time x{opts.speedup:g}"
-    world = f"real {flavour} SITL ({firmware.binary})" if firmware else f"{flavour} vehicles"
-    print(f"{scenario.name}: {scenario.n} {world}, {mode}, {duration:g} s"
-          + (f" after {bringup:g} s of bring-up" if bringup else "") + f" -> {out}/")
-    if args.in_process:
-        facts = _fly_in_process(scenario, args, opts)
-        truth_path = out / "sim.mcap"
-    elif firmware is None:
-        epoch = int(time.time()) * 1_000_000
-        facts = launch(scenario.n, opts, epoch_unix_us=epoch)
-        truth_path = out / "sim.mcap"
-    else:
-        start_s = int(time.time()) + 1
-        facts = launch_sitl(scenario.n, opts, firmware, _homes(scenario), start_unix_s=start_s)
-        truth_path = out / "truth.mcap"
-        counts = convert_tlog(out / "vehicles.tlog", truth_path, scenario, facts["mission_start_unix_us"])
-        print(f"recorded {counts['messages']} telemetry messages of the vehicles -> vehicles.tlog, truth.mcap")
-    rate = scenario.control.rate_hz
-    flown = vehicle_flight(scenario, args, flavour, rate)
-    extra = {
-        "flavour": flavour, "start": opts.start, "wall_s": facts["wall_s"],
-        "controller_restarts": facts["controller_restarts"], "deaths": facts["deaths"],
-        "controller_processes": facts.get("controller_processes"),
-    }
-    if firmware is not None:
-        extra["sitl"] = {"autopilot": flavour, "binary": str(firmware.binary), "data": str(firmware.data),
-                         "mission_start_unix_us": facts["mission_start_unix_us"], "telemetry_frames": facts["telemetry_frames"]}
-    in_process = "swarm.log" if args.in_process else "sim.log"
-    rep = report_run(scenario, out, truth_path, duration_s=duration, flown=flown, link=_link_spec(args, scenario),
-                     stamp_bearings=not args.naive_bearings, mode=f"mavlink {mode}" + (f" sitl {flavour}" if firmware else ""),
-                     extra=extra, source="the simulator" if firmware is None else "the vehicles' telemetry",
-                     log_hint=in_process if firmware is None else "sitl_*.log")
-    truth, summary, predicted, delay, data = rep.truth, rep.summary, rep.predicted, rep.delay_s, rep.data
+    world = f"real {plan.flavour} SITL ({plan.sitl.binary})" if plan.sitl else f"{plan.flavour} vehicles"
+    print(f"{scenario.name}: {scenario.n} {world}, {plan.mode}, {plan.duration_s:g} s"
+          + (f" after {plan.bringup_s:g} s of bring-up" if plan.bringup_s else "") + f" -> {out}/")
+    flown = fly_plan(plan, out, progress=lambda line: print(line, flush=True))
+    truth, summary, predicted, delay, data = flown.truth, flown.summary, flown.predicted, flown.delay_s, flown.data
     speed = truth.t_s[-1] - truth.t_s[0]
-    print(f"MAVLink run ({facts['wall_s']:.1f} s wall, {speed / facts['wall_s']:.1f}x real time):")
+    wall = data["wall_s"]
+    rate = scenario.control.rate_hz
+    print(f"MAVLink run ({wall:.1f} s wall, {speed / wall:.1f}x real time):")
     print_summary(summary, linearised_rate(scenario.graph(), scenario.motion(), scenario.control.kp))
-    print(f"offline sampled law at {rate:g} Hz, {flown.describe()}" + (f", {delay:g} s delay" if delay else "") + f": |delta| {predicted.delta_norm[-1]:.4g} m, |p~| {predicted.p_tilde_norm[-1]:.4g} m, "
+    print(f"offline sampled law at {rate:g} Hz, {plan.flight(scenario).describe()}" + (f", {delay:g} s delay" if delay else "")
+          + f": |delta| {predicted.delta_norm[-1]:.4g} m, |p~| {predicted.p_tilde_norm[-1]:.4g} m, "
           f"time to 1e-2 {f'{predicted.time_to_delta:.2f} s' if predicted.time_to_delta is not None else 'not reached'}")
     _write_json(out / "summary.json", data)
     warn_rejected([(v["vehicle"], v.get("sim_setpoints_rejected", 0), v.get("sim_setpoints_applied", 0)) for v in data["vehicles"]])
     from bpe_mav.plots import plot_errors, plot_formation
 
-    title = f"{scenario.name} (" + (f"{flavour} SITL" if firmware else "MAVLink") + f", {mode})"
+    title = f"{scenario.name} (" + (f"{plan.flavour} SITL" if plan.sitl else "MAVLink") + f", {plan.mode})"
     keep = truth.t_s >= -1e-9
     plot_formation(out / "formation.png", truth.t_s[keep], truth.positions_m[keep], scenario.motion().positions(truth.t_s[keep]), scenario.edges, title=title)
     plot_errors(out / "errors.png", summary.t_s, summary.p_tilde_norm, summary.delta_norm, title=title,
                 reference=(predicted.t_s, predicted.delta_norm, f"|delta| offline {rate:g} Hz"))
-    print(f"wrote {out}/summary.json, formation.png, errors.png and the MCAP files")
+    print(f"wrote {out}/plan.json, summary.json, formation.png, errors.png and the MCAP files")
     return 0
-
-
-PACK_AUTO_FROM = 17  # from this many vehicles on, run packs them ...
-PACK_AUTO_PROCESSES = 8  # ... into this many controller processes
 
 
 def _pack(text: str) -> str | int:
@@ -554,47 +564,6 @@ def _pack(text: str) -> str | int:
     if k < 1:
         raise argparse.ArgumentTypeError(f"{k}: at least one vehicle per process")
     return k
-
-
-def pack_size(given: str | int, n: int) -> int:
-    """Vehicles per controller process for ``run --pack``."""
-    if given != "auto":
-        return int(given)
-    return 1 if n < PACK_AUTO_FROM else math.ceil(n / PACK_AUTO_PROCESSES)
-
-
-def _fly_in_process(scenario: Scenario, args: argparse.Namespace, opts) -> dict:
-    """run --in-process: the swarm in this process (bpe_mav/swarm.py); the launcher's facts."""
-    import signal
-
-    from bpe_mav.formation.response import for_vehicle
-    from bpe_mav.swarm import Swarm, SwarmOptions
-
-    swarm = Swarm(scenario, opts.duration_s, SwarmOptions(
-        lockstep=opts.lockstep, speedup=opts.speedup, flavour=opts.flavour, start=opts.start, bringup_s=opts.bringup_s,
-        response=for_vehicle(args.response or scenario.vehicle.response, opts.flavour), controller_response=args.response,
-        command=args.command_path, lead_s=args.lead, stamp_bearings=not args.naive_bearings,
-        impairment=_link_spec(args, scenario), clock_offsets_s=tuple(args.clock_offsets or ()), progress_every_s=10.0),
-        out=opts.out)
-    swarm.sim.progress = lambda line: print(f"  {line.removeprefix('sim ')}", flush=True)  # as run's launcher relays it
-    signal.signal(signal.SIGTERM, swarm.request_stop)
-    signal.signal(signal.SIGINT, swarm.request_stop)
-    # the simulator's and controllers' logs go to swarm.log, as run's processes write theirs to files
-    handler = logging.FileHandler(opts.out / "swarm.log")
-    handler.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(name)s: %(message)s"))
-    loggers = [logging.getLogger(name) for name in ("bpe_mav.sim", "bpe_mav.controller")]
-    for lg in loggers:
-        lg.addHandler(handler)
-        lg.propagate = False
-    try:
-        swarm.run()
-    finally:
-        for lg in loggers:
-            lg.removeHandler(handler)
-            lg.propagate = True
-        handler.close()
-    return {"wall_s": swarm.wall_s, "controller_exit_codes": [0] * scenario.n, "controller_restarts": [0] * scenario.n,
-            "deaths": [], "controller_processes": 0}
 
 
 def _run_ports(flag: str, given: int | None, default: int, n: int, taken: list[tuple[int, int]]) -> int:
@@ -837,6 +806,8 @@ def build_parser() -> argparse.ArgumentParser:
                                    "Real time (--speedup) or lockstep with the controllers.")
     p.add_argument("config", type=Path, nargs="?", help="scenario TOML file, or a shipped scenario's name (bpe-mav scenarios)")
     p.add_argument("--count", type=int, metavar="N", help="instead of a scenario: N vehicles on a 5 m grid")
+    p.add_argument("--plan", type=Path, metavar="PLAN", help="instead of a scenario and settings: those of a run's plan.json "
+                   "(run writes it and starts its simulator so; --epoch-us, --mission-start-us, --record, --key-file, --stats still apply)")
     p.add_argument("--flavour", choices=("px4", "ardupilot"), default="px4", help="which autopilot the vehicles behave like: modes, bring-up, streams (default px4)")
     p.add_argument("--start", choices=("paper", "ground"), default="paper", help="paper: armed, airborne, in offboard mode at the initial positions; ground: disarmed at home")
     clock = p.add_mutually_exclusive_group()
@@ -868,7 +839,9 @@ def build_parser() -> argparse.ArgumentParser:
                                    "says so in AUTOPILOT_VERSION) the scenario's [vehicle] response; against real firmware the "
                                    "response identified on that autopilot (px4-sih for PX4, arducopter for ArduPilot), whatever "
                                    "the scenario says.")
-    p.add_argument("config", type=Path, help="scenario TOML file, or a shipped scenario's name (bpe-mav scenarios)")
+    p.add_argument("config", type=Path, nargs="?", help="scenario TOML file, or a shipped scenario's name (bpe-mav scenarios)")
+    p.add_argument("--plan", type=Path, metavar="PLAN", help="instead of a scenario and settings: those of a run's plan.json "
+                   "(run writes it and starts its controllers so; the vehicles, links, recordings, mission start and key still apply)")
     p.add_argument("--vehicle", type=int, required=True, action="append", metavar="I", help="vehicle number, 1-based (MAVLink sysid I); repeat for several")
     p.add_argument("--link", action="append", metavar="URL", help="connection string: udpin:0.0.0.0:14540 (PX4 SITL), tcp:127.0.0.1:5760 (ArduPilot SITL), udpout:, serial: (default udpin:0.0.0.0:14540+I-1); one per --vehicle")
     p.add_argument("--autopilot", choices=("px4", "ardupilot"), help="default: detect from HEARTBEAT")
@@ -890,7 +863,9 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("run", help="fly a scenario through MAVLink: simulator + one controller per vehicle",
                        description="Starts the simulator (or, with --sitl, real firmware instances) and one controller process per "
                                    "vehicle, records everything to MCAP and writes summary.json and the plots, beside the offline prediction.")
-    p.add_argument("config", type=Path, help="scenario TOML file, or a shipped scenario's name (bpe-mav scenarios)")
+    p.add_argument("config", type=Path, nargs="?", help="scenario TOML file, or a shipped scenario's name (bpe-mav scenarios)")
+    p.add_argument("--plan", type=Path, metavar="PLAN", help="fly a run again from the plan.json it wrote (every setting in it; "
+                   "only --out and --overwrite besides)")
     clock = p.add_mutually_exclusive_group()
     clock.add_argument("--lockstep", action="store_true", help="deterministic, as fast as the processes answer (the default)")
     clock.add_argument("--speedup", type=_positive, metavar="K", help="real time times K instead of lockstep")

@@ -26,12 +26,15 @@ import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 from bpe_mav.controller.host import READY_TEXT
 from bpe_mav.errors import BpeMavError
+from bpe_mav.plan import RunPlan
 
 log = logging.getLogger("bpe_mav.run")
 
+PLAN_FILE = "plan.json"  # in the run directory: every process of the run starts from it (bpe_mav/plan.py)
 RESTART_DELAY_S = 2.0  # wall seconds between a controller's death and its restart (no restart storm)
 
 
@@ -39,29 +42,9 @@ class RunError(BpeMavError, RuntimeError):
     """A process of the run failed."""
 
 
-@dataclass(frozen=True, slots=True, kw_only=True)
-class RunOptions:
-    config: Path
-    out: Path
-    lockstep: bool = True
-    speedup: float = 1.0
-    duration_s: float
-    flavour: str = "px4"
-    start: str = "paper"
-    bringup_s: float = 0.0
-    base_port: int = 14540
-    swarm_base_port: int = 15540
-    gcs_port: int | None = 14550
-    sign: bool = False
-    restart: bool = False  # start a controller again when it dies
-    pack: int = 1  # vehicles per controller process (controller/host.py)
-    sim_args: tuple[str, ...] = ()
-    controller_args: tuple[str, ...] = ()
-
-
 # what a run writes into its directory: nothing else there is touched
 RUN_PATTERNS = ("controller_*.mcap", "controller_*.log", "sim.mcap", "sim.log", "swarm.log", "truth.mcap", "summary.json", "formation.png",
-                "errors.png", "analysis", "csv", "signing.key", "sitl_*", "vehicles.tlog")
+                "errors.png", "analysis", "csv", "signing.key", "sitl_*", "vehicles.tlog", "plan.json")
 
 
 def earlier_run(out: Path) -> list[Path]:
@@ -198,16 +181,16 @@ def describe_exit(code: int) -> str:
 
 
 class _Controllers:
-    """The controller processes, each flying ``opts.pack`` vehicles (one by default):
+    """The controller processes, each flying ``plan.pack`` vehicles (one by default):
     started, watched (a death is reported, or, with ``restart``, answered by a new process
     whose vehicles record to controller_I.rK.mcap), stopped."""
 
-    def __init__(self, n: int, opts: RunOptions, *, mission_start_us: int, key_args: list[str],
+    def __init__(self, n: int, plan: RunPlan, out: Path, *, mission_start_us: int, key_args: list[str],
                  links: list[str], progress) -> None:
-        self.opts, self.links, self.progress = opts, links, progress
+        self.plan, self.out, self.links, self.progress = plan, out, links, progress
         self.py = PYTHON
         self.mission_start_us, self.key_args = mission_start_us, key_args
-        self.packs = [list(range(a, min(n, a + opts.pack))) for a in range(0, n, opts.pack)]  # vehicles of each process
+        self.packs = [list(range(a, min(n, a + plan.pack))) for a in range(0, n, plan.pack)]  # vehicles of each process
         self.restarts = [0] * n
         self.deaths: list[str] = []
         self._due: dict[int, float] = {}  # process index -> when to restart it
@@ -221,16 +204,13 @@ class _Controllers:
         return f"controller {vs[0] + 1}" if len(vs) == 1 else f"controller of vehicles {vs[0] + 1}-{vs[-1] + 1}"
 
     def _log(self, p: int) -> Path:
-        return self.opts.out / f"{self._name(self.packs[p][0])}.log"
+        return self.out / f"{self._name(self.packs[p][0])}.log"
 
     def _start(self, p: int) -> subprocess.Popen:
-        o = self.opts
-        args = self.py + ["controller", str(o.config), "--mission-start-us", str(self.mission_start_us),
-                          "--swarm-base-port", str(o.swarm_base_port), *self.key_args, *o.controller_args]
+        args = self.py + ["controller", "--plan", str(self.out / PLAN_FILE), "--mission-start-us", str(self.mission_start_us),
+                          *self.key_args]
         for i in self.packs[p]:
-            args += ["--vehicle", str(i + 1), "--link", self.links[i], "--record", str(o.out / f"{self._name(i)}.mcap")]
-        if o.lockstep:
-            args.append("--lockstep")
+            args += ["--vehicle", str(i + 1), "--link", self.links[i], "--record", str(self.out / f"{self._name(i)}.mcap")]
         return _spawn(args, self._log(p))
 
     def await_ready(self) -> None:
@@ -245,7 +225,7 @@ class _Controllers:
             logp = self._log(p)
             what = f"{self._what(p)} {describe_exit(code)}"
             last = _last_line(logp)
-            if not self.opts.restart:
+            if not self.plan.restart:
                 raise RunError(f"{what}: {last or 'no message'} (log: {logp})")
             if p not in self._due:
                 self.deaths.append(what)
@@ -266,10 +246,10 @@ class _Controllers:
                 "controller_restarts": self.restarts, "deaths": self.deaths, "controller_processes": len(self.procs)}
 
 
-def _signing(opts: RunOptions) -> list[str]:
-    if not opts.sign:
+def _signing(plan: RunPlan, out: Path) -> list[str]:
+    if not plan.sign:
         return []
-    key = opts.out / "signing.key"
+    key = out / "signing.key"
     key.write_text(os.urandom(32).hex() + "\n")
     key.chmod(0o600)
     return ["--key-file", str(key)]
@@ -296,20 +276,15 @@ def free_block(n: int, taken: list[tuple[int, int]]) -> int:
     raise BpeMavError(f"no block of {n} free UDP ports between 20000 and 65535")
 
 
-def launch(n: int, opts: RunOptions, *, epoch_unix_us: int, progress=print) -> dict:
-    """Run the swarm on the built-in simulator; returns process facts (exit codes, wall
-    time). Raises RunError on failure."""
-    out = opts.out
-    out.mkdir(parents=True, exist_ok=True)
-    mission_start = epoch_unix_us + int(round(opts.bringup_s * 1e6))
-    key_args = _signing(opts)
-    controllers = _Controllers(n, opts, mission_start_us=mission_start, key_args=key_args, progress=progress,
-                               links=[f"udpin:127.0.0.1:{opts.base_port + i}" for i in range(n)])
-    sim_args = [*PYTHON, "sim", str(opts.config), "--flavour", opts.flavour, "--start", opts.start,
-                "--duration", str(opts.duration_s + opts.bringup_s), "--base-port", str(opts.base_port),
-                "--epoch-us", str(epoch_unix_us), "--mission-start-us", str(mission_start), "--record", str(out / "sim.mcap"), "--progress", "10",
-                "--gcs-port", str(opts.gcs_port or 0), *key_args, *opts.sim_args]
-    sim_args += ["--lockstep"] if opts.lockstep else ["--speedup", str(opts.speedup)]
+def launch(n: int, plan: RunPlan, out: Path, *, epoch_unix_us: int, progress=print) -> dict:
+    """Run the swarm on the built-in simulator, a process each (the plan in ``out``); returns
+    process facts (exit codes, wall time). Raises RunError on failure."""
+    mission_start = epoch_unix_us + int(round(plan.bringup_s * 1e6))
+    key_args = _signing(plan, out)
+    controllers = _Controllers(n, plan, out, mission_start_us=mission_start, key_args=key_args, progress=progress,
+                               links=[f"udpin:127.0.0.1:{plan.base_port + i}" for i in range(n)])
+    sim_args = [*PYTHON, "sim", "--plan", str(out / PLAN_FILE), "--epoch-us", str(epoch_unix_us), "--mission-start-us", str(mission_start),
+                "--record", str(out / "sim.mcap"), *key_args]
     sim = None
     try:
         controllers.await_ready()
@@ -342,17 +317,15 @@ def launch(n: int, opts: RunOptions, *, epoch_unix_us: int, progress=print) -> d
     return {"wall_s": wall, **controllers.facts()}
 
 
-def launch_sitl(n: int, opts: RunOptions, firmware, homes: list[tuple[float, float, float]], *,
+def launch_sitl(n: int, plan: RunPlan, out: Path, firmware, homes: list[tuple[float, float, float]], *,
                 start_unix_s: int, progress=print) -> dict:
     """Run the swarm on real firmware: one SITL instance per vehicle (``bpe_mav.sitl``), a
     recorder of every vehicle's telemetry (``vehicles.tlog``) and the controllers, until
     every vehicle's clock has reached the end of the mission. Raises RunError on failure."""
     from bpe_mav.sitl import TelemetryRecorder
 
-    out = opts.out
-    out.mkdir(parents=True, exist_ok=True)
     firmware.check_count(n)
-    mission_start = int(round((start_unix_s + opts.bringup_s) * 1e6))
+    mission_start = int(round((start_unix_s + plan.bringup_s) * 1e6))
     instances: list[subprocess.Popen] = []
     recorder = None
     controllers = None
@@ -362,22 +335,22 @@ def launch_sitl(n: int, opts: RunOptions, firmware, homes: list[tuple[float, flo
         # trying, connect at once. (Started after the instances, the controllers' own
         # start-up left the vehicles' GPS clocks 0.09-0.17 s apart, and each vehicle
         # flew the formation that far out of phase: |delta| stayed at 0.1 m.)
-        controllers = _Controllers(n, opts, mission_start_us=mission_start, key_args=_signing(opts), progress=progress,
+        controllers = _Controllers(n, plan, out, mission_start_us=mission_start, key_args=_signing(plan, out), progress=progress,
                                    links=[firmware.controller_link(i) for i in range(n)])
         controllers.await_ready()
         for i in range(n):
             work = out / f"sitl_{i + 1}"
             work.mkdir(exist_ok=True)
-            argv, env = firmware.command(i, home=homes[i], start_unix_s=start_unix_s, speedup=opts.speedup)
+            argv, env = firmware.command(i, home=homes[i], start_unix_s=start_unix_s, speedup=plan.speedup)
             instances.append(_spawn(argv, out / f"sitl_{i + 1}.log", cwd=work, env=env))
         recorder = TelemetryRecorder(firmware.telemetry_links(n), n, out / "vehicles.tlog", mission_start)
         recorder.start()
         wall0 = time.monotonic()
         # the vehicles keep their own time (autopilot time runs at about the speed-up);
         # a generous wall-clock bound stops a run whose clocks never get there
-        bound = (opts.bringup_s + opts.duration_s) / opts.speedup * 1.5 + 60.0
+        bound = (plan.bringup_s + plan.duration_s) / plan.speedup * 1.5 + 60.0
         next_report, heard_deadline = 0.0, wall0 + 60.0
-        while not recorder.reached(opts.duration_s):
+        while not recorder.reached(plan.duration_s):
             for i, p in enumerate(instances):
                 if p.poll() is not None:
                     raise RunError(f"firmware instance {i + 1} {describe_exit(p.returncode)}: {_last_line(out / f'sitl_{i + 1}.log') or 'no message'} (log: {out / f'sitl_{i + 1}.log'})")
@@ -389,7 +362,7 @@ def launch_sitl(n: int, opts: RunOptions, firmware, homes: list[tuple[float, flo
                 silent = sorted(set(range(1, n + 1)) - recorder.heard)
                 raise RunError(f"no telemetry from vehicle(s) {', '.join(map(str, silent))} after 60 s (logs: {out}/sitl_*.log)")
             if now - wall0 > bound:
-                raise RunError(f"the vehicles' clocks did not reach mission time {opts.duration_s:g} s within {bound:.0f} s of wall time "
+                raise RunError(f"the vehicles' clocks did not reach mission time {plan.duration_s:g} s within {bound:.0f} s of wall time "
                                f"(newest: {', '.join(f'{k}: {t:.1f} s' for k, t in sorted(recorder.mission_t_s.items())) or 'no position'})")
             times = recorder.mission_t_s
             if len(times) == n and min(times.values()) >= next_report:
@@ -406,3 +379,108 @@ def launch_sitl(n: int, opts: RunOptions, firmware, homes: list[tuple[float, flo
     _stop(instances)
     recorder.stop()
     return {"wall_s": wall, "mission_start_unix_us": mission_start, "telemetry_frames": recorder.writer.frames, **controllers.facts()}
+
+
+def homes(scenario) -> list[tuple[float, float, float]]:
+    """Each vehicle's home on real firmware: the ground point below its initial position."""
+    from bpe_mav.mavlink.frames import GeodeticOrigin, enu_to_geodetic
+
+    site = scenario.site
+    p0 = scenario.to_enu(scenario.initial_positions())
+    p0[:, 2] = 0.0
+    lat, lon, alt = enu_to_geodetic(p0, GeodeticOrigin(site.origin_lat_deg, site.origin_lon_deg, site.origin_alt_m))
+    return [(float(lat[i]), float(lon[i]), float(alt[i])) for i in range(scenario.n)]
+
+
+def fly_in_process(plan: RunPlan, scenario, out: Path, *, progress=print) -> dict:
+    """The plan's swarm in this process (bpe_mav/swarm.py), logs to swarm.log; the facts a
+    launch gives, with the frames and each controller's commands. SIGINT and SIGTERM stop
+    it as they stop a run (in the main thread; the handlers are put back after)."""
+    import threading
+    from dataclasses import replace
+
+    from bpe_mav.swarm import Swarm
+
+    opts = plan.swarm_options()
+    if progress is None:
+        opts = replace(opts, progress_every_s=None)
+    swarm = Swarm(scenario, plan.duration_s, opts, out=out)
+    if progress is not None:
+        swarm.sim.progress = lambda line: progress(f"  {line.removeprefix('sim ')}")  # as a launch relays it
+    handler = logging.FileHandler(out / "swarm.log")
+    handler.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(name)s: %(message)s"))
+    loggers = [logging.getLogger(name) for name in ("bpe_mav.sim", "bpe_mav.controller")]
+    for lg in loggers:
+        lg.addHandler(handler)
+        lg.propagate = False
+    main = threading.current_thread() is threading.main_thread()
+    before = [(sig, signal.signal(sig, swarm.request_stop)) for sig in (signal.SIGTERM, signal.SIGINT)] if main else []
+    try:
+        frames = swarm.run()
+    finally:
+        for sig, old in before:
+            signal.signal(sig, old)
+        for lg in loggers:
+            lg.removeHandler(handler)
+            lg.propagate = True
+        handler.close()
+    n = scenario.n
+    return {"wall_s": swarm.wall_s, "controller_exit_codes": [0] * n, "controller_restarts": [0] * n, "deaths": [],
+            "controller_processes": 0, "frames": frames}
+
+
+@dataclass(frozen=True, slots=True)
+class Flown:
+    """A run flown and reported: the ground truth, the formation's errors, the offline
+    prediction for the same plant, the report (summary.json's ``data``), the frames."""
+
+    truth: Any
+    summary: Any
+    predicted: Any
+    delay_s: float
+    data: dict
+    frames: int
+    commands_sent: tuple[int, ...]
+
+
+def fly_plan(plan: RunPlan, out: Path, *, progress=print) -> Flown:
+    """Fly ``plan`` into the directory ``out`` (written there first as plan.json): in this
+    process, a process each on the built-in simulator, or on real firmware; then read
+    the run back from its recordings (bpe_mav/report.py). RunError when a process of it
+    failed, ConfigError when the recordings say it was cut short."""
+    from bpe_mav.analysis import convert_tlog
+    from bpe_mav.report import report_run
+
+    scenario = plan.scenario()
+    out.mkdir(parents=True, exist_ok=True)
+    plan.write(out / PLAN_FILE)
+    firmware = None
+    if plan.hosting == "in-process":
+        facts = fly_in_process(plan, scenario, out, progress=progress)
+        truth_path = out / "sim.mcap"
+    elif plan.sitl is None:
+        facts = launch(scenario.n, plan, out, epoch_unix_us=int(time.time()) * 1_000_000, progress=progress or (lambda _: None))
+        truth_path = out / "sim.mcap"
+    else:
+        from bpe_mav.sitl import Firmware
+
+        firmware = Firmware.locate(plan.sitl.autopilot, Path(plan.sitl.binary), Path(plan.sitl.data) if plan.sitl.data else None)
+        facts = launch_sitl(scenario.n, plan, out, firmware, homes(scenario), start_unix_s=int(time.time()) + 1,
+                            progress=progress or (lambda _: None))
+        truth_path = out / "truth.mcap"
+        counts = convert_tlog(out / "vehicles.tlog", truth_path, scenario, facts["mission_start_unix_us"])
+        if progress is not None:
+            progress(f"recorded {counts['messages']} telemetry messages of the vehicles -> vehicles.tlog, truth.mcap")
+    extra = {"flavour": plan.flavour, "start": plan.start, "wall_s": facts["wall_s"],
+             "controller_restarts": facts["controller_restarts"], "deaths": facts["deaths"],
+             "controller_processes": facts.get("controller_processes")}
+    if firmware is not None:
+        extra["sitl"] = {"autopilot": plan.flavour, "binary": str(firmware.binary), "data": str(firmware.data),
+                         "mission_start_unix_us": facts["mission_start_unix_us"], "telemetry_frames": facts["telemetry_frames"]}
+    where = " in process" if plan.hosting == "in-process" else (f" sitl {plan.flavour}" if firmware else "")
+    rep = report_run(scenario, out, truth_path, duration_s=plan.duration_s, flown=plan.flight(scenario), link=plan.impairment,
+                     stamp_bearings=plan.stamp_bearings, mode=f"mavlink {plan.mode}{where}", extra=extra,
+                     source="the simulator" if firmware is None else "the vehicles' telemetry",
+                     log_hint=("swarm.log" if plan.hosting == "in-process" else "sim.log") if firmware is None else "sitl_*.log")
+    commands = tuple(int(v.get("commands_sent", 0)) for v in rep.data.get("vehicles", []))
+    return Flown(rep.truth, rep.summary, rep.predicted, rep.delay_s, rep.data, facts.get("frames", rep.truth.frames), commands)

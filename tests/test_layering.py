@@ -26,14 +26,15 @@ def test_formation_core_imports_no_io():
                 assert node.func.id not in ("open", "print"), f"{f.name} calls {node.func.id}()"
 
 
-def test_only_the_command_line_and_the_in_process_swarm_reach_into_the_simulator():
+def test_only_the_command_line_a_runs_plan_and_the_in_process_swarm_reach_into_the_simulator():
     """The controller, protocol, recording and analysis layers know nothing of sim/ (the
     record schemas they share live in bpe_mav/record/schemas.py); only what sits on top of
-    both does: the command line and the swarm in one process (bpe_mav/swarm.py)."""
+    both does: the command line, a run's plan (bpe_mav/plan.py: the simulator's settings
+    for a run) and the swarm in one process (bpe_mav/swarm.py)."""
     root = Path(bpe_mav.formation.__file__).parent.parent
     offenders = []
     for f in sorted(root.rglob("*.py")):
-        if f.relative_to(root).as_posix() in ("cli.py", "swarm.py"):
+        if f.relative_to(root).as_posix() in ("cli.py", "plan.py", "swarm.py"):
             continue
         for node in ast.walk(ast.parse(f.read_text(), filename=str(f))):
             names = [a.name for a in node.names] if isinstance(node, ast.Import) else (

@@ -144,3 +144,57 @@ def test_signed_run_flies_the_same_and_rejects_nothing(configs, tmp_path):
         assert v["sim_bad_signature"] == 0 and v["sim_unsigned_rejected"] == 0
     off = simulate_sampled(sc.graph(), sc.motion(), sc.initial_positions(), kp=1.0, rate_hz=50.0, duration_s=10.0)
     assert summary["final_delta_norm"] == pytest.approx(norms(delta_series(off.positions_m, off.desired_m))[-1], abs=2e-3)
+
+
+def _frames(out, sc):
+    """The ground truth and every setpoint the simulator received (sender and payload bytes), of a run."""
+    from bpe_mav.record.reader import mavlink_frames
+
+    truth = load_truth(out / "sim.mcap", sc)
+    setpoints = [f[5:7] + f[10:-2] for _, topic, f in mavlink_frames(out / "sim.mcap") if topic == "/mavlink/in/SET_POSITION_TARGET_LOCAL_NED"]
+    return truth, setpoints
+
+
+@pytest.mark.parametrize("hosting", ["processes", "in-process"])
+def test_a_runs_plan_flies_the_same_run_again(configs, tmp_path, hosting):
+    """`run` resolves its command line once into plan.json, which every process starts from;
+    `run --plan` flies exactly that run again: the same frames (positions to 1e-9 m) and
+    every setpoint the same bytes, in lockstep. A process per vehicle with PX4's identified
+    response (its seeded drift, position targets led); in one process with an impaired link."""
+    flags = ["--response", "px4-sih", *run_args(free_port_block())] if hosting == "processes" else \
+        ["--in-process", "--loss", "0.1", "--latency", "0.04", "--jitter", "0.02", "--seed", "7"]
+    first, again = tmp_path / "first", tmp_path / "again"
+    bpe_mav("run", "paper_2d_square", "--duration", "6", "--out", str(first), *flags)
+    plan = json.loads((first / "plan.json").read_text())
+    assert plan["hosting"] == hosting and plan["duration_s"] == 6 and plan["lockstep"] is True
+    if hosting == "processes":
+        assert plan["response"] == "px4-sih" and plan["pack"] == 1
+        log = (first / "sim.log").read_text() + (first / "controller_2.log").read_text()
+        assert "px4-sih" in log  # the children flew the plan's response
+    else:
+        assert plan["impairment"] == {"loss": 0.1, "latency_s": 0.04, "jitter_s": 0.02, "duplicate": 0.0, "reorder": 0.0, "seed": 7}
+    proc = bpe_mav("run", "--plan", str(first / "plan.json"), "--out", str(again))
+    assert "wrote" in proc.stdout
+    sc = load_scenario(configs / "paper_2d_square.toml")
+    (t1, s1), (t2, s2) = _frames(first, sc), _frames(again, sc)
+    assert t1.frames == t2.frames == 301 and np.abs(t1.positions_m - t2.positions_m).max() < 1e-9
+    assert len(s1) > 4 * 250 and sorted(s1) == sorted(s2)  # every setpoint: its sender and its payload, byte for byte
+    assert json.loads((again / "plan.json").read_text())["scenario_toml"] == plan["scenario_toml"]
+
+
+def test_a_bad_plan_is_one_line(tmp_path):
+    """A plan that cannot be read, or given with settings it already holds, is refused in
+    one line naming the file and the key or flag."""
+    missing = bpe_mav("run", "--plan", str(tmp_path / "nope.json"), check=False)
+    assert missing.returncode == 2 and "nope.json: no such plan" in missing.stderr and "Traceback" not in missing.stderr
+    good = tmp_path / "good"
+    bpe_mav("run", "paper_2d_square", "--in-process", "--duration", "1", "--out", str(good))
+    plan = json.loads((good / "plan.json").read_text())
+    for key, value, says in (("duration_s", "long", "duration_s: must be int or float"), ("hosting", "cloud", "hosting 'cloud'"),
+                             ("colour", "red", "colour: unknown key")):
+        bad = tmp_path / f"{key}.json"
+        bad.write_text(json.dumps({**plan, key: value}))
+        proc = bpe_mav("run", "--plan", str(bad), "--out", str(tmp_path / key), check=False)
+        assert proc.returncode == 2 and says in proc.stderr and len(proc.stderr.strip().splitlines()) == 1, proc.stderr
+    both = bpe_mav("run", "--plan", str(good / "plan.json"), "--duration", "5", check=False)
+    assert both.returncode == 2 and "give only --out and --overwrite (got --duration)" in both.stderr

@@ -94,11 +94,11 @@ def _frames_with_id(payload: bytes, msgid: int) -> list[bytes]:
     return out
 
 
-def _attack(base: int, n: int, swarm_base: int, report: dict, signed: bool) -> None:
+def _attack(out: Path, base: int, n: int, swarm_base: int, report: dict, signed: bool) -> None:
     """What a foreign process on the host tries: with signing on, forged and replayed
     commands to every vehicle; always, neighbour positions under false sysids to every
     controller (from its own address, so unsigned they fail the address check)."""
-    sim_pid = pid_of("sim", "--base-port", str(base))
+    sim_pid = pid_of("sim", str(out / "sim.mcap"))  # the run's simulator (its own recording names it)
     sniffer = Sniffer()
     try:
         deadline = time.monotonic() + 20
@@ -169,7 +169,7 @@ def test_forged_commands_and_positions_are_not_accepted(configs, tmp_path, signe
     if signed:
         cmd.append("--sign")
     run = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    attack = threading.Thread(target=_attack, args=(base, sc.n, swarm_base, report, signed))
+    attack = threading.Thread(target=_attack, args=(out, base, sc.n, swarm_base, report, signed))
     time.sleep(1.0)
     attack.start()
     stdout, stderr = run.communicate(timeout=300)

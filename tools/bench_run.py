@@ -40,7 +40,9 @@ import numpy as np  # noqa: E402
 
 import bench_floor  # noqa: E402  (tools/bench_floor.py: the same pattern with no work in it)
 from bpe_mav.formation.scenario import grid_scenario_toml  # noqa: E402
-from bpe_mav.launcher import RunOptions, launch  # noqa: E402
+from bpe_mav.config import load_scenario  # noqa: E402
+from bpe_mav.launcher import PLAN_FILE, launch  # noqa: E402
+from bpe_mav.plan import RunPlan  # noqa: E402
 from bpe_mav.record.reader import read_last, read_metadata  # noqa: E402
 
 
@@ -56,18 +58,20 @@ def controller_stats(out: Path, n: int) -> list[dict]:
 
 def lockstep(base: int) -> None:
     cfg = ROOT / "configs" / "paper_2d_square.toml"
+    scenario = load_scenario(cfg)
     for hosting in ("a process per vehicle", "packed, one process", "in-process swarm"):
         out = Path(tempfile.mkdtemp()) / "run"
         if hosting == "in-process swarm":
-            from bpe_mav.config import load_scenario
             from bpe_mav.swarm import Swarm
 
-            Swarm(load_scenario(cfg), 100.0, out=out.parent).run()
+            Swarm(scenario, 100.0, out=out.parent).run()
             out = out.parent
         else:
-            launch(4, RunOptions(config=cfg, out=out, duration_s=100.0, base_port=base, swarm_base_port=base + 100, gcs_port=None,
-                                 pack=1 if hosting.startswith("a process") else 4),
-                   epoch_unix_us=int(time.time()) * 1_000_000, progress=lambda _: None)
+            plan = RunPlan(scenario_toml=scenario.to_toml(), scenario_source=str(cfg), duration_s=100.0, base_port=base,
+                           swarm_base_port=base + 100, gcs_port=None, pack=1 if hosting.startswith("a process") else 4)
+            out.mkdir(parents=True)
+            plan.write(out / PLAN_FILE)
+            launch(4, plan, out, epoch_unix_us=int(time.time()) * 1_000_000, progress=lambda _: None)
         timing = last_stats(out / "sim.mcap")["timing"]
         ctl = controller_stats(out, 4)
         print(f"paper 2-D, 100 s at 50 Hz, lockstep, {hosting}: {timing['wall_s']:.1f} s wall = {100.0 / timing['wall_s']:.1f}x real time "
@@ -83,10 +87,11 @@ def swarm(n: int, seconds: float, base: int, pack: int) -> None:
     cfg.write_text(grid_scenario_toml(n, rate_hz=20.0))
     out = tmp / "run"
     t0 = time.monotonic()
-    launch(n, RunOptions(config=cfg, out=out, duration_s=seconds, lockstep=False, speedup=1.0, base_port=base,
-                         swarm_base_port=base + 2000, gcs_port=None, sim_args=("--rate", "50"),
-                         controller_args=("--telemetry-rate", "50"), pack=pack),
-           epoch_unix_us=int(time.time()) * 1_000_000, progress=lambda _: None)
+    plan = RunPlan(scenario_toml=load_scenario(cfg).to_toml(), scenario_source=str(cfg), duration_s=seconds, lockstep=False,
+                   base_port=base, swarm_base_port=base + 2000, gcs_port=None, frame_rate_hz=50.0, telemetry_rate_hz=50.0, pack=pack)
+    out.mkdir()
+    plan.write(out / PLAN_FILE)
+    launch(n, plan, out, epoch_unix_us=int(time.time()) * 1_000_000, progress=lambda _: None)
     st = last_stats(out / "sim.mcap")
     fresh = np.array([v["frames_fresh"] / max(1, v["frames_offboard"]) for v in st["vehicles"]])
     ctl = controller_stats(out, n)[::pack]  # cpu_s and max_rss_kb are of the process: its first vehicle's file says

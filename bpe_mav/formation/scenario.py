@@ -8,6 +8,7 @@ the scenario frame (x east, y north, z up for 3-D; see the README).
 
 from __future__ import annotations
 
+import json
 import math
 import tomllib
 from dataclasses import dataclass
@@ -206,6 +207,22 @@ class Scenario:
             "source": self.source,
         }
 
+    def to_toml(self) -> str:
+        """The resolved scenario as a scenario file that reads back to it exactly (floats
+        written as Python's repr, which round-trips): what a run's plan holds, so that a
+        scenario changed in Python (``dataclasses.replace``) flies as it is."""
+        data = self.to_dict()
+        data.pop("source")
+        if self.dimension == 2:
+            data["desired"].pop("rotation_axis")
+        lines = []
+        for key in ("name", "description", "dimension", "duration_s"):
+            lines.append(f"{key} = {_toml_value(data.pop(key))}")
+        for table, values in data.items():
+            lines.append(f"\n[{table}]")
+            lines += [f"{k} = {_toml_value(v)}" for k, v in values.items() if v is not None]
+        return "\n".join(lines) + "\n"
+
 
 class _Table:
     """One TOML table being read: every key taken is checked, leftovers are errors."""
@@ -246,6 +263,16 @@ class _Table:
         unknown = sorted(set(self.data) - self.taken)
         if unknown:
             self.fail(self.key(unknown[0]), f"unknown key (allowed here: {', '.join(sorted(self.taken))})")
+
+
+def _toml_value(v: Any) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, str):
+        return json.dumps(v)  # a TOML basic string: JSON's escapes are TOML's
+    if isinstance(v, (list, tuple)):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    return repr(v)
 
 
 class _Bad(Exception):
