@@ -16,7 +16,7 @@ from bpe_mav.formation.simulate import simulate_sampled
 
 if TYPE_CHECKING:  # both import this module's neighbours at run time
     from bpe_mav.analysis import Truth
-    from bpe_mav.api import VehicleFlight
+    from bpe_mav.plan import VehicleFlight
 
 
 def summary_json(scenario: Scenario, summary: Summary, *, mode: str, extra: dict[str, Any] | None = None) -> dict[str, Any]:

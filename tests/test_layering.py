@@ -29,17 +29,18 @@ def test_formation_core_imports_no_io():
 def test_only_the_command_line_a_runs_plan_and_the_in_process_swarm_reach_into_the_simulator():
     """The controller, protocol, recording and analysis layers know nothing of sim/ (the
     record schemas they share live in bpe_mav/record/schemas.py); only what sits on top of
-    both does: the command line, a run's plan (bpe_mav/plan.py: the simulator's settings
+    both does: the command line (cli.py, commands/), a run's plan (bpe_mav/plan.py: the simulator's settings
     for a run) and the swarm in one process (bpe_mav/swarm.py)."""
     root = Path(bpe_mav.formation.__file__).parent.parent
     offenders = []
     for f in sorted(root.rglob("*.py")):
-        if f.relative_to(root).as_posix() in ("cli.py", "plan.py", "swarm.py"):
+        rel = f.relative_to(root).as_posix()
+        if rel in ("cli.py", "plan.py", "swarm.py") or rel.startswith("commands/"):
             continue
         for node in ast.walk(ast.parse(f.read_text(), filename=str(f))):
             names = [a.name for a in node.names] if isinstance(node, ast.Import) else (
                 [node.module] if isinstance(node, ast.ImportFrom) and node.module and node.level == 0 else [])
-            offenders += [f"{f.relative_to(root)} imports {n}" for n in names if n.split(".")[0] == "sim"]
+            offenders += [f"{rel} imports {n}" for n in names if n.split(".")[0] == "sim"]
     assert offenders == []
 
 
