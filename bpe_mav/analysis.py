@@ -25,7 +25,7 @@ from bpe_mav.errors import ConfigError
 from bpe_mav.formation.excitation import PE_TOLERANCE, bpe_margins, edge_margins, window_integrals
 from bpe_mav.formation.metrics import Summary, separation_breaches, summarize
 from bpe_mav.formation.observer import observer_error, run_observer
-from bpe_mav.formation.scenario import Scenario, parse_scenario
+from bpe_mav.scenario import Scenario, parse_scenario
 from bpe_mav.record.reader import is_complete, read_columns, read_last, read_messages, read_metadata
 
 
@@ -278,7 +278,7 @@ def _tracking(steps: dict[int, list[dict]], grid: np.ndarray) -> dict | None:
     common to every vehicle (the mean over them at each instant), which moves the whole
     formation where bearings cannot see it, against each vehicle's own. None without a
     position path (the ideal vehicle flies velocity targets, with no reference)."""
-    from bpe_mav.formation.command import FADE_IN_S
+    from bpe_mav.vehicle.command import FADE_IN_S
 
     t_grid = grid[grid >= FADE_IN_S]
     errors = {}
@@ -309,7 +309,7 @@ def _responses(run: RunFiles) -> tuple[list[dict], dict]:
     """Each vehicle's commanded against achieved velocity and its fitted response: what the
     controller sent (/mavlink/out) against what the vehicle reported (/mavlink/in), fitted
     by ``bpe_mav.identify`` per stretch of one kind of target."""
-    from bpe_mav.formation.response import simulate
+    from bpe_mav.vehicle.response import simulate
     from bpe_mav.identify import identify, read_tracks
 
     report, arrays = [], {}

@@ -25,8 +25,8 @@ from typing import Any
 
 from bpe_mav.formation.excitation import ExcitationReport, desired_excitation
 from bpe_mav.formation.metrics import Summary, summarize
-from bpe_mav.formation.scenario import LinkImpairment, Scenario
-from bpe_mav.formation.simulate import simulate_sampled
+from bpe_mav.scenario import LinkImpairment, Scenario
+from bpe_mav.vehicle.simulate import simulate_sampled
 from bpe_mav.plan import RunPlan, VehicleFlight, bringup_s, vehicle_flight
 
 __all__ = ["DEFAULT_WINDOW_S", "Flight", "VehicleFlight", "check", "fly", "load", "simulate", "vehicle_flight"]

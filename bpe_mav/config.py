@@ -1,4 +1,6 @@
-"""Reading scenario files from disk (the only file I/O under the formation core).
+"""Reading scenario files and response model files from disk (the only file I/O under
+the numpy cores: bpe_mav/formation/, bpe_mav/vehicle/ and the scenario's validation read
+nothing themselves).
 
 A scenario is a TOML file, or the bare name of one shipped with the package
 (``paper_2d_square``: the repository's ``configs/``, installed as ``bpe_mav.configs``),
@@ -7,11 +9,13 @@ so ``bpe-mav run paper_2d_square`` works from any directory.
 
 from __future__ import annotations
 
+import json
 from importlib import resources
 from pathlib import Path
 
 from bpe_mav.errors import ConfigError
-from bpe_mav.formation.scenario import Scenario, parse_scenario
+from bpe_mav.scenario import Scenario, parse_scenario
+from bpe_mav.vehicle.response import ResponseModel, for_vehicle, is_model_file, model_from_data
 
 
 def shipped_scenarios() -> dict[str, Path]:
@@ -44,4 +48,37 @@ def load_scenario(path: str | Path) -> Scenario:
         raise ConfigError(f"{p}: no such scenario file" + (f" (shipped scenarios: {names})" if names and p.suffix == "" else "")) from None
     except (OSError, UnicodeDecodeError) as exc:
         raise ConfigError(f"{p}: cannot read: {exc}") from None
-    return parse_scenario(text, str(p))
+    scenario = parse_scenario(text, str(p))
+    if is_model_file(scenario.vehicle.response):
+        try:
+            load_response(scenario.vehicle.response)
+        except ConfigError as exc:
+            raise ConfigError(f"{p}: vehicle.response: {exc}") from None
+    return scenario
+
+
+def load_response(path: str | Path) -> ResponseModel:
+    """A response model from a JSON file written by ``bpe-mav identify --model``; ConfigError
+    naming the file and what is wrong."""
+    p = Path(path)
+    try:
+        data = json.loads(p.read_text(encoding="utf-8"))
+    except OSError as exc:
+        raise ConfigError(f"{p}: cannot read: {exc.strerror or exc}") from None
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise ConfigError(f"{p}: not a response model (not JSON: {exc})") from None
+    try:
+        return model_from_data(data if isinstance(data, dict) else {}, name=p.stem)
+    except ValueError as exc:
+        raise ConfigError(f"{p}: {exc}") from None
+
+
+def response_files(*names: str | None) -> dict[str, ResponseModel]:
+    """Every response model file among ``names`` (model names and None are passed over),
+    read: what the cores are handed, so that they read no file themselves."""
+    return {n: load_response(n) for n in names if n is not None and is_model_file(n)}
+
+
+def response_model(name: str, autopilot: str) -> ResponseModel:
+    """The model a response name or model file means (vehicle/response.py: for_vehicle)."""
+    return for_vehicle(name, autopilot, response_files(name))

@@ -7,9 +7,9 @@ own ``time_boot_ms`` on the vehicle's clock, with the LOCAL_POSITION_NED (positi
 velocity) or, lacking it, GLOBAL_POSITION_INT (velocity) it reported; splits the
 commands into segments of one kind of target (velocity; position + velocity; position +
 velocity + acceleration: by type_mask), and fits each segment
-(``formation.identification``): the first-order velocity response (delay, lag) for every
+(``vehicle.identification``): the first-order velocity response (delay, lag) for every
 kind, and for targets with a position the whole cascade (delay, tau, K, gamma).
-The result is also a response model (``formation.response.ResponseModel``) that
+The result is also a response model (``vehicle.response.ResponseModel``) that
 ``sim --response`` and ``simulate --response`` fly.
 """
 
@@ -22,9 +22,9 @@ from pathlib import Path
 import numpy as np
 
 from bpe_mav.errors import ConfigError
-from bpe_mav.formation.drift import DriftModel, VelocityDrift, correlation_time_constant
-from bpe_mav.formation.identification import Fit, fit_drift, fit_position, fit_velocity, unseen_push
-from bpe_mav.formation.response import Response, ResponseModel
+from bpe_mav.vehicle.drift import DriftModel, VelocityDrift, correlation_time_constant
+from bpe_mav.vehicle.identification import Fit, fit_drift, fit_position, fit_velocity, unseen_push
+from bpe_mav.vehicle.response import Response, ResponseModel
 
 SETPOINT, LOCAL, GLOBAL = "SET_POSITION_TARGET_LOCAL_NED", "LOCAL_POSITION_NED", "GLOBAL_POSITION_INT"
 KINDS = {"velocity": "velocity only", "posvel": "position + velocity", "posvelacc": "position + velocity + acceleration",
@@ -202,7 +202,7 @@ def identify(tracks: dict[int, Track], *, window: tuple[float, float] | None = N
 def _local(tr: Track) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """A vehicle's LOCAL_POSITION_NED in time order: times, positions, the rate of its
     position estimate (the velocity estimate less its drift), the drift taken out and the
-    drift b measured (formation/drift.py; zero until measured). A drift under
+    drift b measured (vehicle/drift.py; zero until measured). A drift under
     DRIFT_MODELLED_M_S RMS is left in, as the model leaves it. An autopilot's velocity loop drives the
     *estimated* velocity to the target, so the position follows the target less b: the
     cascade's fit takes u - b as the velocity target and v - b as the velocity (the

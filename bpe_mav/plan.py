@@ -23,9 +23,10 @@ from pathlib import Path
 from typing import Any
 
 from bpe_mav.errors import ConfigError
-from bpe_mav.formation.command import choose
-from bpe_mav.formation.response import ResponseModel, command_lead_s, for_vehicle
-from bpe_mav.formation.scenario import LinkImpairment, Scenario, parse_scenario
+from bpe_mav.vehicle.command import choose
+from bpe_mav.config import response_files, response_model
+from bpe_mav.vehicle.response import ResponseModel, command_lead_s
+from bpe_mav.scenario import LinkImpairment, Scenario, parse_scenario
 
 PLAN_FORMAT = "bpe-mav run plan 1"
 SITL_BRINGUP_S = {"ardupilot": 90.0, "px4": 30.0}  # boot, EKF, arming and the climb, with margin
@@ -59,7 +60,7 @@ class VehicleFlight:
     Attributes
     ----------
     model
-        The response model (formation/response.py).
+        The response model (vehicle/response.py).
     command
         ``"position"`` or ``"velocity"``: the command path.
     lead_s
@@ -97,7 +98,7 @@ def vehicle_flight(scenario: Scenario, *, response: str | None = None, command: 
         the formation's rotation rate).
     """
     v = scenario.vehicle
-    model = for_vehicle(response or v.response, autopilot)
+    model = response_model(response or v.response, autopilot)
     path = choose(command or v.command, model.ideal)
     if lead_s is None:
         dt = 1.0 / (rate_hz or scenario.control.rate_hz)
@@ -178,7 +179,7 @@ class RunPlan:
                          rate_hz=self.frame_rate_hz, duration_s=self.duration_s + self.bringup_s, base_port=self.base_port,
                          gcs_port=self.gcs_port,
                          epoch_unix_us=epoch_unix_us, mission_start_unix_us=mission_start_unix_us,
-                         response=for_vehicle(self.response or scenario.vehicle.response, self.flavour),
+                         response=response_model(self.response or scenario.vehicle.response, self.flavour),
                          clock_offsets_s=self.clock_offsets_s, impairment=self.impairment, signing_key=signing_key,
                          progress_every_s=10.0)
 
@@ -186,7 +187,7 @@ class RunPlan:
         """Vehicle ``vehicle``'s (0-based) controller for this run (controller/core.py: ControllerConfig)."""
         from bpe_mav.controller.core import ControllerConfig
 
-        return ControllerConfig(vehicle=vehicle, link=link, mission_start_unix_us=mission_start_unix_us, lockstep=self.lockstep,
+        return ControllerConfig(response_files=response_files(self.response, self.scenario().vehicle.response),vehicle=vehicle, link=link, mission_start_unix_us=mission_start_unix_us, lockstep=self.lockstep,
                                 swarm_base_port=self.swarm_base_port, signing_key=signing_key, stamp_bearings=self.stamp_bearings,
                                 telemetry_rate_hz=self.telemetry_rate_hz,
                                 response=self.response, command=self.command, lead_s=self.lead_s)
@@ -197,7 +198,7 @@ class RunPlan:
 
         sc = self.scenario()
         return SwarmOptions(lockstep=self.lockstep, speedup=self.speedup, flavour=self.flavour, start=self.start,
-                            bringup_s=self.bringup_s, response=for_vehicle(self.response or sc.vehicle.response, self.flavour),
+                            bringup_s=self.bringup_s, response=response_model(self.response or sc.vehicle.response, self.flavour),
                             controller_response=self.response, command=self.command, lead_s=self.lead_s,
                             stamp_bearings=self.stamp_bearings, impairment=self.impairment, clock_offsets_s=self.clock_offsets_s,
                             progress_every_s=10.0)
@@ -268,7 +269,7 @@ def _field(name: str, value: Any) -> Any:
             return None
         if isinstance(value, bool) and bool not in kinds or not isinstance(value, kinds):
             raise TypeError(f"must be {' or '.join(k.__name__ for k in kinds)}, got {value!r}")
-        if kinds == (int, float) and not math.isfinite(value):
+        if isinstance(value, float) and not math.isfinite(value):
             raise ValueError(f"must be finite, got {value!r}")
         return value
     if name == "impairment":

@@ -11,8 +11,8 @@ from typing import TYPE_CHECKING, Any
 
 from bpe_mav.errors import ConfigError
 from bpe_mav.formation.metrics import Summary, linearised_rate, summarize
-from bpe_mav.formation.scenario import LinkImpairment, Scenario
-from bpe_mav.formation.simulate import simulate_sampled
+from bpe_mav.scenario import LinkImpairment, Scenario
+from bpe_mav.vehicle.simulate import simulate_sampled
 
 if TYPE_CHECKING:  # both import this module's neighbours at run time
     from bpe_mav.analysis import Truth

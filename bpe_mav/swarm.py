@@ -15,10 +15,11 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+from bpe_mav.config import response_files
 from bpe_mav.controller.core import Controller, ControllerConfig
 from bpe_mav.controller.host import Hosted, complete, open_recording
-from bpe_mav.formation.response import ResponseModel
-from bpe_mav.formation.scenario import LinkImpairment, Scenario
+from bpe_mav.vehicle.response import ResponseModel
+from bpe_mav.scenario import LinkImpairment, Scenario
 from bpe_mav.mavlink.transport import MemoryNetwork
 
 MAX_IDLE_WAIT_S = 0.2
@@ -68,7 +69,7 @@ class Swarm:
         self.sim = Simulator(scenario, cfg, record=out / "sim.mcap" if out else None, links=sim_links)
         self.hosted: list[Hosted] = []
         for i in range(n):
-            c = ControllerConfig(vehicle=i, link=ctl_links[i].url, mission_start_unix_us=self.mission_start_us,
+            c = ControllerConfig(response_files=response_files(opts.controller_response, scenario.vehicle.response), vehicle=i, link=ctl_links[i].url, mission_start_unix_us=self.mission_start_us,
                                  lockstep=opts.lockstep, response=opts.controller_response, command=opts.command,
                                  lead_s=opts.lead_s, stamp_bearings=opts.stamp_bearings)
             rec = open_recording(out / f"controller_{i + 1}.mcap", scenario, c) if out else None

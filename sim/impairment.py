@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from bpe_mav.formation.scenario import LinkImpairment
+from bpe_mav.scenario import LinkImpairment
 
 
 REORDER_DELAY_S = 0.05

@@ -2,23 +2,23 @@
 
 Each vehicle's autopilot decides what it flies (sim/vehicle.py: ``Vehicle.demand``), except
 that vehicles cruising on fresh setpoints (or none yet), the common case, are decided for
-in one vectorised expression; the response (formation/response.py: ``step``) then moves
+in one vectorised expression; the response (vehicle/response.py: ``step``) then moves
 the whole fleet in one evaluation, and contact with the ground (``Vehicle.settle``) is
 handled for the few vehicles near it or in the autopilot's own modes.
 
-The velocity estimate's drift b (formation/drift.py) is a process of the fleet too: from
+The velocity estimate's drift b (vehicle/drift.py) is a process of the fleet too: from
 mission time 0 on, the autopilot reports v + b and its velocity loop flies a setpoint's
 velocity less the push (gain x b of lag_s before, and the unseen part: ``DriftModel``), as
-the offline law (formation/simulate.py) does with the same seed.
+the offline law (vehicle/simulate.py) does with the same seed.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from bpe_mav.formation import response as plant
-from bpe_mav.formation.drift import DriftProcess
-from bpe_mav.formation.response import ResponseModel
+from bpe_mav.vehicle import response as plant
+from bpe_mav.vehicle.drift import DriftProcess
+from bpe_mav.vehicle.response import ResponseModel
 from sim.vehicle import FRESH_S, SETPOINT_WIDTH, Vehicle
 
 GROUND_CLEARANCE_M = 0.1  # a vehicle this close to its home's height is settled one by one (landing, contact)

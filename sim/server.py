@@ -27,9 +27,9 @@ from pathlib import Path
 import numpy as np
 
 from bpe_mav.errors import ConfigError
-from bpe_mav.formation import response as plant
-from bpe_mav.formation.response import ResponseModel
-from bpe_mav.formation.scenario import LinkImpairment, Scenario
+from bpe_mav.config import response_model
+from bpe_mav.vehicle.response import ResponseModel
+from bpe_mav.scenario import LinkImpairment, Scenario
 from bpe_mav.mavlink.autopilot import PROFILES
 from bpe_mav.mavlink.bulk import frame_rows
 from bpe_mav.mavlink.codec import MAV_COMP_ID_AUTOPILOT1, Codec, signing_timestamp
@@ -114,7 +114,7 @@ class SimConfig:
     this simulated time (None: run until stopped). epoch_unix_us: Unix time of frame 0
     (SYSTEM_TIME); mission_start_unix_us: recorded for the analysis. ready_s: time until arming is allowed. lockstep_timeout_s: wall
     seconds to wait for a frame's answers; startup_timeout_s: for the first answers.
-    response: how the vehicles follow targets (formation/response.py); None: the
+    response: how the vehicles follow targets (vehicle/response.py); None: the
     scenario's [vehicle] response, "autopilot" there meaning the flavour's identified one.
     clock_offsets_s: seconds added to each vehicle's GPS (SYSTEM_TIME) clock, one per
     vehicle (empty: all agree), as SITL instances started one after another disagree.
@@ -186,7 +186,7 @@ class Simulator:
         by_default = self.profile.streams_by_default
         self.streams = [Streams(PX4_DEFAULT_HZ if by_default else ARDUPILOT_DEFAULT_HZ, phases),
                         Streams(GCS_DEFAULT_HZ if by_default else ARDUPILOT_DEFAULT_HZ, phases)]  # OFFBOARD_LINK, GCS_LINK
-        self.response = config.response or plant.for_vehicle(scenario.vehicle.response, config.flavour)
+        self.response = config.response or response_model(scenario.vehicle.response, config.flavour)
         offsets = config.clock_offsets_s
         if offsets and len(offsets) != scenario.n:
             raise ConfigError(f"--clock-offsets: {len(offsets)} offsets for {scenario.n} vehicles (give one per vehicle)")

@@ -20,8 +20,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from bpe_mav.formation import response as plant
-from bpe_mav.formation.response import IDEAL, ResponseModel
+from bpe_mav.vehicle import response as plant
+from bpe_mav.vehicle.response import IDEAL, ResponseModel
 from bpe_mav.mavlink.autopilot import MAV_FRAME_BODY_NED, MAV_FRAME_LOCAL_NED, SIMULATOR_CUSTOM_VERSION, AutopilotProfile
 from bpe_mav.mavlink.codec import mavlink as m
 from sim.telemetry import (
@@ -75,7 +75,7 @@ class VehicleSpec:
     home_enu_m: (3,) its home (local NED origin) in the shared frame.
     spawn_enu_m: (3,) where it starts. airborne: start armed, flying, in offboard mode.
     ready_s: simulation time after which it may arm (position estimate ready).
-    response: how it follows targets (formation/response.py; IDEAL: the paper's single
+    response: how it follows targets (vehicle/response.py; IDEAL: the paper's single
     integrator). frame_s: the simulator's step, in which the response's delay is counted.
     takeoff_speed_m_s, land_speed_m_s: vertical speeds of takeoff and landing.
     disarm_on_ground_s: armed on the ground this long without a takeoff -> disarm.
@@ -122,7 +122,7 @@ class Vehicle:
         self.home = np.array(spec.home_enu_m, dtype=float)
         self.pos = np.array(spec.spawn_enu_m, dtype=float)
         self.vel = np.zeros(3)
-        self.drift = np.zeros(3)  # the push of the velocity estimate's drift (formation/drift.py), set by the server
+        self.drift = np.zeros(3)  # the push of the velocity estimate's drift (vehicle/drift.py), set by the server
         self.home_geo = (0.0, 0.0, 0.0)  # lat_deg, lon_deg, alt_m, set by the server
         self.armed = spec.airborne
         self.custom_mode = profile.modes[profile.offboard if spec.airborne else profile.boot]
@@ -472,7 +472,7 @@ class Vehicle:
     def demand(self, t_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool]:
         """What the autopilot flies from time ``t_s``: the setpoint in effect, or the climb,
         descent or stop it flies by itself; as (position, velocity, acceleration, whether
-        the position counts) for the response (formation/response.py: step). Runs the
+        the position counts) for the response (vehicle/response.py: step). Runs the
         setpoint-loss failsafe and ends a takeoff at its altitude. The fleet
         (sim/physics.py) asks this of every vehicle not cruising on fresh setpoints."""
         spec = self.spec

@@ -18,7 +18,7 @@ from mcap.reader import make_reader
 from bpe_mav.analysis import load_truth
 from bpe_mav.config import load_scenario
 from bpe_mav.formation.metrics import delta_series, norms
-from bpe_mav.formation.simulate import simulate_sampled
+from bpe_mav.vehicle.simulate import simulate_sampled
 from bpe_mav.record.reader import is_complete, read_messages
 
 pytestmark = pytest.mark.integration

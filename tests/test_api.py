@@ -58,7 +58,7 @@ def test_an_impaired_flight_in_lockstep_is_repeatable():
     """Latency, jitter, duplicates and reordering on every link, seeded: two flights give the
     same |delta| to the bit. (Each controller's 1 Hz HEARTBEAT goes out on its wall clock;
     drawn from the setpoints' generator it made them differ: 2.1214 against 2.1233 m at 40 s.)"""
-    from bpe_mav.formation.scenario import LinkImpairment
+    from bpe_mav.scenario import LinkImpairment
 
     link = LinkImpairment(latency_s=0.1, jitter_s=0.02, duplicate=0.05, reorder=0.05, seed=3)
     a, b = (bpe_mav.fly("paper_2d_square", duration_s=8.0, impairment=link) for _ in range(2))

@@ -12,8 +12,8 @@ from conftest import bpe_mav, free_port_block, run_args
 from bpe_mav.analysis import load_truth, truth_summary
 from bpe_mav.config import load_scenario
 from bpe_mav.formation.metrics import delta_series, norms
-from bpe_mav.formation.response import ARDUCOPTER, PX4_SIH, Response, phase_lag_s
-from bpe_mav.formation.simulate import simulate_sampled
+from bpe_mav.vehicle.response import ARDUCOPTER, PX4_SIH, Response, phase_lag_s
+from bpe_mav.vehicle.simulate import simulate_sampled
 from bpe_mav.mavlink.codec import Codec, mavlink as m
 from bpe_mav.record.reader import read_messages
 from sim.server import SimConfig, Simulator

@@ -396,7 +396,7 @@ def test_validation_scales_to_twenty_thousand_vehicles():
     """Edge de-duplication was O(E^2) and the coincidence check O(n^2) in Python (90 s and 17 GB
     for 20,000): both are now linear. A coincident pair is still found among 20,000."""
     from bpe_mav.errors import ConfigError
-    from bpe_mav.formation.scenario import grid_scenario_toml, parse_scenario
+    from bpe_mav.scenario import grid_scenario_toml, parse_scenario
 
     text = grid_scenario_toml(20000)
     assert parse_scenario(text).n == 20000  # 0.7 s here (tools/bench_sim.py has the figures)

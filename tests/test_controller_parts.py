@@ -342,9 +342,9 @@ def test_the_law_step_is_saturated_at_the_speed_limit_keeping_its_direction():
 
 def test_the_position_reference_integrates_the_feedback_and_leads_it():
     """rho = p* + sigma: sigma starts at p~ and integrates the feedback step by step; the
-    targets lead it by 0.8 L (formation/command.py): for a feedback rising at 0.5 m/s^2,
+    targets lead it by 0.8 L (vehicle/command.py): for a feedback rising at 0.5 m/s^2,
     r = p*_lead + sigma + 0.8 L fb + (0.8 L)^2 / 2 fb', u = v*_lead + fb + 0.8 L fb', a = a* + fb'."""
-    from bpe_mav.formation.command import FEEDBACK_HORIZON, PositionReference
+    from bpe_mav.vehicle.command import FEEDBACK_HORIZON, PositionReference
 
     ref = PositionReference()
     p0, lead, zero = np.array([0.3, -0.2]), 0.5, np.zeros(2)

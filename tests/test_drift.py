@@ -1,9 +1,9 @@
-"""The autopilot's velocity-estimate drift (formation/drift.py), measured from its own samples."""
+"""The autopilot's velocity-estimate drift (vehicle/drift.py), measured from its own samples."""
 
 import numpy as np
 import pytest
 
-from bpe_mav.formation.drift import (DRIFT_WINDOW_S, MAX_DRIFT_M_S, DriftModel, DriftProcess, VelocityDrift, compensation,
+from bpe_mav.vehicle.drift import (DRIFT_WINDOW_S, MAX_DRIFT_M_S, DriftModel, DriftProcess, VelocityDrift, compensation,
                                      correlation_time_constant)
 
 W = np.pi / 6  # the paper's rotation rate

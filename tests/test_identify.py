@@ -9,8 +9,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from bpe_mav.formation.drift import DriftModel, DriftProcess
-from bpe_mav.formation.response import ARDUCOPTER, PX4_SIH, Response, resolve, simulate
+from bpe_mav.vehicle.drift import DriftModel, DriftProcess
+from bpe_mav.config import load_response
+from bpe_mav.vehicle.response import ARDUCOPTER, PX4_SIH, Response, simulate
 from bpe_mav.identify import identify, read_tracks, response_model, target_kind
 from bpe_mav.mavlink.codec import mavlink
 from conftest import bpe_mav
@@ -93,7 +94,7 @@ def ardupilot_flight(flights):
 
 
 def test_the_shipped_models_are_what_identify_gives_on_the_recordings(formations, ardupilot_flight, px4_formation):
-    """ARDUCOPTER and PX4_SIH (formation/response.py): velocity targets from the velocity-only
+    """ARDUCOPTER and PX4_SIH (vehicle/response.py): velocity targets from the velocity-only
     formation flights (median over the vehicles); targets with a position from ArduCopter's
     identification flight and from PX4's formation flight with position targets (its 30 s
     identification segment leaves the cascade ill-determined: delay 0.17 s, gamma 0.41)."""
@@ -114,7 +115,7 @@ def test_the_shipped_models_are_what_identify_gives_on_the_recordings(formations
 
 def test_the_velocity_estimate_drift_of_each_autopilot(ardupilot_flight, px4_formation):
     """PX4 SIH's velocity estimate drifts 0.3 m/s RMS from its position's rate, on every one of
-    four vehicles; ArduCopter's, under 0.03 m/s (formation/drift.py). With the drift taken out,
+    four vehicles; ArduCopter's, under 0.03 m/s (vehicle/drift.py). With the drift taken out,
     PX4's cascade has the position gain of its parameters (MPC_XY_P = 0.95) and leaves 8-9 cm
     unexplained; before, the fit put K at 0.07 /s and left 24 cm."""
     fits = px4_formation[1]
@@ -136,7 +137,7 @@ def _synthetic_tlog(path: Path, velocity: Response, position: Response, drift: D
     """A vehicle of known response: velocity steps then a circle of full targets, 50 Hz
     commands and LOCAL_POSITION_NED at 50 Hz, as a tlog of real frames. ``drift``: over the
     circle, the velocity estimate reads b more than the velocity, and the position moves
-    at the demand less the push: gain x b of lag_s before and the unseen part (formation/drift.py)."""
+    at the demand less the push: gain x b of lag_s before and the unseen part (vehicle/drift.py)."""
     dt = 0.02
     t = np.arange(0.0, 30.0 + circle_s, dt)
     targets = np.zeros((len(t), 3, 2))
@@ -187,7 +188,7 @@ def test_identify_recovers_a_known_response_from_real_bytes(tmp_path):
     assert [f["kind"] for f in fits] == ["velocity", "posvelacc"]
     assert fits[0]["velocity"]["delay_s"] == pytest.approx(0.2, abs=0.01)
     assert fits[0]["velocity"]["tau_s"] == pytest.approx(0.45, rel=0.03)
-    model = resolve(str(tmp_path / "model.json"))
+    model = load_response(tmp_path / "model.json")
     assert model.velocity.delay_s == pytest.approx(0.2, abs=0.01)
     got = model.position
     assert got.delay_s == pytest.approx(0.06, abs=0.01) and got.accel_gain == pytest.approx(0.85, abs=0.05)
@@ -202,7 +203,7 @@ def _identified(tmp_path, drift: DriftModel):
     log = tmp_path / "drifting.tlog"
     _synthetic_tlog(log, velocity, position, drift, circle_s=90.0)
     bpe_mav("identify", str(log), "--model", str(tmp_path / "model.json"))
-    return resolve(str(tmp_path / "model.json"))
+    return load_response(tmp_path / "model.json")
 
 
 def test_identify_recovers_how_much_of_the_drift_moves_the_vehicle_and_when(tmp_path):

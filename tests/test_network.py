@@ -19,7 +19,7 @@ import pytest
 
 from bpe_mav.analysis import load_truth, truth_summary
 from bpe_mav.config import load_scenario
-from bpe_mav.formation.simulate import simulate_sampled
+from bpe_mav.vehicle.simulate import simulate_sampled
 from bpe_mav.record.reader import read_messages, read_metadata
 
 pytestmark = pytest.mark.integration

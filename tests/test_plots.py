@@ -9,7 +9,7 @@ import pytest
 
 from bpe_mav.config import load_scenario
 from bpe_mav.formation.metrics import delta_series, norms
-from bpe_mav.formation.simulate import simulate_sampled
+from bpe_mav.vehicle.simulate import simulate_sampled
 from bpe_mav.plots import error_series, formation_figure, link_figure
 
 

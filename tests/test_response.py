@@ -1,4 +1,4 @@
-"""The vehicle response model (formation/response.py) and the command path (command.py):
+"""The vehicle response model (vehicle/response.py) and the command path (command.py):
 closed forms, exactness of the blocked recurrence, and the offline loop flying them."""
 
 from dataclasses import replace
@@ -7,12 +7,12 @@ import numpy as np
 import pytest
 
 from bpe_mav.config import load_scenario
-from bpe_mav.formation import response as plant
-from bpe_mav.formation.command import POSITION, VELOCITY, choose
+from bpe_mav.vehicle import response as plant
+from bpe_mav.vehicle.command import POSITION, VELOCITY, choose
 from bpe_mav.formation.metrics import delta_series, norms
-from bpe_mav.formation.drift import DriftModel
-from bpe_mav.formation.response import ARDUCOPTER, IDEAL, PX4_SIH, Response, ResponseModel, discretize, phase_lag_s, simulate
-from bpe_mav.formation.simulate import simulate_sampled
+from bpe_mav.vehicle.drift import DriftModel
+from bpe_mav.vehicle.response import ARDUCOPTER, IDEAL, PX4_SIH, Response, ResponseModel, discretize, phase_lag_s, simulate
+from bpe_mav.vehicle.simulate import simulate_sampled
 
 
 def _naive(resp, has_position, t_cmd, targets, t0, t1, p0, v0, h):
@@ -123,16 +123,24 @@ def test_phase_lag_of_a_pure_delay_and_of_the_identified_models():
     assert phase_lag_s(PX4_SIH.position, 0.5236, 0.02) == pytest.approx(0.49, abs=0.04)
 
 
-def test_resolve_names_files_and_bad_files(tmp_path):
-    assert plant.resolve("arducopter") is ARDUCOPTER
+def test_models_by_name_and_from_files_read_at_the_edge(tmp_path):
+    """The core names its models and takes model files as read by bpe_mav/config.py (it
+    reads none itself); a bad file is one error naming the file and the value."""
+    from bpe_mav.config import load_response, response_model
+    from bpe_mav.errors import ConfigError
+
+    assert plant.for_vehicle("arducopter", "px4") is ARDUCOPTER and plant.for_vehicle("autopilot", "px4") is PX4_SIH
     f = tmp_path / "mine.json"
     f.write_text('{"model": ' + __import__("json").dumps(ARDUCOPTER.to_dict()) + "}")
-    assert plant.resolve(str(f)).velocity == ARDUCOPTER.velocity
+    assert response_model(str(f), "px4").velocity == ARDUCOPTER.velocity
+    assert plant.for_vehicle(str(f), "px4", {str(f): load_response(f)}).velocity == ARDUCOPTER.velocity
+    with pytest.raises(ValueError, match="the file was not read"):
+        plant.for_vehicle(str(f), "px4")
     f.write_text('{"model": {"velocity": {"delay_s": -1, "tau_s": 0.4}, "position": {}}}')
-    with pytest.raises(ValueError, match="delay_s"):
-        plant.resolve(str(f))
+    with pytest.raises(ConfigError, match="mine.json: delay_s"):
+        load_response(f)
     with pytest.raises(ValueError, match="unknown response model"):
-        plant.resolve("px5")
+        plant.for_vehicle("px5", "px4")
 
 
 # ---------------------------------------------------------------- the offline loop
@@ -176,8 +184,8 @@ def test_px4_drift_is_what_holds_the_formation_off_and_its_compensation_takes_mo
     40 s: uncompensated, |delta| averages 0.45 m with the tracking correction's k = 1.5 (four
     real PX4 SIH vehicles, without it: 0.72 m); with the drift measured from the estimates
     and added to the targets (drift.py), under 0.12 m (the unseen push is still there)."""
-    import bpe_mav.formation.simulate as simulate_module
-    from bpe_mav.formation import drift
+    import bpe_mav.vehicle.simulate as simulate_module
+    from bpe_mav.vehicle import drift
 
     g, mo, p0 = square
     lead = plant.command_lead_s(PX4_SIH, mo.rotation_rate_rad_s, 0.02)
@@ -217,9 +225,9 @@ def test_feedback_fade_in_is_smooth_and_keeps_the_reference_flyable(configs):
     under 1 m/s^2 (over 4 without), the vehicles keep 0.5 m apart (under 0.2 m without), and
     the final error stays within 0.01 m of the unfaded path's; the ideal vehicle is not faded."""
     from bpe_mav.config import load_scenario
-    from bpe_mav.formation.command import FADE_IN_S, feedback_weight
+    from bpe_mav.vehicle.command import FADE_IN_S, feedback_weight
     from bpe_mav.formation.metrics import summarize
-    from bpe_mav.formation.response import ARDUCOPTER, command_lead_s
+    from bpe_mav.vehicle.response import ARDUCOPTER, command_lead_s
 
     w = np.array([feedback_weight(t, FADE_IN_S) for t in np.linspace(-1, FADE_IN_S + 1, 241)])
     assert w[0] == 0.0 and w[-1] == 1.0 and np.all(np.diff(w) >= 0)
@@ -246,7 +254,7 @@ def test_tracking_correction_takes_out_fixed_and_turning_offsets(configs):
     correction converges to -(b + R(t) b_r) at the rate 1/tau, waits for its start, answers
     a fresh error at once with -k e, and each part is clipped."""
     from bpe_mav.config import load_scenario
-    from bpe_mav.formation.command import TRACKING_CLIP_M, TRACKING_GAIN, TRACKING_TAU_S, TrackingCorrection, tracking_gain
+    from bpe_mav.vehicle.command import TRACKING_CLIP_M, TRACKING_GAIN, TRACKING_TAU_S, TrackingCorrection, tracking_gain
     from bpe_mav.formation.trajectory import rotation
 
     motion = load_scenario(configs / "paper_2d_square.toml").motion()

@@ -109,7 +109,7 @@ def test_the_manual_documents_every_key_a_scenario_file_takes(configs):
     import re
     import tomllib
 
-    from bpe_mav.formation.scenario import parse_scenario
+    from bpe_mav.scenario import parse_scenario
 
     text = (configs / "paper_2d_square.toml").read_text()
     data = tomllib.loads(text)

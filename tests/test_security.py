@@ -20,7 +20,7 @@ from conftest import free_port_block, pid_of, run_args
 from bpe_mav.analysis import load_truth, truth_summary
 from bpe_mav.config import load_scenario
 from bpe_mav.formation.metrics import delta_series, norms
-from bpe_mav.formation.simulate import simulate_sampled
+from bpe_mav.vehicle.simulate import simulate_sampled
 from bpe_mav.mavlink.codec import Codec, mavlink, signing_timestamp
 from bpe_mav.record.reader import read_messages, read_metadata
 

@@ -275,7 +275,7 @@ def test_link_impairment_is_seeded_and_does_what_it_says(configs):
     """Lockstep with minimal responders, every vehicle link impaired: the positions that
     arrive show the loss, the latency plus jitter, duplicates and reordering asked for,
     and the same seed gives the same packets."""
-    from bpe_mav.formation.scenario import LinkImpairment
+    from bpe_mav.scenario import LinkImpairment
 
     def run(seed):
         sc = load_scenario(configs / "paper_2d_square.toml")
@@ -355,8 +355,8 @@ def test_fleet_step_equals_each_vehicle_deciding_for_itself(flavour):
     setpoints by position and velocity, an autopilot's response (delays, lag, position
     loop, the velocity estimate's drift), lost setpoints (failsafe), landing, taking off
     and the ground."""
-    from bpe_mav.formation.response import ARDUCOPTER, PX4_SIH
-    from bpe_mav.formation.scenario import grid_scenario
+    from bpe_mav.vehicle.response import ARDUCOPTER, PX4_SIH
+    from bpe_mav.scenario import grid_scenario
 
     model = ARDUCOPTER if flavour == "ardupilot" else PX4_SIH
     sims = [Simulator(grid_scenario(36), SimConfig(flavour=flavour, start="paper", gcs_port=None, base_port=free_port_block(),
@@ -427,7 +427,7 @@ def test_a_large_fleet_streams_the_same_messages_framed_as_arrays(configs):
     """From 32 vehicles on the simulator frames the fleet's telemetry as arrays: on the wire
     every vehicle still sends valid MAVLink 2 with consecutive sequence numbers, its own
     sysid, its position and the PX4 stream rates."""
-    from bpe_mav.formation.scenario import grid_scenario
+    from bpe_mav.scenario import grid_scenario
 
     from sim.server import BULK_MIN_SENDERS
 

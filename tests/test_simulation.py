@@ -7,7 +7,7 @@ from bpe_mav.config import load_scenario
 from bpe_mav.formation.generate import random_formation
 from bpe_mav.formation.metrics import delta_series, linearised_rate, norms, summarize
 from bpe_mav.formation.observer import observer_error, run_observer
-from bpe_mav.formation.simulate import simulate_continuous, simulate_sampled
+from bpe_mav.vehicle.simulate import simulate_continuous, simulate_sampled
 
 
 def load(configs, name):

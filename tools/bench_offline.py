@@ -17,7 +17,7 @@ import numpy as np
 
 from bpe_mav.config import load_scenario
 from bpe_mav.formation.generate import random_formation
-from bpe_mav.formation.simulate import simulate_continuous, simulate_sampled
+from bpe_mav.vehicle.simulate import simulate_continuous, simulate_sampled
 
 ROOT = Path(__file__).resolve().parent.parent
 

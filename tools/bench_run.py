@@ -39,7 +39,7 @@ sys.path.insert(0, str(ROOT / "tools"))
 import numpy as np  # noqa: E402
 
 import bench_floor  # noqa: E402  (tools/bench_floor.py: the same pattern with no work in it)
-from bpe_mav.formation.scenario import grid_scenario_toml  # noqa: E402
+from bpe_mav.scenario import grid_scenario_toml  # noqa: E402
 from bpe_mav.config import load_scenario  # noqa: E402
 from bpe_mav.launcher import PLAN_FILE, launch  # noqa: E402
 from bpe_mav.plan import RunPlan  # noqa: E402

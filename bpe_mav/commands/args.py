@@ -8,7 +8,7 @@ import math
 from pathlib import Path
 
 from bpe_mav.errors import ConfigError
-from bpe_mav.formation.scenario import Scenario
+from bpe_mav.scenario import Scenario
 
 
 def positive(text: str) -> float:
@@ -93,13 +93,13 @@ def pack(text: str) -> str | int:
 
 
 def response_model(text: str):
-    from bpe_mav.formation.response import resolve
+    from bpe_mav.config import response_model as model
 
     if text == "autopilot":
         return text  # the identified model of the autopilot flown (the flavour's; the one detected)
     try:
-        resolve(text)
-    except ValueError as exc:
+        model(text, "px4")
+    except (ValueError, ConfigError) as exc:
         raise argparse.ArgumentTypeError(str(exc)) from None
     return text
 
@@ -110,7 +110,7 @@ def add_vehicle_flags(p: argparse.ArgumentParser, *, lead: bool = True, default:
                    help="how the vehicles follow targets: ideal (the paper's p' = v), arducopter, px4-sih, "
                         "a .json from 'identify --model', or autopilot (the identified model of the autopilot flown); "
                         f"default: {default}")
-    from bpe_mav.formation.command import PATHS
+    from bpe_mav.vehicle.command import PATHS
 
     g.add_argument("--command", dest="command_path", choices=PATHS, help="position: position + velocity + acceleration targets led by the "
                    "response's lag (default); velocity: velocity-only targets")

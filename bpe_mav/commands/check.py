@@ -12,7 +12,7 @@ from bpe_mav.commands.args import positive, write_json
 from bpe_mav.config import load_scenario
 from bpe_mav.errors import ConfigError
 from bpe_mav.formation.excitation import ExcitationReport, desired_excitation
-from bpe_mav.formation.scenario import Scenario
+from bpe_mav.scenario import Scenario
 
 
 EDGES_LISTED = 20

@@ -7,7 +7,7 @@ import logging
 from pathlib import Path
 
 from bpe_mav.commands.args import MAX_SYSID, add_vehicle_flags, base_port, plan_only, port_block, positive
-from bpe_mav.config import load_scenario
+from bpe_mav.config import load_scenario, response_files
 from bpe_mav.errors import ConfigError
 
 log = logging.getLogger("bpe_mav")
@@ -49,7 +49,7 @@ def cmd_controller(args: argparse.Namespace) -> int:
                 cfg = plan.controller_config(v - 1, link=link, mission_start_unix_us=start, signing_key=key)
                 ctls.append(open_controller(scenario, cfg, record=args.record[k] if args.record else None))
                 continue
-            cfg = ControllerConfig(
+            cfg = ControllerConfig(response_files=response_files(args.response, scenario.vehicle.response),
                 vehicle=v - 1, link=link,
                 mission_start_unix_us=start, autopilot=args.autopilot, lockstep=args.lockstep,
                 swarm_hosts=tuple(args.swarm_hosts.split(",")) if args.swarm_hosts else (),

@@ -10,7 +10,7 @@ from bpe_mav.commands.args import (add_impairment_flags, base_port, link_spec, n
                                    positive, response_model, write_json)
 from bpe_mav.config import load_scenario
 from bpe_mav.errors import ConfigError
-from bpe_mav.formation.scenario import Scenario, grid_scenario
+from bpe_mav.scenario import Scenario, grid_scenario
 
 log = logging.getLogger("bpe_mav")
 
@@ -44,10 +44,10 @@ def cmd_sim(args: argparse.Namespace) -> int:
     )
     from dataclasses import replace
 
-    from bpe_mav.formation.response import for_vehicle
+    from bpe_mav.config import response_model
 
     cfg = replace(cfg, impairment=link_spec(args, scenario), signing_key=key,
-                  response=for_vehicle(args.response or scenario.vehicle.response, args.flavour), clock_offsets_s=args.clock_offsets or ())
+                  response=response_model(args.response or scenario.vehicle.response, args.flavour), clock_offsets_s=args.clock_offsets or ())
     return _simulate(scenario, cfg, args)
 
 

@@ -13,8 +13,8 @@ from bpe_mav.commands.args import add_vehicle_flags, non_negative, positive, veh
 from bpe_mav.config import load_scenario
 from bpe_mav.errors import ConfigError
 from bpe_mav.formation.metrics import Summary, linearised_rate, summarize
-from bpe_mav.formation.scenario import Scenario
-from bpe_mav.formation.simulate import simulate_continuous, simulate_sampled
+from bpe_mav.scenario import Scenario
+from bpe_mav.vehicle.simulate import simulate_continuous, simulate_sampled
 from bpe_mav.report import summary_json
 
 
@@ -51,7 +51,7 @@ def warn_if_unstable(scenario: Scenario, rate_hz: float) -> float:
 
 def require_offline_memory(scenario: Scenario, duration_s: float, rate_hz: float | None, command: str) -> None:
     """Refuse, before any work, an offline law whose series would not fit in memory."""
-    from bpe_mav.formation.simulate import samples_of, series_bytes
+    from bpe_mav.vehicle.simulate import samples_of, series_bytes
     from bpe_mav.resources import require_memory
 
     samples = samples_of(duration_s, rate_hz)

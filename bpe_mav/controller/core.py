@@ -16,7 +16,7 @@ HEARTBEAT, and
    (ArduPilot sends nothing until asked), and for AUTOPILOT_VERSION, which tells the
    built-in simulator from real firmware: unless told otherwise (``response``), the
    controller flies the scenario's [vehicle] response against the simulator and the
-   identified response of the autopilot (formation/response.py) against real firmware;
+   identified response of the autopilot (vehicle/response.py) against real firmware;
 3. unless the vehicle already flies in GUIDED / OFFBOARD, takes it up: ArduPilot:
    GUIDED, arm (retried until the position estimate is ready), NAV_TAKEOFF; PX4:
    setpoints first, then OFFBOARD, arm, climb;
@@ -43,9 +43,9 @@ import logging
 import math
 import statistics
 import time
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Mapping
 from collections import deque
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -61,8 +61,8 @@ from bpe_mav.controller.relay import RelayPolicy
 from bpe_mav.controller.separation import SeparationMonitor
 from bpe_mav.controller.sleep import SleepPlan
 from bpe_mav.errors import BpeMavError
-from bpe_mav.formation import response as plant
-from bpe_mav.formation.scenario import Scenario
+from bpe_mav.vehicle import response as plant
+from bpe_mav.scenario import Scenario
 from bpe_mav.mavlink.autopilot import PROFILES, AutopilotProfile, is_simulator, profile_for
 from bpe_mav.mavlink.clock import MissionClock
 from bpe_mav.mavlink.codec import MAV_COMP_ID_AUTOPILOT1, MAV_COMP_ID_ONBOARD_COMPUTER, Codec, mavlink, signing_timestamp
@@ -157,6 +157,9 @@ class ControllerConfig:
     response: str | None = None  # the vehicle's response model (default: see resolve_response_name)
     command: str | None = None  # "position" or "velocity" (default: the scenario's [vehicle] command)
     lead_s: float | None = None  # command lead (default: the scenario's, else the response's phase lag)
+    # the model files among response and the scenario's [vehicle] response, read by the host
+    # (bpe_mav/config.py: response_files): the core reads no file
+    response_files: Mapping[str, plant.ResponseModel] = field(default_factory=dict)
 
 
 def check_vehicle(scenario: Scenario, config: ControllerConfig) -> None:
@@ -286,7 +289,7 @@ class Controller:
         v = self.scenario.vehicle
         assert self.profile is not None
         name = resolve_response_name(self.cfg.response, v.response, self.firmware)
-        model = plant.for_vehicle(name, self.profile.name)
+        model = plant.for_vehicle(name, self.profile.name, self.cfg.response_files)
         if self.cfg.response is None:
             self.event(f"{self.firmware}: flying the {model.name} response"
                        + (" (the scenario's [vehicle] response)" if self.firmware == SIMULATOR else

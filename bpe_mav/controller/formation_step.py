@@ -2,7 +2,7 @@
 
 The law (controller/law.py: eq. ui with p*_ij at the bearings' times and the exact desired
 increment as feedforward), then the command path the vehicle's response calls for
-(formation/command.py): velocity targets, or position + velocity + acceleration targets
+(vehicle/command.py): velocity targets, or position + velocity + acceleration targets
 about the reference rho = p*_i + sigma, led by the response's lag, with the bearing
 feedback faded in, the tracking correction and the velocity estimate's drift
 compensated; and the holds (before the mission, after a breach). No I/O: it is given
@@ -22,11 +22,11 @@ from typing import Any
 import numpy as np
 
 from bpe_mav.controller.law import Law, LawInput, LawStep
-from bpe_mav.formation import response as plant
-from bpe_mav.formation.command import (FADE_IN_S, POSITION, PositionReference, TrackingCorrection, choose, feedback_weight,
+from bpe_mav.vehicle import response as plant
+from bpe_mav.vehicle.command import (FADE_IN_S, POSITION, PositionReference, TrackingCorrection, choose, feedback_weight,
                                       formation_gain, tracking_gain)
-from bpe_mav.formation.drift import VelocityDrift, compensation
-from bpe_mav.formation.scenario import Scenario
+from bpe_mav.vehicle.drift import VelocityDrift, compensation
+from bpe_mav.scenario import Scenario
 from bpe_mav.mavlink.position import SharedPosition
 from bpe_mav.mavlink.translate import full_target, velocity_target
 
@@ -68,7 +68,7 @@ class FormationStep:
         self.law = Law(self.motion, index, kp=scenario.control.kp, dt_s=self.dt, max_speed_m_s=scenario.control.max_speed_m_s,
                        stamp_bearings=stamp_bearings)  # its gain capped once the response is known
         self.hold_enu: np.ndarray | None = None  # the point held before the mission and after a breach
-        self.drift = VelocityDrift()  # the autopilot's velocity estimate against its position's (formation/drift.py)
+        self.drift = VelocityDrift()  # the autopilot's velocity estimate against its position's (vehicle/drift.py)
         # shared -> local frame offset frozen when the reference (or the hold) starts: the fused
         # offset keeps converging, and following it would move the vehicle by its corrections
         self.ref_offset: np.ndarray | None = None
@@ -119,7 +119,7 @@ class FormationStep:
 
     def _position_target(self, t: float, p_tilde: np.ndarray, v: np.ndarray, feedforward: np.ndarray, p_lead: np.ndarray,
                          fix: Any, lead_s: float, local: SharedPosition) -> Target:
-        """Position + velocity + acceleration targets (formation/command.py) for the law's velocity
+        """Position + velocity + acceleration targets (vehicle/command.py) for the law's velocity
         ``v``; p_tilde: p_i - p*_i now (where a new reference starts); p_lead: p*_i one period
         before, at and one period after t + lead."""
         dt = self.dt

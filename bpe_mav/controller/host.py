@@ -21,7 +21,7 @@ from pathlib import Path
 
 from bpe_mav.controller.core import Controller, ControllerConfig, check_vehicle, complete_steps, swarm_addresses
 from bpe_mav.errors import BpeMavError
-from bpe_mav.formation.scenario import Scenario
+from bpe_mav.scenario import Scenario
 from bpe_mav.mavlink.transport import Address, Link, LinkError, UdpLink, open_link
 from bpe_mav.record.schemas import STEP
 from bpe_mav.record.writer import Recorder

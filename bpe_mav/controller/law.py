@@ -12,7 +12,7 @@ evaluated as a sampled controller flies it:
   largest error of a sampled swarm over a laggy link; unstamped, p*_ij(t_a);
 - the command is saturated at the scenario's speed limit, keeping its direction.
 
-It also gives what the position path (formation/command.py) needs of p*_i: now, and one
+It also gives what the position path (vehicle/command.py) needs of p*_i: now, and one
 period before, at and after t_a + the response's lead. The caller makes the bearings
 (controller/neighbours.py) and sends the result.
 

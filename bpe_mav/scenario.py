@@ -101,7 +101,7 @@ class Safety:
 class Vehicles:
     """[vehicle]: how the vehicles respond to targets and what the controllers send them.
 
-    response: a response model (formation/response.py) by name ("ideal": the paper's
+    response: a response model (vehicle/response.py) by name ("ideal": the paper's
     single integrator; "arducopter", "px4-sih": identified on real SITL firmware), a
     .json file from ``bpe-mav identify --model``, or "autopilot": the identified model of
     the autopilot flown (the simulator's flavour; the autopilot a controller detects).
@@ -355,20 +355,17 @@ def _run_name(value: Any, key: str) -> str:
 
 
 def _response_name(value: Any, key: str) -> str:
-    from bpe_mav.formation.response import resolve
+    """A model's name, "autopilot", or a model file (read and checked by bpe_mav/config.py)."""
+    from bpe_mav.vehicle.response import MODELS, is_model_file
 
     name = _text(value, key)
-    if name == "autopilot":
+    if name == "autopilot" or name in MODELS or is_model_file(name):
         return name
-    try:
-        resolve(name)
-    except ValueError as exc:
-        raise _Bad(key, str(exc)) from None
-    return name
+    raise _Bad(key, f"unknown response model {name!r} (one of {', '.join(MODELS)}, autopilot, or a .json file from identify --model)")
 
 
 def _command_path(value: Any, key: str) -> str:
-    from bpe_mav.formation.command import AUTO, PATHS
+    from bpe_mav.vehicle.command import AUTO, PATHS
 
     if value not in (*PATHS, AUTO):
         raise _Bad(key, f"must be one of {', '.join(repr(p) for p in (*PATHS, AUTO))}, got {value!r}")

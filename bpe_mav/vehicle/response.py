@@ -16,19 +16,20 @@ tau = 0 is the paper's single integrator, p' = v_dem, stepped as the sampled law
 
 One ``Response`` per kind of target (velocity only, or with a position), because the
 autopilots shape the two differently (ArduCopter 4.7: velocity 0.28 s + 0.43 s lag;
-position + velocity + acceleration 0.07 s of phase lag). ``bpe_mav.formation.identification``
+position + velocity + acceleration 0.07 s of phase lag). ``bpe_mav.vehicle.identification``
 fits them from a flight log. Pure numpy, no I/O.
 """
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from functools import lru_cache
 from typing import NamedTuple
 
 import numpy as np
 
-from bpe_mav.formation.drift import DriftModel
+from bpe_mav.vehicle.drift import DriftModel
 
 
 @dataclass(frozen=True, slots=True)
@@ -54,7 +55,7 @@ class Response:
 @dataclass(frozen=True, slots=True)
 class ResponseModel:
     """A vehicle's response to velocity-only targets and to targets with a position, and
-    the drift of its velocity estimate from its position's rate (formation/drift.py),
+    the drift of its velocity estimate from its position's rate (vehicle/drift.py),
     which its velocity loop flies: the position moves at the demand less the drift times
     its gain."""
 
@@ -124,49 +125,53 @@ def command_lead_s(model: ResponseModel, omega_rad_s: float, dt: float) -> float
     return phase_lag_s(model.position, omega_rad_s, dt) + 0.5 * dt
 
 
-def resolve(name_or_path: str) -> ResponseModel:
-    """A response model by name (ideal, arducopter, px4-sih) or from a JSON file written by
-    ``bpe-mav identify --model``. Raises ValueError with what is wrong."""
-    if name_or_path in MODELS:
-        return MODELS[name_or_path]
-    import json
-    from pathlib import Path
-
-    path = Path(name_or_path)
-    if not path.suffix == ".json":
-        raise ValueError(f"unknown response model {name_or_path!r} (one of {', '.join(MODELS)}, or a .json file from identify --model)")
+def model_from_data(data: dict, name: str) -> ResponseModel:
+    """A response model from what ``bpe-mav identify --model`` writes (its ``model`` table,
+    or the table itself), its values checked in range; ValueError saying what is wrong.
+    Reading the file is the caller's (bpe_mav/config.py: load_response)."""
     try:
-        data = json.loads(path.read_text(encoding="utf-8"))
-        model = ResponseModel.from_dict(data.get("model", data), name=path.stem)
-    except OSError as exc:
-        raise ValueError(f"{path}: cannot read: {exc.strerror or exc}") from None
+        model = ResponseModel.from_dict(data.get("model", data), name=name)
     except (ValueError, KeyError, TypeError, AttributeError) as exc:
-        raise ValueError(f"{path}: not a response model ({type(exc).__name__}: {exc})") from None
+        raise ValueError(f"not a response model ({type(exc).__name__}: {exc})") from None
     for kind in (model.velocity, model.position):
         for k, v in kind.to_dict().items():
             if not (np.isfinite(v) and v >= 0) or (k == "delay_s" and v > 5) or (k == "tau_s" and v > 20):
-                raise ValueError(f"{path}: {k} = {v!r} is out of range")
+                raise ValueError(f"{k} = {v!r} is out of range")
     drift = model.drift
     if not (np.isfinite(drift.rms_m_s) and 0 <= drift.rms_m_s <= 5):
-        raise ValueError(f"{path}: drift rms_m_s = {drift.rms_m_s!r} is out of range (0 to 5 m/s)")
+        raise ValueError(f"drift rms_m_s = {drift.rms_m_s!r} is out of range (0 to 5 m/s)")
     if not (np.isfinite(drift.time_constant_s) and 0.05 <= drift.time_constant_s <= 1000):
-        raise ValueError(f"{path}: drift time_constant_s = {drift.time_constant_s!r} is out of range (0.05 to 1000 s)")
+        raise ValueError(f"drift time_constant_s = {drift.time_constant_s!r} is out of range (0.05 to 1000 s)")
     if not (np.isfinite(drift.gain) and 0 <= drift.gain <= 3):
-        raise ValueError(f"{path}: drift gain = {drift.gain!r} is out of range (0 to 3)")
+        raise ValueError(f"drift gain = {drift.gain!r} is out of range (0 to 3)")
     if not (np.isfinite(drift.lag_s) and 0 <= drift.lag_s <= 2):
-        raise ValueError(f"{path}: drift lag_s = {drift.lag_s!r} is out of range (0 to 2 s)")
+        raise ValueError(f"drift lag_s = {drift.lag_s!r} is out of range (0 to 2 s)")
     if not (np.isfinite(drift.unseen_rms_m_s) and 0 <= drift.unseen_rms_m_s <= 5):
-        raise ValueError(f"{path}: drift unseen_rms_m_s = {drift.unseen_rms_m_s!r} is out of range (0 to 5 m/s)")
+        raise ValueError(f"drift unseen_rms_m_s = {drift.unseen_rms_m_s!r} is out of range (0 to 5 m/s)")
     return model
+
+
+def is_model_file(name: str) -> bool:
+    """A response named by a file (what ``identify --model`` wrote), not by a model's name."""
+    return name.endswith(".json")
 
 
 BY_AUTOPILOT = {"px4": PX4_SIH, "ardupilot": ARDUCOPTER}
 
 
-def for_vehicle(response: str, autopilot: str) -> ResponseModel:
-    """The model a scenario's [vehicle] response names; "autopilot": the identified model
-    of ``autopilot`` ("px4" or "ardupilot")."""
-    return BY_AUTOPILOT[autopilot] if response == "autopilot" else resolve(response)
+def for_vehicle(response: str, autopilot: str, files: Mapping[str, ResponseModel] | None = None) -> ResponseModel:
+    """The model ``response`` names: ideal, arducopter or px4-sih; "autopilot": the
+    identified model of ``autopilot`` ("px4" or "ardupilot"); a model file: its model as
+    read beforehand into ``files`` (file name -> model). ValueError for anything else."""
+    if response == "autopilot":
+        return BY_AUTOPILOT[autopilot]
+    if response in MODELS:
+        return MODELS[response]
+    if files is not None and response in files:
+        return files[response]
+    if is_model_file(response):
+        raise ValueError(f"response model {response!r}: the file was not read (bpe_mav/config.py: load_response)")
+    raise ValueError(f"unknown response model {response!r} (one of {', '.join(MODELS)}, or a .json file from identify --model)")
 
 
 def _expm(a: np.ndarray) -> np.ndarray:

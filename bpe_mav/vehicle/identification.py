@@ -18,7 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from bpe_mav.formation.response import Response, simulate
+from bpe_mav.vehicle.response import Response, simulate
 
 GRID_S = 0.005  # integration step of the model
 COARSE_S = 0.02  # ... in the coarse grid search

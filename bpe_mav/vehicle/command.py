@@ -40,7 +40,7 @@ import numpy as np
 
 from bpe_mav.formation.bearing import bearings
 from bpe_mav.formation.control import fastest_rate
-from bpe_mav.formation.drift import clip_symmetric
+from bpe_mav.vehicle.drift import clip_symmetric
 from bpe_mav.formation.graph import Graph
 from bpe_mav.formation.trajectory import SimilarityMotion, rotation
 
@@ -142,7 +142,7 @@ class TrackingCorrection:
     |delta(100 s)| = 0.25-0.29 m. With k = 0.5 the common part of e fell from 0.066 to
     0.041 m RMS and |delta| averaged 0.124-0.128 m over 60-100 s in three runs (0.149-0.154
     without). What it takes out is mostly the push that no estimate shows (the px4-sih
-    model's unseen push, formation/drift.py), and against it the gain goes higher: mean
+    model's unseen push, vehicle/drift.py), and against it the gain goes higher: mean
     |delta| over 60-100 s, real PX4 SIH (the model, six seeds): k = 0.5: 0.114-0.127 in
     five runs (0.136); k = 1.0: 0.097-0.113 in five runs with integrals of tau 3-8 s
     (0.110 at 8 s), 0.181 in one at 20 s; k = 1.5: 0.091-0.103 in five runs (0.101); at tau 8 s,

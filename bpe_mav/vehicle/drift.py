@@ -139,7 +139,7 @@ class VelocityDrift:
 def clip_symmetric(x: np.ndarray, limit: float) -> np.ndarray:
     """x clipped to [-limit, limit], as np.clip, whose Python dispatch costs more than the
     arithmetic on a vehicle's few coordinates (the tracking correction's integrals,
-    formation/command.py, at every step). VelocityDrift clips its floats the same way."""
+    vehicle/command.py, at every step). VelocityDrift clips its floats the same way."""
     return np.minimum(np.maximum(x, -limit), limit)
 
 

@@ -19,14 +19,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from bpe_mav.formation import response as plant
+from bpe_mav.vehicle import response as plant
 from bpe_mav.formation.bearing import bearings, edge_vectors
-from bpe_mav.formation.command import (POSITION, VELOCITY, FADE_IN_S, PositionReference, TrackingCorrection, feedback_weight,
+from bpe_mav.vehicle.command import (POSITION, VELOCITY, FADE_IN_S, PositionReference, TrackingCorrection, feedback_weight,
                                       formation_gain, tracking_gain)
 from bpe_mav.formation.control import formation_velocity, saturate
-from bpe_mav.formation.drift import DriftProcess, VelocityDrift, compensation
+from bpe_mav.vehicle.drift import DriftProcess, VelocityDrift, compensation
 from bpe_mav.formation.graph import Graph
-from bpe_mav.formation.response import IDEAL, ResponseModel
+from bpe_mav.vehicle.response import IDEAL, ResponseModel
 from bpe_mav.formation.trajectory import SimilarityMotion
 
 
