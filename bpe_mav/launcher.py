@@ -29,7 +29,7 @@ from pathlib import Path
 from typing import Any
 
 from bpe_mav.controller.host import READY_TEXT
-from bpe_mav.errors import BpeMavError
+from bpe_mav.errors import BpeMavError, ConfigError
 from bpe_mav.plan import RunPlan
 
 log = logging.getLogger("bpe_mav.run")
@@ -274,6 +274,22 @@ def free_block(n: int, taken: list[tuple[int, int]]) -> int:
         if all(base + n - 1 < a or base > b for a, b in taken) and busy_port(base, n) is None:
             return base
     raise BpeMavError(f"no block of {n} free UDP ports between 20000 and 65535")
+
+
+def run_ports(flag: str, given: int | None, default: int, n: int, taken: list[tuple[int, int]], *, say=print) -> int:
+    """The base of n UDP ports for a run: the one given, which must be free (ConfigError
+    naming ``flag`` otherwise); else the default, or a free block when another swarm holds
+    it (``say`` is told which, in one line). Appends the block to ``taken``."""
+    base = default if given is None else given
+    busy = busy_port(base, n)
+    if busy is not None and given is not None:
+        raise ConfigError(f"{flag} {given}: UDP port {busy} is in use (another swarm or autopilot?): give another {flag}, "
+                          "or leave it out to use free ports")
+    if busy is not None:
+        base = free_block(n, taken)
+        say(f"UDP port {busy} is in use (another swarm?): {flag} {base} instead of {default}")
+    taken.append((base, base + n - 1))
+    return base
 
 
 def launch(n: int, plan: RunPlan, out: Path, *, epoch_unix_us: int, progress=print) -> dict:

@@ -11,6 +11,7 @@ from bpe_mav.commands.simulate import print_summary, require_offline_memory, war
 from bpe_mav.config import load_scenario
 from bpe_mav.errors import ConfigError
 from bpe_mav.formation.metrics import linearised_rate
+from bpe_mav.launcher import run_ports
 from bpe_mav.plan import PACK_AUTO_FROM, PACK_AUTO_PROCESSES
 
 
@@ -50,6 +51,8 @@ def run_plan(args: argparse.Namespace):
         if clash:
             raise ConfigError(f"--in-process: not with {', '.join(clash)} (one process, no sockets to sign or restart)")
     taken: list[tuple[int, int]] = []
+    for flag, given, default in (("--swarm-base-port", args.swarm_base_port, 15540), ("--base-port", args.base_port, 14540)):
+        port_block(flag, given if given is not None else default, scenario.n)
     swarm_base = run_ports("--swarm-base-port", args.swarm_base_port, 15540, scenario.n, taken)
     base = run_ports("--base-port", args.base_port, 14540, scenario.n, taken) if sitl is None else 14540
     flavour = args.sitl or args.flavour
@@ -127,25 +130,6 @@ def cmd_run(args: argparse.Namespace) -> int:
                 reference=(predicted.t_s, predicted.delta_norm, f"|delta| offline {rate:g} Hz"))
     print(f"wrote {out}/plan.json, summary.json, formation.png, errors.png and the MCAP files")
     return 0
-
-
-def run_ports(flag: str, given: int | None, default: int, n: int, taken: list[tuple[int, int]]) -> int:
-    """The base of n UDP ports for ``run``: the one given, which must be free; else the
-    default, or a free block when another swarm holds it (said in one line). Appends the
-    block to ``taken``."""
-    from bpe_mav.launcher import busy_port, free_block
-
-    base = default if given is None else given
-    port_block(flag, base, n)
-    busy = busy_port(base, n)
-    if busy is not None and given is not None:
-        raise ConfigError(f"{flag} {given}: UDP port {busy} is in use (another swarm or autopilot?): give another {flag}, "
-                          "or leave it out to use free ports")
-    if busy is not None:
-        base = free_block(n, taken)
-        print(f"UDP port {busy} is in use (another swarm?): {flag} {base} instead of {default}")
-    taken.append((base, base + n - 1))
-    return base
 
 
 def add(sub) -> None:
