@@ -17,6 +17,7 @@ vehicle's own clock has reached the end of the mission.
 from __future__ import annotations
 
 import ctypes
+import json
 import logging
 import os
 import signal
@@ -47,11 +48,60 @@ RUN_PATTERNS = ("controller_*.mcap", "controller_*.log", "sim.mcap", "sim.log", 
                 "errors.png", "analysis", "csv", "signing.key", "sitl_*", "vehicles.tlog", "plan.json")
 
 
+PLOTS = ("formation.png", "errors.png", "excitation.png", "observer.png", "link.png", "response.png")  # what analyze --plots writes
+
+
 def earlier_run(out: Path) -> list[Path]:
-    """The files of an earlier run in ``out`` (empty when there are none)."""
+    """The files in ``out`` that a run writes (empty when there are none), whoever wrote them."""
     if not out.is_dir():
         return []
     return sorted({p for pattern in RUN_PATTERNS for p in out.glob(pattern)})
+
+
+def holds_a_run(out: Path) -> bool:
+    """Whether ``out`` holds a run of this project, told by its files: a recording whose
+    header names bpe-mav, or a plan.json of this format."""
+    from bpe_mav.plan import PLAN_FORMAT
+    from bpe_mav.record.writer import written_here
+
+    if any(written_here(p) for p in out.glob("*.mcap")):
+        return True
+    try:
+        return json.loads((out / PLAN_FILE).read_text()).get("format") == PLAN_FORMAT
+    except (OSError, ValueError, AttributeError):
+        return False
+
+
+def _analysis_file(p: Path) -> bool:
+    """A file that ``analyze`` wrote into a run's analysis/ or csv/: a plot of its own name,
+    or a CSV of one of its channels (named RECORDING__topic.csv, first column log_time_ns)."""
+    if p.suffix == ".png":
+        return p.name in PLOTS
+    if p.suffix == ".csv" and "__" in p.name:
+        try:
+            with open(p, "rb") as f:
+                return f.read(12) == b"log_time_ns,"
+        except OSError:
+            return False
+    return False
+
+
+def _remove_run(files: list[Path]) -> None:
+    """An earlier run's files, and of its analysis/ and csv/ only what analyze wrote (the
+    folders themselves when nothing else is left in them)."""
+    import shutil
+
+    for p in files:
+        if p.is_dir() and p.name in ("analysis", "csv"):
+            for f in p.iterdir():
+                if f.is_file() and _analysis_file(f):
+                    f.unlink()
+            if not any(p.iterdir()):
+                p.rmdir()
+        elif p.is_dir():
+            shutil.rmtree(p)
+        else:
+            p.unlink()
 
 
 def prepare_out(out: Path, *, explicit: bool, overwrite: bool) -> Path:
@@ -59,26 +109,26 @@ def prepare_out(out: Path, *, explicit: bool, overwrite: bool) -> Path:
     stale is read or left as this run's (a controller_2.r1.mcap from an earlier --restart
     run was counted in the next one's summary). The default directory (runs/NAME) moves on
     to NAME-2, NAME-3, ...; a directory given with --out is refused, or with ``overwrite``
-    cleared of the earlier run's files (only those). A BpeMavError names what is wrong."""
-    import shutil
-
-    from bpe_mav.errors import ConfigError
-
+    cleared of the earlier run's files (only those, and only when its recordings say
+    bpe-mav wrote them: files of those names that it did not write are never replaced).
+    A BpeMavError names what is wrong."""
     if out.exists() and not out.is_dir():
         raise ConfigError(f"--out {out}: not a directory")
     if earlier_run(out):
+        found = earlier_run(out)
         if not explicit:
             k = 2
             while earlier_run(out.with_name(f"{out.name}-{k}")):
                 k += 1
             out = out.with_name(f"{out.name}-{k}")
+        elif not holds_a_run(out):
+            raise ConfigError(f"--out {out}: holds {', '.join(p.name for p in found[:3])}{', ...' if len(found) > 3 else ''}, "
+                              "which a run would write but bpe-mav did not: give another directory")
         elif not overwrite:
-            found = earlier_run(out)
             raise ConfigError(f"--out {out}: holds an earlier run ({', '.join(p.name for p in found[:3])}"
                               f"{', ...' if len(found) > 3 else ''}); give a new directory, or --overwrite to replace it")
         else:
-            for p in earlier_run(out):
-                shutil.rmtree(p) if p.is_dir() else p.unlink()
+            _remove_run(found)
     try:
         out.mkdir(parents=True, exist_ok=True)
         probe = out / ".bpe-mav-write-test"

@@ -12,8 +12,17 @@ from bpe_mav.errors import ConfigError
 def cmd_convert(args: argparse.Namespace) -> int:
     from bpe_mav.analysis import convert_tlog, export_tlog
 
-    if args.output.resolve() == args.tlog.resolve():
-        raise ConfigError(f"-o {args.output}: that is the input log; give another file")
+    import os
+
+    from bpe_mav.record.writer import written_here
+
+    if args.output.exists():
+        if args.tlog.exists() and os.path.samefile(args.output, args.tlog):  # the same file, by any path or link
+            raise ConfigError(f"-o {args.output}: that is the input log; give another file")
+        if args.output.is_dir():
+            raise ConfigError(f"-o {args.output}: is a directory; give a file")
+        if not (args.output.suffix == ".mcap" and written_here(args.output)):
+            raise ConfigError(f"-o {args.output}: exists and is not a recording bpe-mav wrote; give a new file (nothing else is replaced)")
     if args.tlog.suffix == ".mcap":
         if args.output.suffix == ".mcap":
             raise ConfigError(f"-o {args.output}: a recording exports to a telemetry log; give a .tlog file")

@@ -67,6 +67,28 @@ def _record(opcode: int, body: bytes) -> bytes:
     return _RECORD.pack(opcode, len(body)) + body
 
 
+LIBRARY = "bpe-mav"  # the header's library: how a recording of this project is told from others
+
+
+def written_here(path: Path) -> bool:
+    """Whether ``path`` is an MCAP file this project's Recorder wrote (its header names
+    LIBRARY); False for anything else, and for a file that cannot be read."""
+    try:
+        with open(path, "rb") as f:
+            head = f.read(4096)
+    except OSError:
+        return False
+    if not head.startswith(MAGIC) or len(head) < len(MAGIC) + 13 or head[len(MAGIC)] != OP_HEADER:
+        return False
+    at = len(MAGIC) + 9
+    (n,) = struct.unpack_from("<I", head, at)
+    at += 4 + n
+    if at + 4 > len(head):
+        return False
+    (m,) = struct.unpack_from("<I", head, at)
+    return head[at + 4:at + 4 + m] == LIBRARY.encode()
+
+
 class Recorder:
     """Writes one MCAP file. Use ``channel`` once per topic, then ``write``."""
 
@@ -105,7 +127,7 @@ class Recorder:
         self._last_flush = time.monotonic() - (flush_phase % 1.0) * flush_interval_s
         self.messages = 0
         self.closed = False
-        self._emit(MAGIC + _record(OP_HEADER, _string(profile) + _string("bpe-mav")))
+        self._emit(MAGIC + _record(OP_HEADER, _string(profile) + _string(LIBRARY)))
         for name, data in (metadata or {}).items():
             self.metadata(name, data)
 
