@@ -83,11 +83,18 @@ def find_files(paths: list[Path]) -> RunFiles:
             raise ConfigError(f"{p}: no such file or directory")
     run = RunFiles()
     scenario_of: dict[str, Path] = {}  # a recorded scenario -> the first file that has it
+    start_of: dict[int, Path] = {}  # a recorded mission start -> the first file that has it: one run, one start
     for f in files:
         everything = read_metadata(f)
         meta = everything.get("run", {})
         kind = meta.get("process")
         recorded = everything.get("scenario", {}).get("json")
+        start = str(meta.get("mission_start_unix_us", ""))  # metadata values are strings
+        if kind in ("sim", "log", "controller") and start.lstrip("-").isdigit():
+            start_of.setdefault(int(start), f)
+            if len(start_of) > 1:
+                (a, first), (b, _) = list(start_of.items())[:2]
+                raise ConfigError(f"{first} and {f} are of different runs (mission starts {a} and {b} us): give the files of one run")
         if kind in ("sim", "log", "controller") and recorded is not None:
             scenario_of.setdefault(recorded, f)
             if len(scenario_of) > 1:

@@ -203,8 +203,15 @@ def fly(scenario: Scenario | str | Path, *, duration_s: float | None = None, out
     Flight
         The errors from the simulator's ground truth, the offline prediction for the same
         plant, the run's report, the wall time, the frames and each controller's commands.
+
+    Raises
+    ------
+    ConfigError
+        A bad scenario or value, or a flight cut short (say by SIGINT).
+    BpeMavError
+        A flight whose vehicles did not fly it: nothing their controllers sent got through.
     """
-    from bpe_mav.launcher import fly_plan
+    from bpe_mav.launcher import RunError, fly_plan, not_flown
 
     sc = _scenario(scenario)
     plan = RunPlan(scenario_toml=sc.to_toml(), scenario_source=sc.source, duration_s=duration_s if duration_s is not None else sc.duration_s,
@@ -215,5 +222,8 @@ def fly(scenario: Scenario | str | Path, *, duration_s: float | None = None, out
         where = Path(out) if out is not None else Path(tmp)
         where.mkdir(parents=True, exist_ok=True)
         flown = fly_plan(plan, where, progress=None)
+    why = not_flown(flown.data, flown.truth.frames)
+    if why is not None:
+        raise RunError(why)
     return Flight(summary=flown.summary, predicted=flown.predicted, report=flown.data, out=Path(out) if out is not None else None,
                   wall_s=flown.data["wall_s"], frames=flown.frames, commands_sent=flown.commands_sent)

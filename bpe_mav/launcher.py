@@ -326,6 +326,41 @@ def free_block(n: int, taken: list[tuple[int, int]]) -> int:
     raise BpeMavError(f"no block of {n} free UDP ports between 20000 and 65535")
 
 
+def port_lock():
+    """Take the machine's lock on choosing run ports (a file in the temporary directory;
+    waits while another run holds it); returns its release, which a run calls once its
+    processes hold their ports (or when it ends)."""
+    import fcntl
+    import tempfile
+
+    fh = open(Path(tempfile.gettempdir()) / "bpe-mav-ports.lock", "a")
+    fcntl.flock(fh, fcntl.LOCK_EX)
+
+    def release() -> None:
+        if not fh.closed:
+            fcntl.flock(fh, fcntl.LOCK_UN)
+            fh.close()
+
+    return release
+
+
+FLOWN_SHARE = 0.1  # a vehicle with a fresh setpoint in fewer of a run's frames than this did not fly it
+
+
+def not_flown(data: dict, frames: int) -> str | None:
+    """Why a run's vehicles did not fly its mission, from its report (summary.json's data)
+    and its ``frames``, or None. A vehicle of the simulator that held a fresh setpoint of its
+    controller (at most 0.1 s old) in under a tenth of the frames did not: nothing got
+    through its link (--loss 1, a latency of hours), or its controller never commanded."""
+    idle = [v for v in data.get("vehicles", []) if "sim_frames_fresh" in v and v["sim_frames_fresh"] < FLOWN_SHARE * frames]
+    if not idle:
+        return None
+    worst = max(v["sim_frames_fresh"] for v in idle)
+    return (f"the vehicles did not fly the mission: vehicle(s) {', '.join(str(v['vehicle']) for v in idle)} held a fresh setpoint "
+            f"in at most {worst} of {frames} frames ({sum(int(v.get('sim_failsafes', 0)) for v in idle)} failsafe(s)); "
+            "nothing their controllers sent got through (see summary.json and the logs)")
+
+
 def run_ports(flag: str, given: int | None, default: int, n: int, taken: list[tuple[int, int]], *, say=print) -> int:
     """The base of n UDP ports for a run: the one given, which must be free (ConfigError
     naming ``flag`` otherwise); else the default, or a free block when another swarm holds
@@ -342,7 +377,7 @@ def run_ports(flag: str, given: int | None, default: int, n: int, taken: list[tu
     return base
 
 
-def launch(n: int, plan: RunPlan, out: Path, *, epoch_unix_us: int, progress=print) -> dict:
+def launch(n: int, plan: RunPlan, out: Path, *, epoch_unix_us: int, progress=print, ports_held=None) -> dict:
     """Run the swarm on the built-in simulator, a process each (the plan in ``out``); returns
     process facts (exit codes, wall time). Raises RunError on failure."""
     mission_start = epoch_unix_us + int(round(plan.bringup_s * 1e6))
@@ -354,6 +389,8 @@ def launch(n: int, plan: RunPlan, out: Path, *, epoch_unix_us: int, progress=pri
     sim = None
     try:
         controllers.await_ready()
+        if ports_held is not None:
+            ports_held()  # every controller has bound its ports
         wall0 = time.monotonic()
         sim = _spawn(sim_args, out / "sim.log", stdout_pipe=True)
         os.set_blocking(sim.stdout.fileno(), False)
@@ -509,11 +546,12 @@ class Flown:
     commands_sent: tuple[int, ...]
 
 
-def fly_plan(plan: RunPlan, out: Path, *, progress=print) -> Flown:
+def fly_plan(plan: RunPlan, out: Path, *, progress=print, ports_held=None) -> Flown:
     """Fly ``plan`` into the directory ``out`` (written there first as plan.json): in this
     process, a process each on the built-in simulator, or on real firmware; then read
-    the run back from its recordings (bpe_mav/report.py). RunError when a process of it
-    failed, ConfigError when the recordings say it was cut short."""
+    the run back from its recordings (bpe_mav/report.py). ``ports_held`` is called once the
+    run's processes hold their ports (at the latest when it ends). RunError when a process
+    of it failed, ConfigError when the recordings say it was cut short."""
     from bpe_mav.analysis import convert_tlog
     from bpe_mav.report import report_run
 
@@ -521,16 +559,23 @@ def fly_plan(plan: RunPlan, out: Path, *, progress=print) -> Flown:
     out.mkdir(parents=True, exist_ok=True)
     plan.write(out / PLAN_FILE)
     firmware = None
+    held = ports_held or (lambda: None)
     if plan.hosting == "in-process":
+        held()  # in memory: no ports
         facts = fly_in_process(plan, scenario, out, progress=progress)
         truth_path = out / "sim.mcap"
     elif plan.sitl is None:
-        facts = launch(scenario.n, plan, out, epoch_unix_us=int(time.time()) * 1_000_000, progress=progress or (lambda _: None))
+        try:
+            facts = launch(scenario.n, plan, out, epoch_unix_us=int(time.time()) * 1_000_000, progress=progress or (lambda _: None),
+                           ports_held=held)
+        finally:
+            held()
         truth_path = out / "sim.mcap"
     else:
         from bpe_mav.sitl import Firmware
 
         firmware = Firmware.locate(plan.sitl.autopilot, Path(plan.sitl.binary), Path(plan.sitl.data) if plan.sitl.data else None)
+        held()  # the firmware's ports are its own
         facts = launch_sitl(scenario.n, plan, out, firmware, homes(scenario), start_unix_s=int(time.time()) + 1,
                             progress=progress or (lambda _: None))
         truth_path = out / "truth.mcap"

@@ -156,6 +156,18 @@ class RunPlan:
         if self.hosting not in HOSTINGS:
             raise ConfigError(f"plan: hosting {self.hosting!r} is not one of {', '.join(HOSTINGS)}")
 
+    def check_ports(self, n: int) -> None:
+        """ConfigError naming the flag when the ground-station port falls inside the vehicles'
+        or the controllers' block of ``n`` ports, or those two blocks overlap."""
+        vehicles = range(self.base_port, self.base_port + n)
+        swarm = range(self.swarm_base_port, self.swarm_base_port + n)
+        if self.sitl is None and self.hosting == "processes" and set(vehicles) & set(swarm):
+            raise ConfigError(f"--swarm-base-port {self.swarm_base_port}: its ports {swarm.start}-{swarm.stop - 1} overlap the vehicles' "
+                              f"{vehicles.start}-{vehicles.stop - 1} (--base-port); give another")
+        for name, block in (("the vehicles'", vehicles), ("the controllers'", swarm)):
+            if self.gcs_port is not None and self.gcs_port in block:
+                raise ConfigError(f"--gcs-port {self.gcs_port}: inside {name} ports {block.start}-{block.stop - 1}; give another, or 0 for none")
+
     # ------------------------------------------------------------ what it means
 
     def scenario(self) -> Scenario:

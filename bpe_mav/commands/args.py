@@ -167,3 +167,20 @@ def plan_only(args: argparse.Namespace, command: str, allowed: set[str]):
 
 
 MAX_SYSID = 255  # MAVLink system ids are one byte; 0 is broadcast
+
+
+GCS_PORT = 14550  # where QGroundControl and MAVProxy listen for a vehicle by default
+
+
+def gcs_port(given: int | None, *blocks: range) -> int | None:
+    """The ground-station port: the one given (0: none), else 14550 unless that falls in
+    one of ``blocks`` (more than ten vehicles from 14540 reach it): then none, said in one
+    line. A port given inside a block is refused where the blocks are known (RunPlan.check_ports)."""
+    if given is not None:
+        return given or None
+    for block in blocks:
+        if GCS_PORT in block:
+            print(f"no ground-station stream: its default port {GCS_PORT} is one of the ports {block.start}-{block.stop - 1} "
+                  "(give --gcs-port P outside them for one)")
+            return None
+    return GCS_PORT

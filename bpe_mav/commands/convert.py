@@ -36,6 +36,9 @@ def cmd_convert(args: argparse.Namespace) -> int:
     counts = convert_tlog(args.tlog, args.output, scenario, start)
     print(f"{args.tlog} -> {args.output}: {counts['messages']} messages"
           + (f", {counts['swarm_states']} swarm states" if scenario else "") + f", {counts['malformed']} damaged bytes skipped")
+    if scenario is not None and not counts["swarm_states"]:
+        raise ConfigError(f"{args.tlog}: no swarm state for --config {args.config}: no GLOBAL_POSITION_INT of systems 1-{scenario.n} "
+                          f"timed by a SYSTEM_TIME in GPS time (the messages are in {args.output}; analyze has no ground truth from it)")
     return 0
 
 

@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 import argparse
+import signal
+import sys
 from pathlib import Path
 
-from bpe_mav.commands.args import (MAX_SYSID, add_impairment_flags, add_vehicle_flags, base_port, impairment_given, link_spec,
+from bpe_mav.commands.args import (MAX_SYSID, add_impairment_flags, add_vehicle_flags, base_port, gcs_port, impairment_given, link_spec,
                                    non_negative, offsets, pack, port, port_block, positive, write_json)
 from bpe_mav.commands.simulate import print_summary, require_offline_memory, warn_if_unstable, warn_rejected
 from bpe_mav.config import load_scenario
@@ -56,7 +58,7 @@ def run_plan(args: argparse.Namespace):
     swarm_base = run_ports("--swarm-base-port", args.swarm_base_port, 15540, scenario.n, taken)
     base = run_ports("--base-port", args.base_port, 14540, scenario.n, taken) if sitl is None else 14540
     flavour = args.sitl or args.flavour
-    return RunPlan(
+    plan = RunPlan(
         scenario_toml=scenario.to_toml(), scenario_source=scenario.source,
         duration_s=args.duration if args.duration is not None else scenario.duration_s,
         lockstep=not args.speedup and sitl is None, speedup=args.speedup or 1.0, flavour=flavour,
@@ -67,8 +69,11 @@ def run_plan(args: argparse.Namespace):
         command=args.command_path, lead_s=args.lead, stamp_bearings=not args.naive_bearings,
         impairment=link_spec(args, scenario), clock_offsets_s=tuple(args.clock_offsets or ()),
         hosting="in-process" if args.in_process else "processes", pack=pack_size(args.pack, scenario.n),
-        base_port=base, swarm_base_port=swarm_base, gcs_port=None if args.in_process else (args.gcs_port or None),
+        base_port=base, swarm_base_port=swarm_base,
+        gcs_port=None if args.in_process else gcs_port(args.gcs_port, range(base, base + scenario.n), range(swarm_base, swarm_base + scenario.n)),
         sign=args.sign, restart=args.restart, sitl=sitl)
+    plan.check_ports(scenario.n)
+    return plan
 
 
 def _replayed_plan(args: argparse.Namespace):
@@ -93,14 +98,19 @@ def _replayed_plan(args: argparse.Namespace):
     taken: list[tuple[int, int]] = []
     ports = {"swarm_base_port": run_ports("--swarm-base-port", None, plan.swarm_base_port, n, taken),
              "base_port": run_ports("--base-port", None, plan.base_port, n, taken)}
-    return replace(plan, **ports)
+    plan = replace(plan, **ports)
+    plan.check_ports(n)
+    return plan
 
 
 def cmd_run(args: argparse.Namespace) -> int:
-    from bpe_mav.launcher import fly_plan, prepare_out
+    from bpe_mav.launcher import RunError, fly_plan, not_flown, port_lock, prepare_out
 
     if args.plan is None and args.config is None:
         raise ConfigError("give a scenario (CONFIG) or a run's plan (--plan runs/NAME/plan.json)")
+    # the ports are chosen under a lock held until this run's processes hold them, so that two
+    # runs started at once never choose the same free ports
+    release_ports = port_lock()
     plan = _replayed_plan(args) if args.plan is not None else run_plan(args)
     scenario = plan.scenario()
     require_offline_memory(scenario, plan.duration_s, scenario.control.rate_hz, "run")  # its prediction, before anything starts
@@ -109,7 +119,15 @@ def cmd_run(args: argparse.Namespace) -> int:
     world = f"real {plan.flavour} SITL ({plan.sitl.binary})" if plan.sitl else f"{plan.flavour} vehicles"
     print(f"{scenario.name}: {scenario.n} {world}, {plan.mode}, {plan.duration_s:g} s"
           + (f" after {plan.bringup_s:g} s of bring-up" if plan.bringup_s else "") + f" -> {out}/")
-    flown = fly_plan(plan, out, progress=lambda line: print(line, flush=True))
+    def terminated(*_: object) -> None:
+        raise Terminated()
+
+    signal.signal(signal.SIGTERM, terminated)  # the in-process swarm stops gracefully on it instead (launcher.fly_in_process)
+    try:
+        flown = fly_plan(plan, out, progress=lambda line: print(line, flush=True), ports_held=release_ports)
+    except Terminated:
+        print(f"bpe-mav run: stopped by SIGTERM: its processes stopped, the recordings so far kept in {out}/", file=sys.stderr)
+        return 128 + signal.SIGTERM
     truth, summary, predicted, delay, data = flown.truth, flown.summary, flown.predicted, flown.delay_s, flown.data
     speed = truth.t_s[-1] - truth.t_s[0]
     wall = data["wall_s"]
@@ -129,7 +147,14 @@ def cmd_run(args: argparse.Namespace) -> int:
     plot_errors(out / "errors.png", summary.t_s, summary.p_tilde_norm, summary.delta_norm, title=title,
                 reference=(predicted.t_s, predicted.delta_norm, f"|delta| offline {rate:g} Hz"))
     print(f"wrote {out}/plan.json, summary.json, formation.png, errors.png and the MCAP files")
+    why = not_flown(data, truth.frames)
+    if why is not None:
+        raise RunError(why)
     return 0
+
+
+class Terminated(BaseException):
+    """SIGTERM to run: its processes are stopped on the way out, as on Ctrl-C."""
 
 
 def add(sub) -> None:
@@ -150,7 +175,8 @@ def add(sub) -> None:
     p.add_argument("--overwrite", action="store_true", help="with --out: replace the earlier run's files there (default: refuse)")
     p.add_argument("--base-port", type=base_port, metavar="P", help="vehicle i's link to its controller on UDP P+i (default 14540, or free ports if those are taken)")
     p.add_argument("--swarm-base-port", type=base_port, metavar="P", help="controller i hears its neighbours on UDP P+i (default 15540, or free ports if those are taken)")
-    p.add_argument("--gcs-port", type=port, default=14550, metavar="P", help="0: no ground-station stream")
+    p.add_argument("--gcs-port", type=port, metavar="P", help="ground-station stream of every vehicle (0: off; default 14550, "
+                   "unless the vehicles' or controllers' ports reach it)")
     p.add_argument("--sign", action="store_true", help="create a signing key in the output directory; every process signs and verifies")
     p.add_argument("--naive-bearings", action="store_true", help="controllers pair bearings with the current p*_ij (for comparison)")
     p.add_argument("--restart", action="store_true", help="start a controller that dies again (default: a death stops the run)")

@@ -6,7 +6,7 @@ import argparse
 import logging
 from pathlib import Path
 
-from bpe_mav.commands.args import (add_impairment_flags, base_port, link_spec, non_negative, offsets, plan_only, port, port_block,
+from bpe_mav.commands.args import (add_impairment_flags, base_port, gcs_port, link_spec, non_negative, offsets, plan_only, port, port_block,
                                    positive, response_model, write_json)
 from bpe_mav.config import load_scenario
 from bpe_mav.errors import ConfigError
@@ -34,10 +34,15 @@ def cmd_sim(args: argparse.Namespace) -> int:
         raise ConfigError("give a scenario file or --count N (not both)")
     scenario = load_scenario(args.config) if args.config is not None else grid_scenario(args.count)
     port_block("--base-port", args.base_port, scenario.n)
+    vehicles = range(args.base_port, args.base_port + scenario.n)
+    if args.gcs_port and args.gcs_port in vehicles:
+        raise ConfigError(f"--gcs-port {args.gcs_port}: inside the vehicles' ports {vehicles.start}-{vehicles.stop - 1} "
+                          "(--base-port); give another, or 0 for none")
+    gcs = gcs_port(args.gcs_port, vehicles)
     cfg = SimConfig(
         flavour=args.flavour, start=args.start, lockstep=args.lockstep, speedup=args.speedup or 1.0,
         rate_hz=args.rate, duration_s=args.duration, base_port=args.base_port,
-        controller_host=args.controller_host, gcs_host=args.gcs_host, gcs_port=args.gcs_port or None,
+        controller_host=args.controller_host, gcs_host=args.gcs_host, gcs_port=gcs,
         epoch_unix_us=epoch, mission_start_unix_us=args.mission_start_us if args.mission_start_us is not None else epoch,
         ready_s=args.ready_s,
         progress_every_s=args.progress or None,
@@ -86,7 +91,8 @@ def add(sub) -> None:
     p.add_argument("--base-port", type=base_port, default=14540, metavar="P", help="vehicle i streams to P+i (default 14540)")
     p.add_argument("--controller-host", default="127.0.0.1", metavar="HOST", help="where the controllers listen: one host, or one per vehicle, comma-separated (default 127.0.0.1)")
     p.add_argument("--gcs-host", default="127.0.0.1", metavar="HOST", help="where the ground-station stream goes (default 127.0.0.1)")
-    p.add_argument("--gcs-port", type=port, default=14550, metavar="P", help="ground-station stream of every vehicle (0: off; default 14550)")
+    p.add_argument("--gcs-port", type=port, metavar="P", help="ground-station stream of every vehicle (0: off; default 14550, "
+                   "unless the vehicles' ports reach it)")
     p.add_argument("--epoch-us", type=int, metavar="US", help="Unix time of frame 0 in microseconds (default: now)")
     p.add_argument("--mission-start-us", type=int, metavar="US", help="mission start, recorded so analyses use mission time (default: frame 0)")
     p.add_argument("--ready-s", type=non_negative, metavar="S", help="seconds until arming is allowed (default: ArduPilot 40, PX4 5)")
