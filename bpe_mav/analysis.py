@@ -26,7 +26,7 @@ from bpe_mav.formation.excitation import PE_TOLERANCE, bpe_margins, edge_margins
 from bpe_mav.formation.metrics import Summary, separation_breaches, summarize
 from bpe_mav.formation.observer import observer_error, run_observer
 from bpe_mav.scenario import Scenario, parse_scenario
-from bpe_mav.record.reader import is_complete, read_columns, read_last, read_messages, read_metadata
+from bpe_mav.record.reader import damage, is_complete, read_columns, read_last, read_messages, read_metadata
 
 
 @dataclass(frozen=True, slots=True, eq=False)
@@ -89,17 +89,17 @@ def find_files(paths: list[Path]) -> RunFiles:
         meta = everything.get("run", {})
         kind = meta.get("process")
         recorded = everything.get("scenario", {}).get("json")
+        if kind in ("sim", "log", "controller") and recorded is not None:
+            scenario_of.setdefault(recorded, f)
+            if len(scenario_of) > 1:
+                first = next(iter(scenario_of.values()))
+                raise ConfigError(f"{first} and {f} record different scenarios: give the files of one run")
         start = str(meta.get("mission_start_unix_us", ""))  # metadata values are strings
         if kind in ("sim", "log", "controller") and start.lstrip("-").isdigit():
             start_of.setdefault(int(start), f)
             if len(start_of) > 1:
                 (a, first), (b, _) = list(start_of.items())[:2]
                 raise ConfigError(f"{first} and {f} are of different runs (mission starts {a} and {b} us): give the files of one run")
-        if kind in ("sim", "log", "controller") and recorded is not None:
-            scenario_of.setdefault(recorded, f)
-            if len(scenario_of) > 1:
-                first = next(iter(scenario_of.values()))
-                raise ConfigError(f"{first} and {f} record different scenarios: give the files of one run")
         if kind in ("sim", "log"):  # a converted telemetry log carries its truth like the simulator
             if run.sim is not None:
                 raise ConfigError(f"two ground-truth recordings, {run.sim} and {f}: give the files of one run")
@@ -111,6 +111,9 @@ def find_files(paths: list[Path]) -> RunFiles:
             continue
         if not is_complete(f):
             run.notes.append(f"{f}: cut short (no summary section): read up to the damage")
+        chunks, lost = damage(f)
+        if chunks:
+            run.notes.append(f"{f}: {chunks} damaged chunk(s) skipped (they fail their CRC): {lost} records lost, the rest read")
     return run
 
 

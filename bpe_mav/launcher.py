@@ -356,9 +356,12 @@ def not_flown(data: dict, frames: int) -> str | None:
     if not idle:
         return None
     worst = max(v["sim_frames_fresh"] for v in idle)
+    rejected = sum(int(v.get("sim_setpoints_rejected", 0)) for v in idle)
+    why = (f"they rejected {rejected} setpoints (non-finite, or over the autopilot's limits)" if rejected else
+           "nothing their controllers sent got through")
     return (f"the vehicles did not fly the mission: vehicle(s) {', '.join(str(v['vehicle']) for v in idle)} held a fresh setpoint "
             f"in at most {worst} of {frames} frames ({sum(int(v.get('sim_failsafes', 0)) for v in idle)} failsafe(s)); "
-            "nothing their controllers sent got through (see summary.json and the logs)")
+            f"{why} (see summary.json and the logs)")
 
 
 def run_ports(flag: str, given: int | None, default: int, n: int, taken: list[tuple[int, int]], *, say=print) -> int:

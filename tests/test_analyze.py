@@ -227,7 +227,8 @@ def test_analyze_refuses_files_of_two_runs(run_dir, configs, tmp_path):
     proc = bpe_mav("analyze", str(mixed), check=False)
     assert proc.returncode == 2 and "two ground-truth recordings" in proc.stderr and "sim_old.mcap" in proc.stderr
     other = tmp_path / "static.mcap"
-    bpe_mav("convert", str(Path(__file__).parent / "data" / "px4-sih.tlog.gz"), "-o", str(other),
-            "--config", str(configs / "static_square_tree.toml"))
+    proc = bpe_mav("convert", str(Path(__file__).parent / "data" / "px4-sih.tlog.gz"), "-o", str(other),
+                   "--config", str(configs / "static_square_tree.toml"), check=False)
+    assert proc.returncode == 2 and "no swarm state" in proc.stderr  # one PX4 vehicle's flight: none of the four; its MCAP kept
     proc = bpe_mav("analyze", str(run_dir / "controller_1.mcap"), str(other), check=False)
     assert proc.returncode == 2 and "record different scenarios" in proc.stderr and "Traceback" not in proc.stderr

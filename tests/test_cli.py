@@ -169,10 +169,11 @@ def test_a_run_never_mixes_with_an_earlier_one(configs, tmp_path):
     --overwrite cleared of that run's files only; a file or an unwritable place is one line."""
     from bpe_mav.errors import ConfigError
     from bpe_mav.launcher import prepare_out
+    from bpe_mav.record.writer import Recorder
 
     default = tmp_path / "runs" / "paper_2d_square"
     assert prepare_out(default, explicit=False, overwrite=False) == default
-    (default / "controller_2.r1.mcap").write_bytes(b"old")
+    Recorder(default / "controller_2.r1.mcap").close()  # an earlier run's recording (bpe-mav's, by its header)
     second = prepare_out(default, explicit=False, overwrite=False)
     assert second == default.with_name("paper_2d_square-2") and second.is_dir()
     (second / "summary.json").write_text("{}")
@@ -197,10 +198,11 @@ def test_a_run_never_mixes_with_an_earlier_one(configs, tmp_path):
         locked.chmod(0o700)
     out = tmp_path / "given"
     out.mkdir()
-    (out / "sim.mcap").write_bytes(b"old")
+    Recorder(out / "sim.mcap").close()
+    old = (out / "sim.mcap").read_bytes()
     proc = subprocess.run([sys.executable, "-m", "bpe_mav.cli", "run", str(configs / "paper_2d_square.toml"), "--out", str(out)],
                           capture_output=True, text=True, timeout=60)
-    assert proc.returncode == 2 and "holds an earlier run (sim.mcap)" in proc.stderr and (out / "sim.mcap").read_bytes() == b"old"
+    assert proc.returncode == 2 and "holds an earlier run (sim.mcap)" in proc.stderr and (out / "sim.mcap").read_bytes() == old
 
 
 def test_every_subcommand_and_option_says_what_it_is():
@@ -357,7 +359,9 @@ def test_a_run_on_busy_ports_moves_or_refuses_and_rejected_setpoints_are_reporte
     finally:
         held.close()
         default.close()
-    assert proc.returncode == 0, proc.stderr
+    # every setpoint rejected: the vehicles did not fly the mission, a failure that says why
+    assert proc.returncode == 2 and "the vehicles did not fly the mission" in proc.stderr, proc.stderr
+    assert "they rejected" in proc.stderr.splitlines()[-1] and "Traceback" not in proc.stderr
     assert "is in use (another swarm?): --base-port " in proc.stdout
     summary = json.loads((tmp_path / "b" / "summary.json").read_text())
     rejected = sum(v["sim_setpoints_rejected"] for v in summary["vehicles"])

@@ -184,3 +184,36 @@ def test_the_projects_own_topics_are_cdr_that_mcaps_ros2_decoder_reads_as_the_re
     assert cols["positions_m"].shape == (101, 4, 3) and len(times) == 101
     assert np.array_equal(cols["positions_m"], np.array([r["positions_m"] for r in ours]))
     assert np.array_equal(cols["t_s"], [r["t_s"] for r in ours]) and cols["t_s"][50] == 1.0
+
+
+def test_a_damaged_chunk_is_skipped_counted_and_the_rest_read(tmp_path):
+    """One flipped byte inside a compressed chunk of a run's recordings: analyze and identify
+    read everything else, say how many records were lost, and raise nothing."""
+    import json as json_
+
+    from mcap.reader import make_reader
+
+    from conftest import bpe_mav
+    from bpe_mav.record.reader import damage, read_messages
+
+    out = tmp_path / "run"
+    bpe_mav("run", "paper_2d_square", "--in-process", "--duration", "30", "--response", "arducopter", "--out", str(out))
+    before = {f.name: sum(1 for _ in read_messages(f)) for f in (out / "sim.mcap", out / "controller_2.mcap")}
+    for name in before:
+        path = out / name
+        with open(path, "rb") as fh:
+            chunks = sorted(make_reader(fh).get_summary().chunk_indexes, key=lambda c: c.chunk_start_offset)
+        assert len(chunks) >= 2  # a chunk a second of wall time
+        middle = chunks[len(chunks) // 2]
+        data = bytearray(path.read_bytes())
+        data[middle.chunk_start_offset + middle.chunk_length - 40] ^= 0x5A  # inside its compressed records
+        path.write_bytes(bytes(data))
+        chunks_lost, records_lost = damage(path)
+        after = sum(1 for _ in read_messages(path))
+        assert chunks_lost == 1 and 0 < records_lost < before[name] and after == before[name] - records_lost
+    proc = bpe_mav("analyze", str(out), "--json", str(tmp_path / "a.json"))
+    assert "Traceback" not in proc.stderr
+    notes = json_.loads((tmp_path / "a.json").read_text())["notes"]
+    assert sum("1 damaged chunk(s) skipped" in n and "records lost, the rest read" in n for n in notes) == 2
+    proc = bpe_mav("identify", str(out / "controller_2.mcap"), check=False)
+    assert "Traceback" not in proc.stderr and proc.returncode in (0, 2)

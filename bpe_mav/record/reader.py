@@ -11,17 +11,19 @@ written before MAVLink was recorded as CDR (one JSON topic ``/mavlink/in``) read
 from __future__ import annotations
 
 import struct
+import zlib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, BinaryIO, Iterable, Iterator
 
 import numpy as np
 import orjson
+import zstandard
 
 from mcap.exceptions import McapError
 from mcap.reader import SeekingReader, make_reader
-from mcap.records import Channel, Message, Metadata, Schema
-from mcap.stream_reader import StreamReader
+from mcap.records import Channel, Chunk, Message, MessageIndex, Metadata, Schema
+from mcap.stream_reader import StreamReader, breakup_chunk
 
 from bpe_mav.errors import BpeMavError
 from bpe_mav.mavlink.codec import mavlink
@@ -40,14 +42,45 @@ class RecordedMessage:
     data: dict[str, Any]
 
 
-def _stream_records(path: Path) -> Iterator[Any]:
-    """Every record up to the first damaged one (the non-seeking reader needs no summary)."""
+_TORN = (McapError, EOFError, ValueError, KeyError, OSError, RuntimeError, struct.error, zstandard.ZstdError)
+
+
+def _stream_records(path: Path, damage: list[int] | None = None) -> Iterator[Any]:
+    """Every record of a file read from its start (the non-seeking reader needs no summary):
+    a chunk that does not decompress or fails its CRC is skipped, and counted into
+    ``damage`` ([chunks, the records their message indexes list]); reading ends where the
+    file is torn (a record cut short, or damage outside a chunk)."""
     with open(path, "rb") as f:
-        reader = StreamReader(f, skip_magic=False, emit_chunks=False)
+        reader = StreamReader(f, skip_magic=False, emit_chunks=True)
+        lost = False  # the last chunk was damaged: its message indexes count what was lost
         try:
-            yield from reader.records
-        except (McapError, EOFError, ValueError, KeyError, OSError, RuntimeError, struct.error):  # torn at the end
+            for rec in reader.records:
+                if isinstance(rec, Chunk):
+                    try:
+                        inner = breakup_chunk(rec, validate_crc=True)
+                    except _TORN:
+                        lost = True
+                        if damage is not None:
+                            damage[0] += 1
+                        continue
+                    lost = False
+                    yield from inner
+                elif isinstance(rec, MessageIndex):
+                    if lost and damage is not None:
+                        damage[1] += len(rec.records)
+                else:
+                    yield rec
+        except _TORN:
             return
+
+
+def damage(path: str | Path) -> tuple[int, int]:
+    """(damaged chunks, the records they held) of a recording: chunks that do not decompress
+    or fail their CRC, which every reader here skips."""
+    found = [0, 0]
+    for _ in _stream_records(Path(path), found):
+        pass
+    return found[0], found[1]
 
 
 def _plain(v: Any) -> Any:
@@ -233,8 +266,6 @@ def _by_message_index(f: BinaryIO, summary: Any, channels: dict[int, tuple[str, 
     message indexes (MCAP's MessageIndex records after the chunk): only those records are
     unpacked, where the library parses every record of every chunk that holds one (a run's
     /truth/swarm is one record in 17 of the simulator's file)."""
-    import zstandard
-
     decompressor = zstandard.ZstdDecompressor()
     for ci in sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset):
         ids = [c for c in channels if c in ci.message_index_offsets]
@@ -247,7 +278,13 @@ def _by_message_index(f: BinaryIO, summary: Any, channels: dict[int, tuple[str, 
         pos += 4 + n
         (size,) = struct.unpack_from("<Q", chunk, pos)
         body = chunk[pos + 8:pos + 8 + size]
-        records = decompressor.decompress(body, max_output_size=ci.uncompressed_size) if ci.compression else body
+        (crc,) = struct.unpack_from("<I", chunk, _CHUNK_FIXED - 4)
+        try:
+            records = decompressor.decompress(body, max_output_size=ci.uncompressed_size) if ci.compression else body
+        except zstandard.ZstdError:
+            continue  # a damaged chunk: skipped (damage() counts it)
+        if crc and zlib.crc32(records) != crc:
+            continue
         found: list[tuple[int, int]] = []
         for c in ids:
             at = ci.message_index_offsets[c] - ci.chunk_start_offset
