@@ -27,7 +27,8 @@ from bpe_mav.formation.excitation import ExcitationReport, desired_excitation
 from bpe_mav.formation.metrics import Summary, summarize
 from bpe_mav.scenario import LinkImpairment, Scenario
 from bpe_mav.vehicle.simulate import simulate_sampled
-from bpe_mav.plan import RunPlan, VehicleFlight, bringup_s, vehicle_flight
+from bpe_mav.errors import ConfigError
+from bpe_mav.plan import FLAVOURS, STARTS, RunPlan, VehicleFlight, bringup_s, check_flight, one_of, positive, vehicle_flight
 
 __all__ = ["DEFAULT_WINDOW_S", "Flight", "VehicleFlight", "check", "fly", "load", "simulate", "vehicle_flight"]
 
@@ -59,7 +60,11 @@ def load(scenario: str | Path) -> Scenario:
 
 
 def _scenario(scenario: Scenario | str | Path) -> Scenario:
-    return scenario if isinstance(scenario, Scenario) else load(scenario)
+    if isinstance(scenario, Scenario):
+        return scenario
+    if not isinstance(scenario, (str, Path)):
+        raise ConfigError(f"scenario: must be a Scenario, a TOML file or a shipped scenario's name, got {scenario!r}")
+    return load(scenario)
 
 
 def check(scenario: Scenario | str | Path, *, window_s: float = DEFAULT_WINDOW_S, horizon_s: float | None = None) -> ExcitationReport:
@@ -83,9 +88,13 @@ def check(scenario: Scenario | str | Path, *, window_s: float = DEFAULT_WINDOW_S
         ``bpe`` (the verdict), ``mu``, the per-edge margins and the lemma, as
         ``bpe-mav check`` prints them.
     """
+    positive("window_s", window_s)
     sc = _scenario(scenario)
-    return desired_excitation(sc.graph(), sc.motion(), horizon_s=horizon_s if horizon_s is not None else sc.duration_s,
-                              window_s=window_s)
+    horizon = horizon_s if horizon_s is not None else sc.duration_s
+    positive("horizon_s", horizon)
+    if window_s >= horizon:
+        raise ConfigError(f"window_s {window_s:g} s must be shorter than the horizon {horizon:g} s")
+    return desired_excitation(sc.graph(), sc.motion(), horizon_s=horizon, window_s=window_s)
 
 
 def simulate(scenario: Scenario | str | Path, *, duration_s: float | None = None, rate_hz: float | None = None,
@@ -121,6 +130,11 @@ def simulate(scenario: Scenario | str | Path, *, duration_s: float | None = None
         The formation's errors over time (``delta_norm``, ``p_tilde_norm``, every 0.1 s)
         and the figures of ``simulate --json``.
     """
+    for name, value in (("duration_s", duration_s), ("rate_hz", rate_hz)):
+        if value is not None:
+            positive(name, value)
+    check_flight(response=response, command=command, lead_s=lead_s)
+    one_of("autopilot", autopilot, FLAVOURS)
     sc = _scenario(scenario)
     rate = rate_hz or sc.control.rate_hz
     flown = vehicle_flight(sc, response=response, command=command, lead_s=lead_s, autopilot=autopilot, rate_hz=rate)
@@ -213,6 +227,10 @@ def fly(scenario: Scenario | str | Path, *, duration_s: float | None = None, out
     """
     from bpe_mav.launcher import RunError, fly_plan, not_flown
 
+    one_of("flavour", flavour, FLAVOURS)  # (the plan checks the rest; bring-up depends on these two)
+    one_of("start", start, STARTS)
+    if duration_s is not None:
+        positive("duration_s", duration_s)
     sc = _scenario(scenario)
     plan = RunPlan(scenario_toml=sc.to_toml(), scenario_source=sc.source, duration_s=duration_s if duration_s is not None else sc.duration_s,
                    lockstep=lockstep, speedup=speedup, flavour=flavour, start=start, bringup_s=bringup_s(flavour, start, sitl=False),

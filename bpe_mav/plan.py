@@ -36,6 +36,46 @@ PACK_AUTO_PROCESSES = 8  # ... into this many controller processes
 HOSTINGS = ("processes", "in-process")
 
 
+FLAVOURS = ("px4", "ardupilot")
+STARTS = ("paper", "ground")
+
+
+def _want(name: str, ok: bool, want: str, value: Any) -> None:
+    if not ok:
+        raise ConfigError(f"{name}: must be {want}, got {value!r}")
+
+
+def _number(v: Any) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+
+
+def positive(name: str, value: Any) -> None:
+    """ConfigError naming ``name`` unless ``value`` is a finite number > 0."""
+    _want(name, _number(value) and value > 0, "a finite number > 0", value)
+
+
+def non_negative(name: str, value: Any) -> None:
+    _want(name, _number(value) and value >= 0, "a finite number >= 0", value)
+
+
+def one_of(name: str, value: Any, choices: tuple[str, ...]) -> None:
+    _want(name, value in choices, "one of " + ", ".join(repr(c) for c in choices), value)
+
+
+def check_flight(*, response: str | None = None, command: str | None = None, lead_s: float | None = None) -> None:
+    """The vehicle overrides a flight is given, checked as the command line checks them."""
+    from bpe_mav.vehicle.command import AUTO, PATHS
+    from bpe_mav.vehicle.response import MODELS, is_model_file
+
+    if response is not None:
+        _want("response", isinstance(response, str) and (response in MODELS or response == "autopilot" or is_model_file(response)),
+              f"one of {', '.join(MODELS)}, autopilot or a .json file from identify --model", response)
+    if command is not None:
+        one_of("command", command, (*PATHS, AUTO))
+    if lead_s is not None:
+        non_negative("lead_s", lead_s)
+
+
 def bringup_s(flavour: str, start: str, *, sitl: bool) -> float:
     """Seconds from the start to mission time 0 when none is given: real firmware boots,
     converges and climbs (ArduPilot 90 s, PX4 30 s); the simulator's vehicles spawned on
@@ -153,8 +193,24 @@ class RunPlan:
     telemetry_rate_hz: float | None = None  # the position streams the controllers ask for (default: the control rate)
 
     def __post_init__(self) -> None:
-        if self.hosting not in HOSTINGS:
-            raise ConfigError(f"plan: hosting {self.hosting!r} is not one of {', '.join(HOSTINGS)}")
+        """Every value checked where the plan is made (a plan.json read back included)."""
+        one_of("hosting", self.hosting, HOSTINGS)
+        positive("duration_s", self.duration_s)
+        positive("speedup", self.speedup)
+        non_negative("bringup_s", self.bringup_s)
+        one_of("flavour", self.flavour, FLAVOURS)
+        one_of("start", self.start, STARTS)
+        check_flight(response=self.response, command=self.command, lead_s=self.lead_s)
+        _want("pack", isinstance(self.pack, int) and not isinstance(self.pack, bool) and self.pack >= 1, "a whole number >= 1", self.pack)
+        for name in ("base_port", "swarm_base_port", "gcs_port"):
+            port = getattr(self, name)
+            if port is not None or name != "gcs_port":
+                _want(name, isinstance(port, int) and not isinstance(port, bool) and 1 <= port <= 65535, "a UDP port (1-65535)", port)
+        for name in ("frame_rate_hz", "telemetry_rate_hz"):
+            if getattr(self, name) is not None:
+                positive(name, getattr(self, name))
+        _want("clock_offsets_s", all(_number(x) for x in self.clock_offsets_s), "finite numbers", self.clock_offsets_s)
+        _want("impairment", isinstance(self.impairment, LinkImpairment), "a LinkImpairment", self.impairment)
 
     def check_ports(self, n: int) -> None:
         """ConfigError naming the flag when the ground-station port falls inside the vehicles'
@@ -185,7 +241,7 @@ class RunPlan:
 
     def sim_config(self, scenario: Scenario, *, epoch_unix_us: int, mission_start_unix_us: int, signing_key: bytes | None = None):
         """The simulator's configuration for this run (sim/server.py: SimConfig)."""
-        from sim.server import SimConfig
+        from bpe_mav.sim.server import SimConfig
 
         return SimConfig(flavour=self.flavour, start=self.start, lockstep=self.lockstep, speedup=self.speedup,
                          rate_hz=self.frame_rate_hz, duration_s=self.duration_s + self.bringup_s, base_port=self.base_port,

@@ -11,7 +11,7 @@ from __future__ import annotations
 import json
 import math
 import tomllib
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any, Callable
 
 import numpy as np
@@ -52,6 +52,12 @@ class Control:
     rate_hz: float
     max_speed_m_s: float | None
 
+    def __post_init__(self) -> None:
+        _valid("control.kp", _positive, self.kp)
+        _valid("control.rate_hz", _positive, self.rate_hz)
+        if self.max_speed_m_s is not None:
+            _valid("control.max_speed_m_s", _positive, self.max_speed_m_s)
+
 
 @dataclass(frozen=True, slots=True, kw_only=True)
 class Site:
@@ -66,6 +72,12 @@ class Site:
     origin_lon_deg: float
     origin_alt_m: float
     altitude_m: float
+
+    def __post_init__(self) -> None:
+        _valid("site.origin_lat_deg", _latitude, self.origin_lat_deg)
+        _valid("site.origin_lon_deg", _longitude, self.origin_lon_deg)
+        _valid("site.origin_alt_m", _number, self.origin_alt_m)
+        _valid("site.altitude_m", _positive, self.altitude_m)
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -83,6 +95,13 @@ class LinkImpairment:
     reorder: float = 0.0
     seed: int = 0
 
+    def __post_init__(self) -> None:
+        for key in ("loss", "duplicate", "reorder"):
+            _valid(f"link.{key}", _probability, getattr(self, key))
+        for key in ("latency_s", "jitter_s"):
+            _valid(f"link.{key}", _non_negative, getattr(self, key))
+        _valid("link.seed", _integer, self.seed)
+
 
 @dataclass(frozen=True, slots=True, kw_only=True)
 class Safety:
@@ -95,6 +114,10 @@ class Safety:
 
     min_separation_m: float = 0.0
     hold: bool = False
+
+    def __post_init__(self) -> None:
+        _valid("safety.min_separation_m", _non_negative, self.min_separation_m)
+        _valid("safety.hold", _boolean, self.hold)
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -117,6 +140,12 @@ class Vehicles:
     command: str = "auto"
     lead_s: float | None = None
 
+    def __post_init__(self) -> None:
+        _valid("vehicle.response", _response_name, self.response)
+        _valid("vehicle.command", _command_path, self.command)
+        if self.lead_s is not None:
+            _valid("vehicle.lead_s", _non_negative, self.lead_s)
+
 
 @dataclass(frozen=True, slots=True, kw_only=True)
 class Scenario:
@@ -133,9 +162,17 @@ class Scenario:
     site: Site
     link: LinkImpairment
     source: str
-    safety: Safety = Safety()
-    vehicle: Vehicles = Vehicles()
+    safety: Safety = field(default_factory=Safety)
+    vehicle: Vehicles = field(default_factory=Vehicles)
     text: str = ""  # the TOML it was parsed from, stored in recordings so they describe themselves
+
+    def __post_init__(self) -> None:
+        _valid("name", _run_name, self.name)
+        _valid("duration_s", _positive, self.duration_s)
+        for key, value, kind in (("control", self.control, Control), ("site", self.site, Site), ("link", self.link, LinkImpairment),
+                                 ("safety", self.safety, Safety), ("vehicle", self.vehicle, Vehicles)):
+            if not isinstance(value, kind):
+                raise ConfigError(f"{key}: must be a {kind.__name__}, got {value!r}")
 
     @property
     def n(self) -> int:
@@ -273,6 +310,15 @@ def _toml_value(v: Any) -> str:
     if isinstance(v, (list, tuple)):
         return "[" + ", ".join(_toml_value(x) for x in v) + "]"
     return repr(v)
+
+
+def _valid(key: str, convert: Callable[[Any, str], Any], value: Any) -> None:
+    """A value of the scenario's dataclasses checked as the file's reader checks it, where
+    it is made (so that ``dataclasses.replace`` cannot bypass it): ConfigError naming the key."""
+    try:
+        convert(value, key)
+    except _Bad as bad:
+        raise ConfigError(f"{bad.key}: {bad.problem}") from None
 
 
 class _Bad(Exception):

@@ -51,7 +51,7 @@ class Swarm:
 
     def __init__(self, scenario: Scenario, duration_s: float, opts: SwarmOptions = SwarmOptions(), *,
                  out: Path | None = None, epoch_unix_us: int | None = None) -> None:
-        from sim.server import SimConfig, Simulator
+        from bpe_mav.sim.server import SimConfig, Simulator
 
         n = scenario.n
         epoch = epoch_unix_us if epoch_unix_us is not None else int(time.time()) * 1_000_000

@@ -19,7 +19,7 @@ import numpy as np
 from bpe_mav.vehicle import response as plant
 from bpe_mav.vehicle.drift import DriftProcess
 from bpe_mav.vehicle.response import ResponseModel
-from sim.vehicle import FRESH_S, SETPOINT_WIDTH, Vehicle
+from bpe_mav.sim.vehicle import FRESH_S, SETPOINT_WIDTH, Vehicle
 
 GROUND_CLEARANCE_M = 0.1  # a vehicle this close to its home's height is settled one by one (landing, contact)
 

@@ -39,12 +39,12 @@ from bpe_mav.resources import require_open_files
 from bpe_mav.record import foxglove
 from bpe_mav.record.schemas import EVENT_SCHEMA, METRICS, SWARM_STATE
 from bpe_mav.record.writer import Recorder
-from sim import telemetry
-from sim.impairment import active, pipes
-from sim.telemetry import COLUMN, GLOBAL_POSITION_INT, HEARTBEAT, STREAMABLE, SYSTEM_TIME, Fleet, Streams
-from sim.clock import LockstepGate
-from sim.physics import FleetPhysics
-from sim.vehicle import ARDUPILOT_DEFAULT_HZ, GCS_DEFAULT_HZ, PX4_DEFAULT_HZ, Vehicle, VehicleSpec
+from bpe_mav.sim import telemetry
+from bpe_mav.sim.impairment import active, pipes
+from bpe_mav.sim.telemetry import COLUMN, GLOBAL_POSITION_INT, HEARTBEAT, STREAMABLE, SYSTEM_TIME, Fleet, Streams
+from bpe_mav.sim.clock import LockstepGate
+from bpe_mav.sim.physics import FleetPhysics
+from bpe_mav.sim.vehicle import ARDUPILOT_DEFAULT_HZ, GCS_DEFAULT_HZ, PX4_DEFAULT_HZ, Vehicle, VehicleSpec
 
 log = logging.getLogger("bpe_mav.sim")
 

@@ -24,7 +24,7 @@ from bpe_mav.vehicle import response as plant
 from bpe_mav.vehicle.response import IDEAL, ResponseModel
 from bpe_mav.mavlink.autopilot import MAV_FRAME_BODY_NED, MAV_FRAME_LOCAL_NED, SIMULATOR_CUSTOM_VERSION, AutopilotProfile
 from bpe_mav.mavlink.codec import mavlink as m
-from sim.telemetry import (
+from bpe_mav.sim.telemetry import (
     ATTITUDE,
     EXTENDED_SYS_STATE,
     GLOBAL_POSITION_INT,

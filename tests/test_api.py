@@ -65,3 +65,46 @@ def test_an_impaired_flight_in_lockstep_is_repeatable():
     assert a.summary.delta_norm.shape == b.summary.delta_norm.shape == (401,) and a.frames == b.frames == 400
     assert np.array_equal(a.summary.delta_norm, b.summary.delta_norm)
     assert a.commands_sent == b.commands_sent and min(a.commands_sent) > 300
+
+
+@pytest.mark.parametrize("call,says", [
+    (lambda sc: bpe_mav.simulate(sc, duration_s=-1), "duration_s: must be a finite number > 0, got -1"),
+    (lambda sc: bpe_mav.simulate(sc, rate_hz=0), "rate_hz: must be a finite number > 0, got 0"),
+    (lambda sc: bpe_mav.simulate(sc, command="teleport"), "command: must be one of 'velocity', 'position', 'auto', got 'teleport'"),
+    (lambda sc: bpe_mav.simulate(sc, lead_s=-1), "lead_s: must be a finite number >= 0, got -1"),
+    (lambda sc: bpe_mav.simulate(sc, response="px5"), "response: must be one of ideal, arducopter, px4-sih, autopilot"),
+    (lambda sc: bpe_mav.fly(sc, flavour="inav"), "flavour: must be one of 'px4', 'ardupilot', got 'inav'"),
+    (lambda sc: bpe_mav.fly(sc, start="moon"), "start: must be one of 'paper', 'ground', got 'moon'"),
+    (lambda sc: bpe_mav.fly(sc, lockstep=False, speedup=0), "speedup: must be a finite number > 0, got 0"),
+    (lambda sc: bpe_mav.fly(sc, speedup=-1), "speedup: must be a finite number > 0, got -1"),
+    (lambda sc: bpe_mav.fly(sc, duration_s=float("nan")), "duration_s: must be a finite number > 0, got nan"),
+    (lambda sc: bpe_mav.check(sc, window_s=0), "window_s: must be a finite number > 0, got 0"),
+    (lambda sc: bpe_mav.check(sc, window_s=200), "window_s 200 s must be shorter than the horizon 100 s"),
+    (lambda sc: bpe_mav.simulate(42), "scenario: must be a Scenario, a TOML file or a shipped scenario's name, got 42"),
+    (lambda sc: dataclasses.replace(sc, control=dataclasses.replace(sc.control, kp=-1)), "control.kp: must be > 0, got -1"),
+    (lambda sc: dataclasses.replace(sc, duration_s=float("inf")), "duration_s: must be finite, got inf"),
+    (lambda sc: dataclasses.replace(sc.link, loss=1.5), "link.loss: must be a probability in [0, 1], got 1.5"),
+    (lambda sc: dataclasses.replace(sc.vehicle, response="px5"), "vehicle.response: unknown response model 'px5'"),
+    (lambda sc: dataclasses.replace(sc.site, origin_lat_deg=91), "site.origin_lat_deg: must be a latitude in [-90, 90] degrees"),
+], ids=lambda x: x if isinstance(x, str) and len(x) < 40 else None)
+def test_the_api_is_as_strict_as_the_command_line(call, says):
+    """A bad value at an API entry, or made with dataclasses.replace, is one ConfigError
+    naming it (the frozen dataclasses check themselves), before anything runs."""
+    sc = bpe_mav.load("paper_2d_square")
+    with pytest.raises(bpe_mav.ConfigError) as err:
+        call(sc)
+    assert says in str(err.value) and "\n" not in str(err.value)
+
+
+def test_a_sim_folder_beside_the_users_script_is_theirs(tmp_path):
+    """The simulator is installed as bpe_mav.sim: a user's own sim/ package next to their
+    script is never imported in its place."""
+    import subprocess
+    import sys
+
+    (tmp_path / "sim").mkdir()
+    (tmp_path / "sim" / "__init__.py").write_text("raise ImportError('the user\\'s own sim package was imported')\n")
+    (tmp_path / "sim" / "server.py").write_text("raise ImportError('the user\\'s own sim.server was imported')\n")
+    script = "import bpe_mav; f = bpe_mav.fly('paper_2d_square', duration_s=1.0); print(f.frames)"
+    proc = subprocess.run([sys.executable, "-c", script], cwd=tmp_path, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0 and proc.stdout.strip() == "50", proc.stderr

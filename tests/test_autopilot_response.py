@@ -16,7 +16,7 @@ from bpe_mav.vehicle.response import ARDUCOPTER, PX4_SIH, Response, phase_lag_s
 from bpe_mav.vehicle.simulate import simulate_sampled
 from bpe_mav.mavlink.codec import Codec, mavlink as m
 from bpe_mav.record.reader import read_messages
-from sim.server import SimConfig, Simulator
+from bpe_mav.sim.server import SimConfig, Simulator
 
 pytestmark = pytest.mark.integration  # starts process swarms (run, sim, controllers)
 

@@ -14,7 +14,7 @@ from test_sim_protocol import Peer
 from bpe_mav.config import load_scenario
 from bpe_mav.mavlink.codec import Codec, mavlink as m
 from bpe_mav.mavlink.translate import command_long, velocity_target
-from sim.server import SimConfig, Simulator
+from bpe_mav.sim.server import SimConfig, Simulator
 
 pytestmark = pytest.mark.integration
 N = 100_000

@@ -74,7 +74,7 @@ def test_only_the_command_line_a_runs_plan_and_the_in_process_swarm_reach_into_t
         for node in ast.walk(ast.parse(f.read_text(), filename=str(f))):
             names = [a.name for a in node.names] if isinstance(node, ast.Import) else (
                 [node.module] if isinstance(node, ast.ImportFrom) and node.module and node.level == 0 else [])
-            offenders += [f"{rel} imports {n}" for n in names if n.split(".")[0] == "sim"]
+            offenders += [f"{rel} imports {n}" for n in names if n == "bpe_mav.sim" or n.startswith("bpe_mav.sim.") or n.split(".")[0] == "sim"]
     assert offenders == []
 
 

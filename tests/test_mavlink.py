@@ -299,7 +299,7 @@ def test_bulk_framing_equals_pymavlink_for_every_streamed_message():
     """The simulator frames each streamed message for its whole fleet at once (mavlink/bulk.py):
     every row is the frame pymavlink packs for it, trailing zeros trimmed, CRC right."""
     from bpe_mav.mavlink.bulk import frame_rows, wire_dtype
-    from sim.telemetry import STREAMABLE
+    from bpe_mav.sim.telemetry import STREAMABLE
 
     rng = np.random.default_rng(4)
     for mid in STREAMABLE:

@@ -17,7 +17,7 @@ from bpe_mav.mavlink.codec import Codec, mavlink as m
 from bpe_mav.mavlink.frames import GeodeticOrigin, geodetic_to_enu
 from bpe_mav.mavlink.transport import UdpLink
 from bpe_mav.mavlink.translate import command_long, velocity_target
-from sim.server import SimConfig, Simulator
+from bpe_mav.sim.server import SimConfig, Simulator
 
 ACCEPTED, TEMPORARILY_REJECTED, DENIED, UNSUPPORTED, FAILED = 0, 1, 2, 3, 4
 
@@ -429,7 +429,7 @@ def test_a_large_fleet_streams_the_same_messages_framed_as_arrays(configs):
     sysid, its position and the PX4 stream rates."""
     from bpe_mav.scenario import grid_scenario
 
-    from sim.server import BULK_MIN_SENDERS
+    from bpe_mav.sim.server import BULK_MIN_SENDERS
 
     n = 40
     assert n >= BULK_MIN_SENDERS
@@ -464,7 +464,7 @@ def test_a_large_fleet_streams_the_same_messages_framed_as_arrays(configs):
 
 def test_repeated_events_of_a_frame_are_one_line_each():
     """200 vehicles losing their setpoints at once were 400 log lines; now one per event text."""
-    from sim.server import group_events, vehicle_list
+    from bpe_mav.sim.server import group_events, vehicle_list
 
     assert vehicle_list([5, 1, 2, 3, 7, 8, 8]) == "1-3, 5, 7-8"
     events = [(i, "mode AUTO.LOITER") for i in range(1, 201)] + [(i, "offboard setpoints lost: Hold") for i in range(1, 201)] + [(9, "landed")]
@@ -473,7 +473,7 @@ def test_repeated_events_of_a_frame_are_one_line_each():
 
 
 def test_the_lockstep_gate_waits_for_the_newest_position_delivered_and_leaves_out_who_misses():
-    from sim.clock import LockstepGate
+    from bpe_mav.sim.clock import LockstepGate
 
     gate = LockstepGate(3)
     for i in range(3):

@@ -31,7 +31,7 @@ sys.path.insert(0, str(ROOT))
 
 from bpe_mav.mavlink.codec import Codec  # noqa: E402
 from bpe_mav.mavlink.translate import velocity_target  # noqa: E402
-from sim.vehicle import sysid_of  # noqa: E402
+from bpe_mav.sim.vehicle import sysid_of  # noqa: E402
 
 import numpy as np  # noqa: E402
 

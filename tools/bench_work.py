@@ -30,14 +30,14 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-import sim.telemetry as telemetry  # noqa: E402
+import bpe_mav.sim.telemetry as telemetry  # noqa: E402
 from bpe_mav.api import load  # noqa: E402
 import bpe_mav.controller.core as core  # noqa: E402
 from bpe_mav.mavlink.codec import Codec  # noqa: E402
 import bpe_mav.record.writer as writer  # noqa: E402
 from bpe_mav.record.writer import Recorder  # noqa: E402
 from bpe_mav.swarm import Swarm, SwarmOptions  # noqa: E402
-from sim.physics import FleetPhysics  # noqa: E402
+from bpe_mav.sim.physics import FleetPhysics  # noqa: E402
 
 KEEP = 400  # inputs kept per primitive for the warm replay
 GOALS = (("a process per vehicle", 20), ("packed", 50), ("in one process", 100))

@@ -32,7 +32,7 @@ import numpy as np  # noqa: E402
 from bpe_mav.mavlink.codec import Codec  # noqa: E402
 from bpe_mav.mavlink.translate import velocity_target  # noqa: E402
 from bpe_mav.record.reader import is_complete, read_messages  # noqa: E402
-from sim.vehicle import sysid_of  # noqa: E402
+from bpe_mav.sim.vehicle import sysid_of  # noqa: E402
 
 sys.path.insert(0, str(ROOT / "tools"))
 from bench_sim import bind_block, load_generator  # noqa: E402

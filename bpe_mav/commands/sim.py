@@ -18,7 +18,7 @@ log = logging.getLogger("bpe_mav")
 def cmd_sim(args: argparse.Namespace) -> int:
     import time
 
-    from sim.server import SimConfig
+    from bpe_mav.sim.server import SimConfig
 
     from bpe_mav.mavlink.codec import load_key
 
@@ -57,7 +57,7 @@ def cmd_sim(args: argparse.Namespace) -> int:
 
 
 def _simulate(scenario: Scenario, cfg, args: argparse.Namespace) -> int:
-    from sim.server import Simulator, install_signal_handlers
+    from bpe_mav.sim.server import Simulator, install_signal_handlers
 
     sim = Simulator(scenario, cfg, record=args.record)
     install_signal_handlers(sim)

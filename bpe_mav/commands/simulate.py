@@ -104,7 +104,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 
 def warn_rejected(counts: list[tuple[int, int, int]]) -> None:
     """Warn (stderr) when vehicles rejected setpoints: [(vehicle, rejected, applied)]."""
-    from sim.server import vehicle_list
+    from bpe_mav.sim.server import vehicle_list
 
     bad = [(v, r, a) for v, r, a in counts if r]
     if bad:
