@@ -258,6 +258,8 @@ def analyze(paths: list[Path], *, window_s: float = 10.0, every_s: float = 0.1,
     dt = 1.0 / scenario.control.rate_hz
     t_end = max([s[-1]["t_s"] for s in steps.values() if s] + [0.0])
     grid = np.arange(0.0, t_end + 1e-9, dt)
+    if window_s >= max(t_end, scenario.duration_s):  # as check refuses it: a window longer than the mission says nothing
+        raise ConfigError(f"--window {window_s:g} s must be shorter than the mission ({max(t_end, scenario.duration_s):g} s)")
     horizon = max(t_end, window_s + 2 * dt)
     desired = excitation_over_time(scenario, _desired_bearings(scenario, np.arange(0.0, horizon + 1e-9, dt)), dt, window_s)
     report["excitation_desired"] = _compact(desired)

@@ -29,6 +29,7 @@ from bpe_mav.scenario import LinkImpairment, Scenario
 from bpe_mav.vehicle.simulate import simulate_sampled
 from bpe_mav.errors import ConfigError
 from bpe_mav.plan import FLAVOURS, STARTS, RunPlan, VehicleFlight, bringup_s, check_flight, one_of, positive, vehicle_flight
+from bpe_mav.resources import require_offline_memory
 
 __all__ = ["DEFAULT_WINDOW_S", "Flight", "VehicleFlight", "check", "fly", "load", "simulate", "vehicle_flight"]
 
@@ -137,6 +138,7 @@ def simulate(scenario: Scenario | str | Path, *, duration_s: float | None = None
     one_of("autopilot", autopilot, FLAVOURS)
     sc = _scenario(scenario)
     rate = rate_hz or sc.control.rate_hz
+    require_offline_memory(sc, duration_s if duration_s is not None else sc.duration_s, rate, "simulate")  # before any work
     flown = vehicle_flight(sc, response=response, command=command, lead_s=lead_s, autopilot=autopilot, rate_hz=rate)
     run = simulate_sampled(sc.graph(), sc.motion(), sc.initial_positions(), kp=sc.control.kp, rate_hz=rate,
                            duration_s=duration_s if duration_s is not None else sc.duration_s,
@@ -236,6 +238,7 @@ def fly(scenario: Scenario | str | Path, *, duration_s: float | None = None, out
                    lockstep=lockstep, speedup=speedup, flavour=flavour, start=start, bringup_s=bringup_s(flavour, start, sitl=False),
                    response=response, command=command, lead_s=lead_s, stamp_bearings=stamp_bearings,
                    impairment=impairment if impairment is not None else sc.link, hosting="in-process", gcs_port=None)
+    require_offline_memory(sc, plan.duration_s, sc.control.rate_hz, "fly")  # its prediction, before anything flies
     with tempfile.TemporaryDirectory(prefix="bpe-mav-") as tmp:
         where = Path(out) if out is not None else Path(tmp)
         where.mkdir(parents=True, exist_ok=True)

@@ -18,6 +18,9 @@ from bpe_mav.scenario import Scenario, parse_scenario
 from bpe_mav.vehicle.response import ResponseModel, for_vehicle, is_model_file, model_from_data
 
 
+MAX_SCENARIO_BYTES = 32 << 20  # 50,000 agents' positions and edges take a few MiB
+
+
 def shipped_scenarios() -> dict[str, Path]:
     """Name -> file of every scenario shipped with the package."""
     try:
@@ -42,7 +45,11 @@ def load_scenario(path: str | Path) -> Scenario:
     the file and key."""
     p = scenario_path(path)
     try:
-        text = p.read_text(encoding="utf-8")
+        with open(p, "rb") as f:
+            raw = f.read(MAX_SCENARIO_BYTES + 1)  # only what a scenario can be (a device or a huge file is not one)
+        if len(raw) > MAX_SCENARIO_BYTES:
+            raise ConfigError(f"{p}: not a scenario file: over {MAX_SCENARIO_BYTES >> 20} MiB")
+        text = raw.decode("utf-8")
     except FileNotFoundError:
         names = ", ".join(shipped_scenarios())
         raise ConfigError(f"{p}: no such scenario file" + (f" (shipped scenarios: {names})" if names and p.suffix == "" else "")) from None

@@ -62,3 +62,13 @@ def require_open_files(count: int, what: str, fix: str) -> None:
         resource.setrlimit(resource.RLIMIT_NOFILE, (needed, hard))
         return
     raise ConfigError(f"{what}: {needed} open files needed, this process may open {hard} at most (ulimit -n): {fix}")
+
+
+def require_offline_memory(scenario, duration_s: float, rate_hz: float | None, command: str) -> None:
+    """Refuse, before any work, an offline law whose series would not fit in memory."""
+    from bpe_mav.vehicle.simulate import samples_of, series_bytes
+
+    samples = samples_of(duration_s, rate_hz)
+    what = f"the offline law of {command} ({duration_s:g} s" + (f" at {rate_hz:g} Hz" if rate_hz else ", continuous") + f", {scenario.n} agents)"
+    require_memory(series_bytes(scenario.n, len(scenario.edges), scenario.dimension, samples), what,
+                   "shorten duration_s (--duration)" + (" or lower control.rate_hz (--rate)" if rate_hz else ""))

@@ -21,6 +21,31 @@ def positive(text: str) -> float:
     return x
 
 
+LATEST_UNIX_S = 4102444800  # 2100-01-01: a Unix time is taken from 1970 up to then
+
+
+def unix_s(text: str) -> float:
+    """A Unix time in seconds, from 1970 up to 2100."""
+    try:
+        x = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not 0 <= x <= LATEST_UNIX_S:  # (NaN fails both)
+        raise argparse.ArgumentTypeError(f"must be a Unix time in seconds between 1970 and 2100, got {text!r}")
+    return x
+
+
+def unix_us(text: str) -> int:
+    """A Unix time in microseconds, from 1970 up to 2100."""
+    try:
+        x = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a whole number: {text!r}") from None
+    if not 0 <= x <= LATEST_UNIX_S * 1_000_000:
+        raise argparse.ArgumentTypeError(f"must be a Unix time in microseconds between 1970 and 2100, got {text!r}")
+    return x
+
+
 def non_negative(text: str) -> float:
     try:
         x = float(text)

@@ -6,7 +6,7 @@ import argparse
 import logging
 from pathlib import Path
 
-from bpe_mav.commands.args import MAX_SYSID, add_vehicle_flags, base_port, plan_only, port_block, positive
+from bpe_mav.commands.args import MAX_SYSID, add_vehicle_flags, base_port, plan_only, port_block, positive, unix_s, unix_us
 from bpe_mav.config import load_scenario, response_files
 from bpe_mav.errors import ConfigError
 
@@ -90,8 +90,8 @@ def add(sub) -> None:
     p.add_argument("--link", action="append", metavar="URL", help="connection string: udpin:0.0.0.0:14540 (PX4 SITL), tcp:127.0.0.1:5760 (ArduPilot SITL), udpout:, serial: (default udpin:0.0.0.0:14540+I-1); one per --vehicle")
     p.add_argument("--autopilot", choices=("px4", "ardupilot"), help="default: detect from HEARTBEAT")
     start = p.add_mutually_exclusive_group()
-    start.add_argument("--mission-start", type=float, metavar="UNIX_S", help="Unix time of mission t = 0, the same on every vehicle")
-    start.add_argument("--mission-start-us", type=int, metavar="UNIX_US", help=argparse.SUPPRESS)
+    start.add_argument("--mission-start", type=unix_s, metavar="UNIX_S", help="Unix time of mission t = 0, the same on every vehicle")
+    start.add_argument("--mission-start-us", type=unix_us, metavar="UNIX_US", help=argparse.SUPPRESS)
     p.add_argument("--lockstep", action="store_true", help="wait (bounded) for the neighbours' positions of the same instant")
     p.add_argument("--swarm-hosts", metavar="H1,H2,...", help="host of each vehicle's controller (default: all 127.0.0.1)")
     p.add_argument("--swarm-base-port", type=base_port, default=15540, metavar="P", help="controller j hears neighbours on P+j-1 (default 15540)")

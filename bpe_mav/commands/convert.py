@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from bpe_mav.commands.args import unix_s
 from bpe_mav.config import load_scenario
 from bpe_mav.errors import ConfigError
 
@@ -51,6 +52,6 @@ def add(sub) -> None:
     p.add_argument("tlog", type=Path, help="MAVProxy / QGroundControl / pymavlink telemetry log, or a bpe-mav recording (.mcap)")
     p.add_argument("-o", "--output", type=Path, required=True, metavar="OUT", help="the MCAP file (or, from a recording, the tlog) to write (not the input)")
     p.add_argument("--config", type=Path, metavar="SCENARIO", help="the scenario flown: adds the swarm's positions for analyze")
-    p.add_argument("--mission-start", type=float, metavar="UNIX_S", help="mission t = 0 (default: the log's first record)")
+    p.add_argument("--mission-start", type=unix_s, metavar="UNIX_S", help="mission t = 0 (default: the log's first record)")
     p.set_defaults(func=cmd_convert)
 

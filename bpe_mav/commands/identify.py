@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import math
 from pathlib import Path
 
 from bpe_mav.commands.args import write_json
@@ -21,6 +22,8 @@ def cmd_identify(args: argparse.Namespace) -> int:
             a, b = (float(x) for x in args.window.split(":"))
         except ValueError:
             raise ConfigError(f"--window {args.window!r}: give START:END in the vehicle's boot seconds, e.g. 58:112") from None
+        if not (math.isfinite(a) and math.isfinite(b) and a < b):
+            raise ConfigError(f"--window {args.window!r}: START and END must be finite seconds of the vehicle's clock, START before END")
         window = (a, b)
     tracks = read_tracks(args.logs)
     if not any(tr.cmd_t for tr in tracks.values()):

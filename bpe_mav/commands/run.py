@@ -9,7 +9,8 @@ from pathlib import Path
 
 from bpe_mav.commands.args import (MAX_SYSID, add_impairment_flags, add_vehicle_flags, base_port, gcs_port, impairment_given, link_spec,
                                    non_negative, offsets, pack, port, port_block, positive, write_json)
-from bpe_mav.commands.simulate import print_summary, require_offline_memory, warn_if_unstable, warn_rejected
+from bpe_mav.commands.simulate import print_summary, warn_if_unstable, warn_rejected
+from bpe_mav.resources import require_offline_memory
 from bpe_mav.config import load_scenario
 from bpe_mav.errors import ConfigError
 from bpe_mav.formation.metrics import linearised_rate

@@ -6,7 +6,7 @@ import argparse
 import logging
 from pathlib import Path
 
-from bpe_mav.commands.args import (add_impairment_flags, base_port, gcs_port, link_spec, non_negative, offsets, plan_only, port, port_block,
+from bpe_mav.commands.args import (add_impairment_flags, base_port, gcs_port, link_spec, non_negative, offsets, plan_only, port, port_block, unix_us,
                                    positive, response_model, write_json)
 from bpe_mav.config import load_scenario
 from bpe_mav.errors import ConfigError
@@ -32,6 +32,8 @@ def cmd_sim(args: argparse.Namespace) -> int:
         return _simulate(scenario, cfg, args)
     if (args.config is None) == (args.count is None):
         raise ConfigError("give a scenario file or --count N (not both)")
+    if args.count is not None:  # before the swarm is made: a port and a socket a vehicle
+        port_block("--base-port", args.base_port, max(args.count, 1))
     scenario = load_scenario(args.config) if args.config is not None else grid_scenario(args.count)
     port_block("--base-port", args.base_port, scenario.n)
     vehicles = range(args.base_port, args.base_port + scenario.n)
@@ -93,8 +95,8 @@ def add(sub) -> None:
     p.add_argument("--gcs-host", default="127.0.0.1", metavar="HOST", help="where the ground-station stream goes (default 127.0.0.1)")
     p.add_argument("--gcs-port", type=port, metavar="P", help="ground-station stream of every vehicle (0: off; default 14550, "
                    "unless the vehicles' ports reach it)")
-    p.add_argument("--epoch-us", type=int, metavar="US", help="Unix time of frame 0 in microseconds (default: now)")
-    p.add_argument("--mission-start-us", type=int, metavar="US", help="mission start, recorded so analyses use mission time (default: frame 0)")
+    p.add_argument("--epoch-us", type=unix_us, metavar="US", help="Unix time of frame 0 in microseconds (default: now)")
+    p.add_argument("--mission-start-us", type=unix_us, metavar="US", help="mission start, recorded so analyses use mission time (default: frame 0)")
     p.add_argument("--ready-s", type=non_negative, metavar="S", help="seconds until arming is allowed (default: ArduPilot 40, PX4 5)")
     p.add_argument("--response", type=response_model, metavar="MODEL", help="how the vehicles follow targets: ideal, arducopter, px4-sih or an 'identify --model' .json (default: the scenario's [vehicle] response; 'autopilot' there: the flavour's)")
     p.add_argument("--clock-offsets", type=offsets, metavar="S1,S2,...", help="seconds added to each vehicle's GPS clock (SYSTEM_TIME), one per vehicle: SITL instances started one after another disagree by up to 0.7 s")

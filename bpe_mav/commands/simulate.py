@@ -16,6 +16,7 @@ from bpe_mav.formation.metrics import Summary, linearised_rate, summarize
 from bpe_mav.scenario import Scenario
 from bpe_mav.vehicle.simulate import simulate_continuous, simulate_sampled
 from bpe_mav.report import summary_json
+from bpe_mav.resources import require_offline_memory
 
 
 def print_summary(summary: Summary, predicted_rate: float, *, file=None) -> None:
@@ -47,17 +48,6 @@ def warn_if_unstable(scenario: Scenario, rate_hz: float) -> float:
               f"lower control.kp (now {scenario.control.kp:g}) below {2.0 * scenario.control.kp / worst:.3g} or raise the rate",
               file=sys.stderr)
     return worst
-
-
-def require_offline_memory(scenario: Scenario, duration_s: float, rate_hz: float | None, command: str) -> None:
-    """Refuse, before any work, an offline law whose series would not fit in memory."""
-    from bpe_mav.vehicle.simulate import samples_of, series_bytes
-    from bpe_mav.resources import require_memory
-
-    samples = samples_of(duration_s, rate_hz)
-    what = f"the offline law of {command} ({duration_s:g} s" + (f" at {rate_hz:g} Hz" if rate_hz else ", continuous") + f", {scenario.n} agents)"
-    require_memory(series_bytes(scenario.n, len(scenario.edges), scenario.dimension, samples), what,
-                   "shorten duration_s (--duration)" + (" or lower control.rate_hz (--rate)" if rate_hz else ""))
 
 
 def cmd_simulate(args: argparse.Namespace) -> int:
