@@ -424,7 +424,7 @@ def launch(n: int, plan: RunPlan, out: Path, *, epoch_unix_us: int, progress=pri
 
 
 def launch_sitl(n: int, plan: RunPlan, out: Path, firmware, homes: list[tuple[float, float, float]], *,
-                start_unix_s: int, progress=print) -> dict:
+                start_unix_s: int, progress=print, ports_held=None) -> dict:
     """Run the swarm on real firmware: one SITL instance per vehicle (``bpe_mav.sitl``), a
     recorder of every vehicle's telemetry (``vehicles.tlog``) and the controllers, until
     every vehicle's clock has reached the end of the mission. Raises RunError on failure."""
@@ -444,6 +444,8 @@ def launch_sitl(n: int, plan: RunPlan, out: Path, firmware, homes: list[tuple[fl
         controllers = _Controllers(n, plan, out, mission_start_us=mission_start, key_args=_signing(plan, out), progress=progress,
                                    links=[firmware.controller_link(i) for i in range(n)])
         controllers.await_ready()
+        if ports_held is not None:
+            ports_held()  # the controllers hold the firmware's offboard ports (PX4) or its swarm ports
         for i in range(n):
             work = out / f"sitl_{i + 1}"
             work.mkdir(exist_ok=True)
@@ -578,9 +580,11 @@ def fly_plan(plan: RunPlan, out: Path, *, progress=print, ports_held=None) -> Fl
         from bpe_mav.sitl import Firmware
 
         firmware = Firmware.locate(plan.sitl.autopilot, Path(plan.sitl.binary), Path(plan.sitl.data) if plan.sitl.data else None)
-        held()  # the firmware's ports are its own
-        facts = launch_sitl(scenario.n, plan, out, firmware, homes(scenario), start_unix_s=int(time.time()) + 1,
-                            progress=progress or (lambda _: None))
+        try:
+            facts = launch_sitl(scenario.n, plan, out, firmware, homes(scenario), start_unix_s=int(time.time()) + 1,
+                                progress=progress or (lambda _: None), ports_held=held)
+        finally:
+            held()
         truth_path = out / "truth.mcap"
         counts = convert_tlog(out / "vehicles.tlog", truth_path, scenario, facts["mission_start_unix_us"])
         if progress is not None:

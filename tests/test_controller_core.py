@@ -273,6 +273,61 @@ def test_a_relayed_position_from_the_wrong_controller_is_dropped_and_counted(con
     assert rig.ctl.stats()["spoofed"] == 2
 
 
+def test_a_second_source_speaking_as_our_vehicle_is_dropped_until_ours_falls_silent(configs):
+    """Another simulator on our port, with our sysid (a stranger on the link): its messages are
+    dropped and counted while our vehicle speaks, so neither our clock nor our position nor
+    where we answer changes; once our vehicle has been silent for the link-lost time (3 s),
+    the new source is taken (a restarted simulator, a rebooted vehicle on another port)."""
+    rig = _flying_px4(configs)
+    stranger = rig.net.link("stranger", peer=("controller", 0))
+    impostor = Codec(1, 1)
+    far_future = MISSION_START_US + 9_062_993_740 * 1_000_000  # a clock as wrong as the one seen on real PX4 SIH
+    p = rig.desired_enu(0.0)
+
+    def stranger_speaks(boot_ms):
+        stranger.send(b"".join(impostor.encode(m) for m in (
+            mavlink.MAVLink_heartbeat_message(2, 12, CUSTOM | ARMED, PX4_MODES["OFFBOARD"], 4, 3),
+            mavlink.MAVLink_system_time_message(far_future, boot_ms),
+            mavlink.MAVLink_global_position_int_message(boot_ms, 0, 0, 0, 0, 0, 0, 0, 0))))
+
+    own_address, own_time = rig.ctl.vehicle_address, rig.ctl.own_time_s
+    offset = rig.ctl.clock.offset_us(1)
+    stranger_speaks(5)
+    rig.deliver()
+    assert rig.ctl.strangers == 1 and rig.ctl.vehicle_address == own_address
+    assert rig.ctl.clock.offset_us(1) == offset and rig.ctl.own_time_s == own_time
+    rig.clock.t += 1.0
+    rig.position(0, 1.0, p[0])  # our vehicle goes on
+    rig.deliver()
+    assert rig.ctl.own_time_s == pytest.approx(1.0) and rig.ctl.stats()["strangers"] == 1
+    rig.clock.t += 3.5  # our vehicle silent longer than the link-lost time
+    stranger_speaks(6)
+    rig.deliver()
+    assert rig.ctl.vehicle_address != own_address and rig.ctl.strangers == 1  # taken: the new source is our vehicle now
+
+
+def test_a_neighbours_position_that_cannot_be_true_is_dropped_and_counted(configs):
+    """A neighbour's position timed a minute or more off our clock (its SYSTEM_TIME a
+    stranger's), or reached faster than 1 km/s, is dropped and counted, never used; its next
+    true one is taken again."""
+    rig = _flying_px4(configs)
+    p = rig.desired_enu(0.0)
+    rig.position(1, 0.0, p[1])
+    rig.deliver()
+    assert rig.ctl.table.fixes_in == 1
+    rig.clock_ahead_s[1] = 9_062_993_740.0  # its clock, as a stranger's SYSTEM_TIME set it
+    rig.position(1, 0.02, p[1])
+    rig.deliver()
+    assert rig.ctl.implausible == 1 and rig.ctl.table.fixes_in == 1
+    rig.clock_ahead_s[1] = 0.0
+    rig.position(1, 0.04, p[1] + np.array([100.0, 0.0, 0.0]))  # 100 m in 40 ms
+    rig.deliver()
+    assert rig.ctl.implausible == 2 and rig.ctl.table.fixes_in == 1
+    rig.position(1, 0.06, p[1])  # true again: taken
+    rig.deliver()
+    assert rig.ctl.table.fixes_in == 2 and rig.ctl.stats()["implausible"] == 2
+
+
 def test_ardupilot_is_taken_up_and_sent_nothing_while_its_takeoff_runs(configs):
     rig = Rig(configs, autopilot="ardupilot", lockstep=False)
     alt = rig.sc.site.altitude_m

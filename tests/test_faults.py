@@ -16,7 +16,7 @@ from conftest import bpe_mav, free_port_block, pid_of, run_args
 
 from bpe_mav.analysis import load_truth, truth_summary
 from bpe_mav.config import load_scenario
-from bpe_mav.record.reader import is_complete, read_messages
+from bpe_mav.record.reader import is_complete, read_messages, read_metadata
 
 pytestmark = pytest.mark.integration
 
@@ -292,3 +292,35 @@ def test_controllers_ride_out_a_simulator_killed_and_restarted(configs, tmp_path
     p_tilde = truth.positions_m[keep] - sc.motion().positions(truth.t_s[keep])
     shape = np.linalg.norm(p_tilde - p_tilde.mean(axis=1, keepdims=True), axis=(1, 2))
     assert shape[-1] < 0.6 * shape[0]
+
+
+def test_a_stranger_on_the_controllers_ports_is_dropped_and_the_swarm_flies_on(configs, tmp_path):
+    """Real time: a second simulator, its clock decades off, streams as the same systems to
+    the controllers' ports for 3 s mid-mission (another swarm started on the default
+    ports). Each controller drops it and counts it (it speaks while our vehicles do); no
+    clock disagreement is learnt from it, and the formation converges as without it."""
+    cfg = configs / "paper_2d_square.toml"
+    sc = load_scenario(cfg)
+    out = tmp_path / "run"
+    base = free_port_block()
+    run = subprocess.Popen([sys.executable, "-m", "bpe_mav.cli", "run", str(cfg), "--speedup", "1", "--duration", "20",
+                            "--out", str(out), *run_args(base)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        _wait_for_frames(out / "sim.mcap", sc)
+        time.sleep(4.0)
+        stranger = subprocess.run([sys.executable, "-m", "bpe_mav.cli", "sim", str(cfg), "--speedup", "1", "--duration", "3",
+                                   "--base-port", str(base), "--gcs-port", "0", "--epoch-us", str(631152000 * 1_000_000)],
+                                  capture_output=True, text=True, timeout=60)  # its clock at 1990
+        assert stranger.returncode == 0, stranger.stderr
+        stdout, stderr = run.communicate(timeout=120)
+    finally:
+        if run.poll() is None:
+            run.kill()
+    assert run.returncode == 0, stderr
+    for i in range(1, 5):
+        stats = read_metadata(out / f"controller_{i}.mcap")["stats"]
+        assert int(stats["strangers"]) > 50, stats  # 3 s of a 50 Hz stream, all dropped
+        log = (out / f"controller_{i}.log").read_text()
+        assert "a second source on the link, dropped" in log and "clock disagreement" not in log
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["final_delta_norm"] < 0.4 * summary["delta_norm"][0]  # converging: 3.74 m at t = 0

@@ -101,3 +101,20 @@ def test_recorder_logs_every_vehicle_and_follows_its_mission_clock(tmp_path):
     # the simulator starts its vehicles at the scenario's initial positions
     k = int(abs(truth.t_s).argmin())
     assert abs(truth.positions_m[k] - scenario.initial_positions()).max() < 0.3
+
+
+def test_px4_sitl_and_a_simulator_never_meet_on_the_default_ports(tmp_path):
+    """run --sitl px4 takes PX4 SITL's own offboard ports (UDP 14540+i), which it cannot move:
+    held by another run (a simulator on the default ports), it is refused in one line."""
+    import socket
+
+    px4 = _fake_binary(tmp_path, "build/px4_sitl_default/bin/px4")
+    (tmp_path / "build" / "px4_sitl_default" / "etc").mkdir()  # the build's data, beside bin/
+    held = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    held.bind(("0.0.0.0", 14543))
+    try:
+        proc = _run("--sitl", "px4", "--sitl-bin", str(px4), "--out", str(tmp_path / "out"))
+    finally:
+        held.close()
+    assert proc.returncode == 2 and "--sitl px4: UDP port 14543 of PX4 SITL's offboard ports 14540-14543 is in use" in proc.stderr
+    assert len(proc.stderr.strip().splitlines()) == 1

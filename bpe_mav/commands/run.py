@@ -14,7 +14,7 @@ from bpe_mav.resources import require_offline_memory
 from bpe_mav.config import load_scenario
 from bpe_mav.errors import ConfigError
 from bpe_mav.formation.metrics import linearised_rate
-from bpe_mav.launcher import run_ports
+from bpe_mav.launcher import busy_port, run_ports
 from bpe_mav.plan import PACK_AUTO_FROM, PACK_AUTO_PROCESSES
 
 
@@ -57,6 +57,12 @@ def run_plan(args: argparse.Namespace):
     for flag, given, default in (("--swarm-base-port", args.swarm_base_port, 15540), ("--base-port", args.base_port, 14540)):
         port_block(flag, given if given is not None else default, scenario.n)
     swarm_base = run_ports("--swarm-base-port", args.swarm_base_port, 15540, scenario.n, taken)
+    if sitl is not None and sitl.autopilot == "px4":  # PX4 SITL's own offboard ports, which no other run may hold
+        busy = busy_port(14540, scenario.n)
+        if busy is not None:
+            raise ConfigError(f"--sitl px4: UDP port {busy} of PX4 SITL's offboard ports 14540-{14540 + scenario.n - 1} is in use "
+                              "(another run or simulator on the default ports?): stop it first")
+        taken.append((14540, 14540 + scenario.n - 1))
     base = run_ports("--base-port", args.base_port, 14540, scenario.n, taken) if sitl is None else 14540
     flavour = args.sitl or args.flavour
     plan = RunPlan(

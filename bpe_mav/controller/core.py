@@ -84,6 +84,11 @@ SIMULATOR, FIRMWARE = "the built-in simulator", "real firmware"
 # relays it as soon as it has it): 5 ms, at most a quarter of a control step.
 REALTIME_WAIT_S, REALTIME_WAIT_SHARE = 0.005, 0.25
 LEAD_SAMPLES = 5  # command lags kept; the median is used
+# A neighbour's position timed further than this from our own clock, or reached faster than
+# this, cannot be true (SITL instances started one after another disagree by 0.7 s; a
+# stranger with its sysid, 9e9 s): dropped and counted, never used or learnt from.
+MAX_CLOCK_OFFSET_S = 60.0
+MAX_SPEED_M_S = 1000.0
 MAX_LEAD_S = 2.0  # a longer lag is a stale reply, not a link
 
 
@@ -210,6 +215,11 @@ class Controller:
         self.outbox: list[tuple[Address | None, bytes]] = []
         self.answer_to: Address | None = None
         self.vehicle_address: Address | None = None
+        self.vehicle_heard = -math.inf  # when our vehicle last spoke from vehicle_address
+        self.strangers = 0  # datagrams as our vehicle from another address while it spoke: dropped
+        self.implausible = 0  # neighbours' positions that cannot be true (their time or their speed): dropped
+        self.stranger_reported = False
+        self.implausible_reported: set[int] = set()
         self.recording = recording
         self.records: list[tuple[str, int, Any]] = []  # (topic, log time ns, payload: bytes or a dict for JSON)
         self.mavlink_records: list[tuple[str, int, bytes]] = []  # (direction, log time ns, datagram)
@@ -483,6 +493,8 @@ class Controller:
                 if t_src is not None:
                     self.others[src] = (t_src, self.scenario.from_enu(fix.enu_m))
                 return
+            if not self._plausible(src, fix):
+                return
             if self.table.update(src, fix):
                 self.fix_wall[src] = self.clock_s()
                 if not self.cfg.lockstep:
@@ -493,6 +505,27 @@ class Controller:
                     self._record("/controller/neighbour_fix", {
                         "vehicle": src + 1, "time_boot_ms": fix.time_boot_ms,
                         "t_s": self.table.mission_time_s(src), "position_m": self.positions[src].tolist()})
+
+    def _plausible(self, j: int, fix) -> bool:
+        """A neighbour's position that can be true: timed within MAX_CLOCK_OFFSET_S of our own
+        time, and reached from its previous one at under MAX_SPEED_M_S. Anything else (a
+        stranger's messages under its sysid, or its clock mistaken) is dropped and counted."""
+        t_j = self.clock.mission_time_s(fix.sysid, fix.time_boot_ms)
+        if t_j is not None and self.own_time_s is not None and abs(t_j - self.own_time_s) > MAX_CLOCK_OFFSET_S:
+            return self._implausible(j, f"timed {t_j - self.own_time_s:+.3g} s from our clock")
+        prev, t_prev = self.positions.get(j), self.table.mission_time_s(j)
+        if prev is not None and t_prev is not None and t_j is not None and t_j > t_prev:
+            speed = float(np.linalg.norm(self.scenario.from_enu(fix.enu_m) - prev)) / (t_j - t_prev)
+            if speed > MAX_SPEED_M_S:
+                return self._implausible(j, f"{speed:.3g} m/s from its last")
+        return True
+
+    def _implausible(self, j: int, why: str) -> bool:
+        self.implausible += 1
+        if j not in self.implausible_reported:
+            self.implausible_reported.add(j)
+            self.event(f"vehicle {j + 1}'s position cannot be true ({why}): dropped (counted in stats as implausible)", logging.WARNING)
+        return False
 
     def _clock_sample(self, j: int, fix) -> None:
         """One arrival of neighbour j's position for its clock's offset (controller/clocks.py)."""
@@ -820,11 +853,17 @@ class Controller:
         and recorded, but a command for them would already be late)."""
         self._settle()
         batch = []
+        now = self.clock_s()
         for data, addr in datagrams:
             msgs = self.codec.decode(data, stream=self.stream)
-            if addr is not None and self.vehicle_address != addr and any(
-                    m.get_srcSystem() == self.sysid and m.get_srcComponent() == MAV_COMP_ID_AUTOPILOT1 for m in msgs):
-                self.vehicle_address = self.answer_to = addr  # answer where our vehicle speaks from, never a stranger
+            ours = any(m.get_srcSystem() == self.sysid and m.get_srcComponent() == MAV_COMP_ID_AUTOPILOT1 for m in msgs)
+            if addr is not None and ours:
+                if addr != self.vehicle_address:
+                    if self.vehicle_address is not None and now - self.vehicle_heard < self.cfg.link_lost_s:
+                        self._stranger(addr)  # a second source speaking as our vehicle while it speaks: not ours
+                        continue
+                    self.vehicle_address = self.answer_to = addr  # answer where our vehicle speaks from, never a stranger
+                self.vehicle_heard = now
             self._relay(msgs)  # first: neighbours may be waiting
             batch += msgs
         own = [(msg.time_boot_ms, k) for k, msg in enumerate(batch)
@@ -833,6 +872,15 @@ class Controller:
         for k, msg in enumerate(batch):
             self._log_mavlink("in", msg)
             self._on_vehicle(msg, step=k == last)
+
+    def _stranger(self, addr: Address) -> None:
+        self.strangers += 1
+        if not self.stranger_reported:
+            self.stranger_reported = True
+            where = "" if self.vehicle_address is None else f"{self.vehicle_address[0]}:{self.vehicle_address[1]}"
+            self.event(f"messages as system {self.sysid} from {addr[0]}:{addr[1]} while our vehicle speaks from "
+                       f"{where}: a second source on the link, dropped (counted in stats as strangers; "
+                       f"taken only once our vehicle has been silent {self.cfg.link_lost_s:g} s)", logging.WARNING)
 
     def _relay(self, msgs: list) -> None:
         """What the relay policy chooses of our vehicle's messages (controller/relay.py), in
@@ -858,6 +906,7 @@ class Controller:
             "cpu_s": time.process_time(), "max_rss_kb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss,  # of the process
             "commands_sent": self.commands_sent, "steps": self.formation.steps, "saturated_steps": self.formation.saturated_steps,
             "neighbour_fixes": self.table.fixes_in, "lockstep_wait_timeouts": self.wait_timeouts, "spoofed": self.spoofed, "reordered_positions": self.reordered,
+            "strangers": self.strangers, "implausible": self.implausible,
  "malformed": self.codec.stats.malformed + self.swarm_codec.stats.malformed,
             "bad_signature": self.codec.stats.bad_signature + self.swarm_codec.stats.bad_signature,
             "unsigned_rejected": self.codec.stats.unsigned_rejected + self.swarm_codec.stats.unsigned_rejected,
