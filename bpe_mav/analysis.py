@@ -270,6 +270,9 @@ def analyze(paths: list[Path], *, window_s: float = 10.0, every_s: float = 0.1,
     if grid.size > 2 and steps:
         measured, missing_edges = measured_bearings(scenario, steps, grid)
         exc = excitation_over_time(scenario, measured, dt, window_s)
+        if not exc["available"]:
+            report["notes"].append(f"the controllers' steps span {t_end:.3g} s, too little for the excitation of the measured "
+                                   f"bearings over windows of {window_s:g} s (give a shorter --window)")
         exc["edges_never_measured"] = missing_edges
         report["excitation_measured"] = _compact(exc)
         arrays["excitation_measured"] = exc

@@ -37,6 +37,9 @@ def test_a_wheel_in_a_fresh_virtualenv_flies_a_shipped_scenario_from_an_empty_di
     summary = json.loads((empty / "runs" / "paper_2d_square" / "summary.json").read_text())
     assert summary["scenario"] == "paper_2d_square" and summary["t_s"][-1] == pytest.approx(10.0)
     assert summary["final_delta_norm"] == pytest.approx(summary["offline_final_delta_norm"], abs=2e-3)
-    where = subprocess.run([str(python), "-c", "import bpe_mav, sim; print(bpe_mav.__file__, sim.__file__)"], cwd=empty, env=clean,
-                           capture_output=True, text=True, timeout=60).stdout
+    where = subprocess.run([str(python), "-c", "import bpe_mav, bpe_mav.sim; print(bpe_mav.__file__, bpe_mav.sim.__file__)"], cwd=empty,
+                           env=clean, capture_output=True, text=True, timeout=60).stdout
+    # the simulator is installed under the package's name only: no top-level sim to shadow a user's
+    top = subprocess.run([str(python), "-c", "import sim"], cwd=empty, env=clean, capture_output=True, text=True, timeout=60)
+    assert top.returncode != 0 and "No module named 'sim'" in top.stderr
     assert str(ROOT) not in where and str(env_dir) in where  # the installed copy, not the checkout
