@@ -190,7 +190,7 @@ def test_a_bad_plan_is_one_line(tmp_path):
     good = tmp_path / "good"
     bpe_mav("run", "paper_2d_square", "--in-process", "--duration", "1", "--out", str(good))
     plan = json.loads((good / "plan.json").read_text())
-    for key, value, says in (("duration_s", "long", "duration_s: must be int or float"), ("hosting", "cloud", "hosting 'cloud'"),
+    for key, value, says in (("duration_s", "long", "duration_s: must be int or float"), ("hosting", "cloud", "hosting: must be one of 'processes', 'in-process', got 'cloud'"),
                              ("colour", "red", "colour: unknown key")):
         bad = tmp_path / f"{key}.json"
         bad.write_text(json.dumps({**plan, key: value}))
