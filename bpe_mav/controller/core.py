@@ -513,7 +513,8 @@ class Controller:
         t_j = self.clock.mission_time_s(fix.sysid, fix.time_boot_ms)
         if t_j is not None and self.own_time_s is not None and abs(t_j - self.own_time_s) > MAX_CLOCK_OFFSET_S:
             return self._implausible(j, f"timed {t_j - self.own_time_s:+.3g} s from our clock")
-        prev, t_prev = self.positions.get(j), self.table.mission_time_s(j)
+        prev, last = self.positions.get(j), self.table.latest.get(j)
+        t_prev = None if last is None else self.clock.mission_time_s(last.sysid, last.time_boot_ms)  # on the same (its own) clock
         if prev is not None and t_prev is not None and t_j is not None and t_j > t_prev:
             speed = float(np.linalg.norm(self.scenario.from_enu(fix.enu_m) - prev)) / (t_j - t_prev)
             if speed > MAX_SPEED_M_S:
