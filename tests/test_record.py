@@ -217,3 +217,47 @@ def test_a_damaged_chunk_is_skipped_counted_and_the_rest_read(tmp_path):
     assert sum("1 damaged chunk(s) skipped" in n and "records lost, the rest read" in n for n in notes) == 2
     proc = bpe_mav("identify", str(out / "controller_2.mcap"), check=False)
     assert "Traceback" not in proc.stderr and proc.returncode in (0, 2)
+
+
+def test_a_file_followed_as_it_is_written_reads_as_the_finished_file(tmp_path):
+    """record/tail.py, what the live view follows: a recording written while a Tail polls it
+    (each flush a chunk, records split across polls at any byte) gives the messages the
+    finished file gives, in order; a chunk damaged on disk is skipped and counted."""
+    import random
+
+    from bpe_mav.record.tail import Tail
+
+    path = tmp_path / "live.mcap"
+    tail = Tail(path, ["/a", "/b"])
+    got = []
+    rec = Recorder(path, metadata={"run": {"process": "test", "vehicle": 3}}, flush_interval_s=1e9)
+    rec.channel("/a", "bpe_mav.Test", {"type": "object"})
+    assert tail.poll() == [] and tail.metadata == {}  # nothing on disk yet
+    rec.flush()
+    assert tail.poll() == [] and tail.metadata == {"run": {"process": "test", "vehicle": "3"}}
+    rng = random.Random(4)
+    for k in range(3000):
+        if k == 1000:
+            rec.channel("/b", "bpe_mav.Test", {"type": "object"})
+            rec.channel("/c", "bpe_mav.Test", {"type": "object"})  # not asked for
+        for topic in ("/a", "/b", "/c") if k >= 1000 else ("/a",):
+            rec.write(topic, 1_000 + k, {"k": k, "topic": topic})
+        if rng.random() < 0.02:
+            rec.flush()
+        got += tail.poll()
+    rec.close()
+    got += tail.poll()
+    assert tail.ended
+    want = list(read_messages(path, ["/a", "/b"]))
+    assert [(m.topic, m.log_time_ns, m.data) for m in got] == [(m.topic, m.log_time_ns, m.data) for m in want]
+    assert len(got) == 3000 + 2000
+    # a byte flipped in a chunk's compressed records: that chunk skipped, the rest read
+    with open(path, "rb") as fh:
+        chunks = sorted(make_reader(fh).get_summary().chunk_indexes, key=lambda c: c.chunk_start_offset)
+    middle = chunks[len(chunks) // 2]
+    data = bytearray(path.read_bytes())
+    data[middle.chunk_start_offset + middle.chunk_length - 10] ^= 0x5A
+    path.write_bytes(bytes(data))
+    again = Tail(path, ["/a", "/b"])
+    kept = again.poll()
+    assert again.damaged == 1 and 0 < len(got) - len(kept) < len(got) and again.ended

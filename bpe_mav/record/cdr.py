@@ -22,7 +22,7 @@ from __future__ import annotations
 import math
 import struct
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Callable, Iterable
 
 import numpy as np
 
@@ -69,6 +69,17 @@ class Struct:
     def decode(self, data: bytes) -> dict[str, Any]:
         """A CDR message back as the dict it was written from (see the module docstring)."""
         return _codec(self).decode(data)
+
+    def pick(self, names: Iterable[str]) -> Callable[[bytes], dict[str, Any]]:
+        """A decoder of only the fields ``names`` (a zipped name brings its parts): the others
+        are stepped over, not read (a live view reads two fields of each step); a ``rows``
+        field comes as a numpy array (count, width), NaN rows kept."""
+        key = (self.name, tuple(names))
+        got = _PICKERS.get(key)
+        if got is None:
+            full = frozenset(key[1]) | {f for z, parts in self.zipped.items() if z in key[1] for _, f in parts}
+            got = _PICKERS[key] = _generate_decode(self, full)
+        return got
 
     def columns(self, records: list[bytes]) -> dict[str, np.ndarray]:
         """Every primitive and primitive-sequence field of records of one length, as numpy
@@ -161,6 +172,7 @@ class _Codec:
 
 
 _CODECS: dict[str, _Codec] = {}
+_PICKERS: dict[tuple[str, tuple[str, ...]], Any] = {}
 
 
 def _codec(st: Struct) -> _Codec:
@@ -197,27 +209,44 @@ def _generate_args(st: Struct) -> Any:
     return env["f"]
 
 
-def _generate_decode(st: Struct) -> Any:
+def _generate_decode(st: Struct, wanted: frozenset[str] | None = None) -> Any:
+    """The decoder of every field, or of those ``wanted`` (the others stepped over)."""
     lines = ["def f(data):", "    pos = 4; r = {}"]
-    env: dict[str, Any] = {"struct": struct, "_U32": _U32}
-    for name, kind in st.fields:
+    env: dict[str, Any] = {"struct": struct, "_U32": _U32, "np": np}
+    last = max((k for k, (name, _) in enumerate(st.fields) if wanted is None or name in wanted), default=-1)
+    for name, kind in st.fields[:last + 1]:
+        skip = wanted is not None and name not in wanted
         if kind in _PRIM:
             fmt, size, _ = _PRIM[kind]
             env[f"P_{name}"] = struct.Struct("<" + fmt)
             if size > 1:
                 lines.append(f"    pos += -(pos - 4) % {size}")
+            if skip:
+                lines.append(f"    pos += {size}")
+                continue
             lines.append(f"    (x,) = P_{name}.unpack_from(data, pos); pos += {size}")
             lines.append(f"    r[{name!r}] = " + ("None if x != x else x" if name in st.nullable else "x"))
             continue
         item = kind[:-2]
         lines.append("    pos += -(pos - 4) % 4; (n,) = _U32.unpack_from(data, pos); pos += 4")
+        if skip and item == "string":
+            lines += ["    for _ in range(n):", "        pos += -(pos - 4) % 4; (m,) = _U32.unpack_from(data, pos); pos += 4 + m"]
+            continue
+        if skip:
+            size = _PRIM[item][1]
+            lines.append(f"    if n: pos += -(pos - 4) % {size} + n * {size}" if size > 1 else "    pos += n")
+            continue
         if item == "string":
             lines += ["    x = []", "    for _ in range(n):", "        pos += -(pos - 4) % 4; (m,) = _U32.unpack_from(data, pos)",
                       "        x.append(bytes(data[pos + 4:pos + 3 + m]).decode('utf-8', 'replace')); pos += 4 + m", f"    r[{name!r}] = x"]
             continue
-        fmt, size, _ = _PRIM[item]
+        fmt, size, np_fmt = _PRIM[item]
         if size > 1:
             lines.append(f"    if n: pos += -(pos - 4) % {size}")
+        if wanted is not None and name in st.rows:  # (a picked table of rows: numpy)
+            lines.append(f"    x = np.frombuffer(data, {np_fmt!r}, n, pos).reshape(-1, {st.rows[name]}).copy(); pos += n * {size}")
+            lines.append(f"    r[{name!r}] = " + ("x if n else None" if name in st.nullable else "x"))
+            continue
         lines.append(f"    x = list(struct.unpack_from('<%d{fmt}' % n, data, pos)); pos += n * {size}")
         if name in st.rows:
             w = st.rows[name]
@@ -226,6 +255,8 @@ def _generate_decode(st: Struct) -> Any:
                 lines.append("    x = [None if all(c != c for c in row) else row for row in x]")
         lines.append(f"    r[{name!r}] = " + ("x or None" if name in st.nullable else "x"))
     for name, parts in st.zipped.items():
+        if wanted is not None and name not in wanted:
+            continue
         (_, field0), rest = parts[0], parts[1:]
         lines.append(f"    n = len(r[{field0!r}]); cols = [r[{field0!r}]]")
         for _, fld in rest:

@@ -10,7 +10,9 @@ SIGKILL loses at most that much.
 
 The file layout is MCAP's (https://mcap.dev/spec): magic, header, then schemas,
 channels and metadata in the data section, messages in zstd chunks each followed by
-its message indexes; on close, the summary (schemas, channels, statistics, chunk and
+its message indexes (two chunks at each flush: the project's own topics, then the
+MAVLink frames, so that a reader of the few own records, the live view, steps over
+the many MAVLink ones without unpacking them); on close, the summary (schemas, channels, statistics, chunk and
 metadata indexes, summary offsets) and the footer. The records are packed here with
 ``struct`` rather than through ``mcap.writer.Writer``: a message costs one pack and
 one append (about 1 us) against the library writer's 3.8 us, which is most of what
@@ -89,6 +91,17 @@ def written_here(path: Path) -> bool:
     return head[at + 4:at + 4 + m] == LIBRARY.encode()
 
 
+class _Lane:
+    """A chunk being filled: its records, each channel's index entries, the log times it spans."""
+
+    __slots__ = ("chunk", "index", "start", "end")
+
+    def __init__(self) -> None:
+        self.chunk = bytearray()
+        self.index: dict[int, list[int]] = {}  # channel id -> [log time, offset in the chunk, ...]
+        self.start = self.end = 0
+
+
 class Recorder:
     """Writes one MCAP file. Use ``channel`` once per topic, then ``write``."""
 
@@ -119,9 +132,7 @@ class Recorder:
         self._seq: dict[int, int] = {}  # channel id -> messages written to it
         self._metadata_index: list[bytes] = []
         self._chunk_index: list[bytes] = []  # one ChunkIndex record body per chunk written
-        self._chunk = bytearray()
-        self._index: dict[int, list[int]] = {}  # channel id -> [log time, offset in the chunk, ...] of this chunk
-        self._chunk_start = self._chunk_end = 0  # log times spanned by this chunk
+        self._lanes = (_Lane(), _Lane())  # the chunks being filled: the own topics', the MAVLink frames'
         self._start = self._end = None  # log times spanned by the file
         self._flush_interval = flush_interval_s
         self._last_flush = time.monotonic() - (flush_phase % 1.0) * flush_interval_s
@@ -141,22 +152,27 @@ class Recorder:
         self._offset += len(data)
         return at
 
-    def channel(self, topic: str, schema_name: str, schema: dict[str, Any] | str) -> int:
-        """Register (once) a channel for ``topic``: JSON with a JSON Schema (a dict), or CDR
-        with a ros2msg definition (a str); returns its id."""
+    def channel(self, topic: str, schema_name: str, schema: dict[str, Any] | str | bytes, encoding: str = "protobuf") -> int:
+        """Register (once) a channel for ``topic``: JSON with a JSON Schema (a dict), CDR with a
+        ros2msg definition (a str), or ``encoding`` with its schema's bytes (protobuf: a
+        FileDescriptorSet); returns its id."""
         cid = self._channels.get(topic)
         if cid is not None:
             return cid
-        cdr = isinstance(schema, str)
+        if isinstance(schema, bytes):
+            schema_encoding, message_encoding, data = encoding, encoding, schema
+        elif isinstance(schema, str):
+            schema_encoding, message_encoding, data = "ros2msg", "cdr", schema.encode()
+        else:
+            schema_encoding, message_encoding, data = "jsonschema", "json", json.dumps(schema).encode()
         sid = self._schemas.get(schema_name)
         if sid is None:
             sid = self._schemas[schema_name] = len(self._schemas) + 1
-            text = schema if isinstance(schema, str) else json.dumps(schema)
-            body = struct.pack("<H", sid) + _string(schema_name) + _string("ros2msg" if cdr else "jsonschema") + _string(text)
+            body = struct.pack("<H", sid) + _string(schema_name) + _string(schema_encoding) + struct.pack("<I", len(data)) + data
             self._schema_records.append(_record(OP_SCHEMA, body))
             self._emit(self._schema_records[-1])
         cid = self._channels[topic] = len(self._channels)
-        body = struct.pack("<HH", cid, sid) + _string(topic) + _string("cdr" if cdr else "json") + _string_map({})
+        body = struct.pack("<HH", cid, sid) + _string(topic) + _string(message_encoding) + _string_map({})
         self._channel_records.append(_record(OP_CHANNEL, body))
         self._emit(self._channel_records[-1])
         self._seq[cid] = 0
@@ -165,7 +181,7 @@ class Recorder:
     def write(self, topic: str, log_time_ns: int, payload: dict[str, Any] | bytes) -> None:
         """Append one message (a dict, or bytes already encoded) to a registered topic."""
         data = payload if isinstance(payload, bytes) else orjson.dumps(payload, option=_ORJSON)
-        self._append(int(log_time_ns), ((self._channels[topic], data),))
+        self._append(self._lanes[0], int(log_time_ns), ((self._channels[topic], data),))
 
     def write_mavlink(self, direction: str, log_time_ns: int, data: bytes) -> None:
         """Every MAVLink frame of a datagram, each on ``/mavlink/<direction>/<NAME>`` as a
@@ -178,19 +194,19 @@ class Recorder:
                 cid = ids[(direction, lay.msgid)] = self.channel(f"/mavlink/{direction}/{lay.name}", lay.schema_name, lay.schema)
             out.append((cid, rec))
         if out:
-            self._append(int(log_time_ns), out)
+            self._append(self._lanes[1], int(log_time_ns), out)
 
-    def _append(self, t: int, messages) -> None:
-        """Messages (channel id, bytes) of one log time into the current chunk, with their
-        index entries; the chunk is flushed when full or due."""
-        chunk, index, seqs, now = self._chunk, self._index, self._seq, time.time_ns()
+    def _append(self, lane: _Lane, t: int, messages) -> None:
+        """Messages (channel id, bytes) of one log time into the lane's chunk, with their
+        index entries; the chunks are flushed when one is full or due."""
+        chunk, index, seqs, now = lane.chunk, lane.index, self._seq, time.time_ns()
         if chunk:
-            if t < self._chunk_start:
-                self._chunk_start = t
-            elif t > self._chunk_end:
-                self._chunk_end = t
+            if t < lane.start:
+                lane.start = t
+            elif t > lane.end:
+                lane.end = t
         else:
-            self._chunk_start = self._chunk_end = t
+            lane.start = lane.end = t
         for cid, data in messages:
             seq = seqs[cid] = seqs[cid] + 1
             entries = index.get(cid)
@@ -204,19 +220,28 @@ class Recorder:
             self.flush()
 
     def flush(self) -> None:
-        """Close the current chunk and push it to the OS (what a SIGKILL cannot take back)."""
+        """Close the current chunks and push them to the OS (what a SIGKILL cannot take back)."""
         self._last_flush = time.monotonic()
-        chunk = self._chunk
+        for lane in self._lanes:
+            self._close_chunk(lane)
+        try:
+            self._file.flush()
+        except OSError as exc:
+            raise RecordingError(f"{self.path}: cannot write: {exc.strerror or exc}") from None
+
+    def _close_chunk(self, lane: _Lane) -> None:
+        """The lane's chunk and its message indexes into the file."""
+        chunk = lane.chunk
         if chunk:
             raw = bytes(chunk)
             packed = self._compressor.compress(raw)
-            start, end = self._chunk_start, self._chunk_end
+            start, end = lane.start, lane.end
             body = struct.pack("<QQQI", start, end, len(raw), zlib.crc32(raw)) + _string("zstd") + struct.pack("<Q", len(packed))
             chunk_at = self._emit(_RECORD.pack(OP_CHUNK, len(body) + len(packed)) + body)
             self._emit(packed)
             index_at = self._offset
             offsets = []
-            for cid, entries in self._index.items():
+            for cid, entries in lane.index.items():
                 offsets.append(struct.pack("<HQ", cid, self._offset))
                 pairs = struct.pack(f"<{len(entries)}Q", *entries)
                 self._emit(_record(OP_MESSAGE_INDEX, struct.pack("<HI", cid, len(pairs)) + pairs))
@@ -227,11 +252,7 @@ class Recorder:
             self._start = start if self._start is None else min(self._start, start)
             self._end = end if self._end is None else max(self._end, end)
             chunk.clear()
-            self._index.clear()
-        try:
-            self._file.flush()
-        except OSError as exc:
-            raise RecordingError(f"{self.path}: cannot write: {exc.strerror or exc}") from None
+            lane.index.clear()
 
     def metadata(self, name: str, data: dict[str, Any]) -> None:
         """A Metadata record (name, string -> string map) in the data section."""
