@@ -12,6 +12,7 @@ nav:
   - Python API: api.md
   - Autopilots: autopilots.md
   - Ground stations and SDKs: clients.md
+  - Watching in Foxglove: live.md
   - Design: design.md
   - Benchmarks: benchmarks.md
   - Testing: testing.md

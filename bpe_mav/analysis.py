@@ -106,6 +106,8 @@ def find_files(paths: list[Path]) -> RunFiles:
             run.sim = f
         elif kind == "controller":
             run.controllers.setdefault(int(meta["vehicle"]), []).append(f)
+        elif kind == "scene":  # made from the others (bpe_mav/replay.py)
+            continue
         else:
             run.notes.append(f"{f}: not a bpe-mav recording (no run metadata); skipped")
             continue

@@ -181,7 +181,7 @@ class Flight:
 def fly(scenario: Scenario | str | Path, *, duration_s: float | None = None, out: str | Path | None = None,
         lockstep: bool = True, speedup: float = 1.0, flavour: str = "px4", start: str = "paper",
         response: str | None = None, command: str | None = None, lead_s: float | None = None,
-        impairment: LinkImpairment | None = None, stamp_bearings: bool = True) -> Flight:
+        impairment: LinkImpairment | None = None, stamp_bearings: bool = True, live: str | None = None) -> Flight:
     """Fly the scenario through MAVLink, in this process.
 
     The built-in simulator and one controller per vehicle, the same as ``bpe-mav run``
@@ -213,6 +213,9 @@ def fly(scenario: Scenario | str | Path, *, duration_s: float | None = None, out
         scenario's ``[link]``).
     stamp_bearings
         False: the naive law, pairing each bearing with the current p*_ij.
+    live
+        ``"[HOST:]PORT"``: serve the flight to Foxglove as it flies (a WebSocket on
+        127.0.0.1 unless a host is given; port 0: a free one; the address is printed).
 
     Returns
     -------
@@ -237,7 +240,7 @@ def fly(scenario: Scenario | str | Path, *, duration_s: float | None = None, out
     plan = RunPlan(scenario_toml=sc.to_toml(), scenario_source=sc.source, duration_s=duration_s if duration_s is not None else sc.duration_s,
                    lockstep=lockstep, speedup=speedup, flavour=flavour, start=start, bringup_s=bringup_s(flavour, start, sitl=False),
                    response=response, command=command, lead_s=lead_s, stamp_bearings=stamp_bearings,
-                   impairment=impairment if impairment is not None else sc.link, hosting="in-process", gcs_port=None)
+                   impairment=impairment if impairment is not None else sc.link, hosting="in-process", gcs_port=None, live=live)
     require_offline_memory(sc, plan.duration_s, sc.control.rate_hz, "fly")  # its prediction, before anything flies
     with tempfile.TemporaryDirectory(prefix="bpe-mav-") as tmp:
         where = Path(out) if out is not None else Path(tmp)

@@ -45,7 +45,8 @@ class RunError(BpeMavError, RuntimeError):
 
 # what a run writes into its directory: nothing else there is touched
 RUN_PATTERNS = ("controller_*.mcap", "controller_*.log", "sim.mcap", "sim.log", "swarm.log", "truth.mcap", "summary.json", "formation.png",
-                "errors.png", "analysis", "csv", "signing.key", "sitl_*", "vehicles.tlog", "plan.json")
+                "errors.png", "analysis", "csv", "signing.key", "sitl_*", "vehicles.tlog", "plan.json",
+                "scene.mcap")
 
 
 PLOTS = ("formation.png", "errors.png", "excitation.png", "observer.png", "link.png", "response.png")  # what analyze --plots writes
@@ -537,6 +538,42 @@ def fly_in_process(plan: RunPlan, scenario, out: Path, *, progress=print) -> dic
             "controller_processes": 0, "frames": frames}
 
 
+LIVE_START_S = 20.0  # the live view's process listens within this, or the run does not start
+
+
+def start_live(where: list[Path], address: str, n: int, *, flag: str = "--live", progress=print) -> subprocess.Popen:
+    """The live view (bpe_mav/live.py) of ``n`` vehicles in a process of its own, following
+    ``where``, once it listens; ConfigError with its one line when it cannot (port in use, an address not
+    this machine's). It ends when ``stop_live`` closes its standard input."""
+    import select
+
+    proc = subprocess.Popen([*PYTHON, "live", f"--listen={address}", f"--flag={flag}", f"--vehicles={n}", "--until-stdin-closes",
+                             *map(str, where)],
+                            stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=_die_with_parent, env=dict(os.environ, **_python_env()))
+    ready, _, _ = select.select([proc.stdout], [], [], LIVE_START_S)
+    line = proc.stdout.readline() if ready else ""
+    if not line.startswith("live: "):
+        _stop([proc])
+        said = [x for x in (proc.stderr.read() or "").splitlines() if x.strip()]
+        raise ConfigError(said[-1].removeprefix("bpe-mav live: error: ") if said
+                          else f"{flag} {address}: the live view did not start within {LIVE_START_S:g} s")
+    address = line.split(" ", 1)[1].strip()
+    progress(f"live view: {address} (Foxglove: Open connection, Foxglove WebSocket; the layout: bpe-mav layout)")
+    return proc
+
+
+def stop_live(proc: subprocess.Popen | None) -> None:
+    """End the live view after its last look at the recordings."""
+    if proc is None:
+        return
+    try:
+        proc.stdin.close()
+        proc.wait(timeout=10)
+    except (OSError, subprocess.TimeoutExpired):
+        _stop([proc])
+
+
 @dataclass(frozen=True, slots=True)
 class Flown:
     """A run flown and reported: the ground truth, the formation's errors, the offline
@@ -551,20 +588,11 @@ class Flown:
     commands_sent: tuple[int, ...]
 
 
-def fly_plan(plan: RunPlan, out: Path, *, progress=print, ports_held=None) -> Flown:
-    """Fly ``plan`` into the directory ``out`` (written there first as plan.json): in this
-    process, a process each on the built-in simulator, or on real firmware; then read
-    the run back from its recordings (bpe_mav/report.py). ``ports_held`` is called once the
-    run's processes hold their ports (at the latest when it ends). RunError when a process
-    of it failed, ConfigError when the recordings say it was cut short."""
+def _fly(plan: RunPlan, scenario, out: Path, progress, held) -> tuple[dict, Path, Any]:
+    """The flight itself, in the plan's hosting: its facts, its ground truth and the firmware flown (None: the simulator)."""
     from bpe_mav.analysis import convert_tlog
-    from bpe_mav.report import report_run
 
-    scenario = plan.scenario()
-    out.mkdir(parents=True, exist_ok=True)
-    plan.write(out / PLAN_FILE)
     firmware = None
-    held = ports_held or (lambda: None)
     if plan.hosting == "in-process":
         held()  # in memory: no ports
         facts = fly_in_process(plan, scenario, out, progress=progress)
@@ -589,6 +617,28 @@ def fly_plan(plan: RunPlan, out: Path, *, progress=print, ports_held=None) -> Fl
         counts = convert_tlog(out / "vehicles.tlog", truth_path, scenario, facts["mission_start_unix_us"])
         if progress is not None:
             progress(f"recorded {counts['messages']} telemetry messages of the vehicles -> vehicles.tlog, truth.mcap")
+    return facts, truth_path, firmware
+
+
+def fly_plan(plan: RunPlan, out: Path, *, progress=print, ports_held=None) -> Flown:
+    """Fly ``plan`` into the directory ``out`` (written there first as plan.json): in this
+    process, a process each on the built-in simulator, or on real firmware; then read
+    the run back from its recordings (bpe_mav/report.py). ``ports_held`` is called once the
+    run's processes hold their ports (at the latest when it ends). RunError when a process
+    of it failed, ConfigError when the recordings say it was cut short."""
+    from bpe_mav.replay import write_scene
+    from bpe_mav.report import report_run
+
+    scenario = plan.scenario()
+    out.mkdir(parents=True, exist_ok=True)
+    plan.write(out / PLAN_FILE)
+    held = ports_held or (lambda: None)
+    live = start_live([out], plan.live, scenario.n, progress=progress or print) if plan.live else None
+    try:
+        facts, truth_path, firmware = _fly(plan, scenario, out, progress, held)
+    finally:
+        stop_live(live)
+    write_scene([out])  # the same scene as the live view's, in every run (scene.mcap)
     extra = {"flavour": plan.flavour, "start": plan.start, "wall_s": facts["wall_s"],
              "controller_restarts": facts["controller_restarts"], "deaths": facts["deaths"],
              "controller_processes": facts.get("controller_processes")}

@@ -191,6 +191,7 @@ class RunPlan:
     sitl: SitlSpec | None = None
     frame_rate_hz: float | None = None  # the simulator's frames (default: the control rate)
     telemetry_rate_hz: float | None = None  # the position streams the controllers ask for (default: the control rate)
+    live: str | None = None  # [HOST:]PORT of the live view (bpe_mav/live.py), or none
 
     def __post_init__(self) -> None:
         """Every value checked where the plan is made (a plan.json read back included)."""
@@ -211,6 +212,10 @@ class RunPlan:
                 positive(name, getattr(self, name))
         _want("clock_offsets_s", all(_number(x) for x in self.clock_offsets_s), "finite numbers", self.clock_offsets_s)
         _want("impairment", isinstance(self.impairment, LinkImpairment), "a LinkImpairment", self.impairment)
+        if self.live is not None:
+            from bpe_mav.live import parse_address
+
+            parse_address(self.live, "live")
 
     def check_ports(self, n: int) -> None:
         """ConfigError naming the flag when the ground-station port falls inside the vehicles'
@@ -235,6 +240,12 @@ class RunPlan:
         return vehicle_flight(sc, response=self.response, command=self.command, lead_s=self.lead_s, autopilot=self.flavour,
                               rate_hz=sc.control.rate_hz)
 
+    def flush_s(self, process: str) -> float:
+        """How often ``process``'s recording flushes a chunk: often enough for a live view to follow."""
+        from bpe_mav.live import flush_s
+
+        return flush_s(process, bool(self.live))
+
     @property
     def mode(self) -> str:
         return "lockstep" if self.lockstep else f"real time x{self.speedup:g}"
@@ -249,7 +260,7 @@ class RunPlan:
                          epoch_unix_us=epoch_unix_us, mission_start_unix_us=mission_start_unix_us,
                          response=response_model(self.response or scenario.vehicle.response, self.flavour),
                          clock_offsets_s=self.clock_offsets_s, impairment=self.impairment, signing_key=signing_key,
-                         progress_every_s=10.0)
+                         progress_every_s=10.0, record_flush_s=self.flush_s("sim"))
 
     def controller_config(self, vehicle: int, *, link: str, mission_start_unix_us: int, signing_key: bytes | None = None):
         """Vehicle ``vehicle``'s (0-based) controller for this run (controller/core.py: ControllerConfig)."""
@@ -258,7 +269,7 @@ class RunPlan:
         return ControllerConfig(response_files=response_files(self.response, self.scenario().vehicle.response),vehicle=vehicle, link=link, mission_start_unix_us=mission_start_unix_us, lockstep=self.lockstep,
                                 swarm_base_port=self.swarm_base_port, signing_key=signing_key, stamp_bearings=self.stamp_bearings,
                                 telemetry_rate_hz=self.telemetry_rate_hz,
-                                response=self.response, command=self.command, lead_s=self.lead_s)
+                                response=self.response, command=self.command, lead_s=self.lead_s, record_flush_s=self.flush_s("controller"))
 
     def swarm_options(self):
         """The in-process swarm's options (bpe_mav/swarm.py: SwarmOptions)."""
@@ -269,7 +280,7 @@ class RunPlan:
                             bringup_s=self.bringup_s, response=response_model(self.response or sc.vehicle.response, self.flavour),
                             controller_response=self.response, command=self.command, lead_s=self.lead_s,
                             stamp_bearings=self.stamp_bearings, impairment=self.impairment, clock_offsets_s=self.clock_offsets_s,
-                            progress_every_s=10.0)
+                            progress_every_s=10.0, live=bool(self.live))
 
     # ------------------------------------------------------------ the file
 
@@ -326,7 +337,7 @@ _TYPES: dict[str, tuple[type, ...]] = {
     "pack": (int,), "base_port": (int,), "swarm_base_port": (int,),
 }
 _OPTIONAL: dict[str, tuple[type, ...]] = {"response": (str,), "command": (str,), "lead_s": (int, float), "gcs_port": (int,),
-                                           "frame_rate_hz": (int, float), "telemetry_rate_hz": (int, float)}
+                                           "frame_rate_hz": (int, float), "telemetry_rate_hz": (int, float), "live": (str,)}
 
 
 def _field(name: str, value: Any) -> Any:

@@ -44,6 +44,7 @@ class SwarmOptions:
     impairment: LinkImpairment = LinkImpairment()
     clock_offsets_s: tuple[float, ...] = ()
     progress_every_s: float | None = None
+    live: bool = False  # a live view follows the recordings (bpe_mav/live.py: their flush intervals)
 
 
 class Swarm:
@@ -51,6 +52,7 @@ class Swarm:
 
     def __init__(self, scenario: Scenario, duration_s: float, opts: SwarmOptions = SwarmOptions(), *,
                  out: Path | None = None, epoch_unix_us: int | None = None) -> None:
+        from bpe_mav.live import flush_s
         from bpe_mav.sim.server import SimConfig, Simulator
 
         n = scenario.n
@@ -65,13 +67,13 @@ class Swarm:
                         duration_s=duration_s + opts.bringup_s, gcs_port=None, epoch_unix_us=epoch,
                         mission_start_unix_us=self.mission_start_us, response=opts.response,
                         clock_offsets_s=opts.clock_offsets_s, impairment=opts.impairment,
-                        progress_every_s=opts.progress_every_s)
+                        progress_every_s=opts.progress_every_s, record_flush_s=flush_s("sim", opts.live))
         self.sim = Simulator(scenario, cfg, record=out / "sim.mcap" if out else None, links=sim_links)
         self.hosted: list[Hosted] = []
         for i in range(n):
             c = ControllerConfig(response_files=response_files(opts.controller_response, scenario.vehicle.response), vehicle=i, link=ctl_links[i].url, mission_start_unix_us=self.mission_start_us,
                                  lockstep=opts.lockstep, response=opts.controller_response, command=opts.command,
-                                 lead_s=opts.lead_s, stamp_bearings=opts.stamp_bearings)
+                                 lead_s=opts.lead_s, stamp_bearings=opts.stamp_bearings, record_flush_s=flush_s("controller", opts.live))
             rec = open_recording(out / f"controller_{i + 1}.mcap", scenario, c) if out else None
             core = Controller(scenario, c, addresses=swarm_addresses, recording=rec is not None)
             self.hosted.append(Hosted(core, ctl_links[i], swarm_links[i], rec))

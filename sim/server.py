@@ -36,7 +36,6 @@ from bpe_mav.mavlink.codec import MAV_COMP_ID_AUTOPILOT1, Codec, signing_timesta
 from bpe_mav.mavlink.frames import GeodeticOrigin, enu_to_geodetic
 from bpe_mav.mavlink.transport import Link, UdpLink, resolve_hosts
 from bpe_mav.resources import require_open_files
-from bpe_mav.record import foxglove
 from bpe_mav.record.schemas import EVENT_SCHEMA, METRICS, SWARM_STATE
 from bpe_mav.record.writer import Recorder
 from bpe_mav.sim import telemetry
@@ -61,7 +60,6 @@ PUBLISHED_KEPT = 64  # positions whose publication time is kept for the answer l
 # the speed asked (the machine cannot keep up; --speedup 1e9 runs flat out).
 BEHIND_AFTER_FRAMES = 100
 BEHIND_SHARE = 0.9
-PER_VEHICLE_TOPICS = 16  # up to this many vehicles, each has its own LocationFix topic
 
 
 class DelayHistogram:
@@ -95,7 +93,6 @@ class FrameState:
     frame: int
     pos: np.ndarray
     vel: np.ndarray
-    geo: np.ndarray
     commands: list
     armed: list
     modes: list
@@ -143,6 +140,7 @@ class SimConfig:
     lockstep_timeout_s: float = 1.0
     startup_timeout_s: float = 30.0
     progress_every_s: float | None = None
+    record_flush_s: float = 1.0  # the recording's chunk interval (bpe_mav/live.py: FLUSH_S)
 
 
 def vehicle_list(sysids: list[int]) -> str:
@@ -253,10 +251,6 @@ class Simulator:
         self.answer_latency = DelayHistogram()  # a position's publication -> the setpoint echoing it arrives
         self.published_wall: dict[int, float] = {}  # time_boot_ms of recent positions -> wall time published
         self.answered_ms = [-1] * len(self.vehicles)  # newest position whose answer was timed, per vehicle
-        # one map topic per vehicle in small swarms; one for all in large ones, because every
-        # chunk of the recording keeps an index entry per topic in memory until it is closed
-        n = len(self.vehicles)
-        self.location_topics = [f"/truth/vehicle_{i + 1}/location" for i in range(n)] if n <= PER_VEHICLE_TOPICS else ["/truth/locations"]
         self.run_wall_s = 0.0
         self.run_cpu_s = 0.0
         self.gate = LockstepGate(len(self.vehicles))  # who answered the frame (sim/clock.py)
@@ -273,7 +267,7 @@ class Simulator:
     def _open_recorder(self, path: Path) -> Recorder:
         import json
 
-        rec = Recorder(path, metadata={
+        rec = Recorder(path, flush_interval_s=self.config.record_flush_s, metadata={
             "scenario": {"json": json.dumps(self.scenario.to_dict()), "toml": self.scenario.text, "source": self.scenario.source},
             "run": {"process": "sim", "flavour": self.config.flavour, "start": self.config.start,
                     "lockstep": self.config.lockstep, "rate_hz": 1.0 / self.dt,
@@ -281,10 +275,6 @@ class Simulator:
         })
         rec.channel("/truth/swarm", SWARM_STATE.name, SWARM_STATE.schema)
         rec.channel("/sim/events", "bpe_mav.Event", EVENT_SCHEMA)
-        rec.channel("/truth/poses", "foxglove.PosesInFrame", foxglove.POSES_IN_FRAME)
-        rec.channel("/truth/graph", "foxglove.SceneUpdate", foxglove.SCENE_UPDATE)
-        for topic in self.location_topics:
-            rec.channel(topic, "foxglove.LocationFix", foxglove.LOCATION_FIX)
         rec.channel("/sim/stats", "bpe_mav.SimStats", {"type": "object"})
         rec.channel("/truth/metrics", METRICS.name, METRICS.schema)
         return rec  # (MAVLink: a channel per message type on /mavlink/{in,out,gcs_in}/, made as they come)
@@ -303,7 +293,7 @@ class Simulator:
         if self.recorder is None:
             return None
         return FrameState(
-            t=t, frame=self.frame, pos=self.physics.pos.copy(), vel=self.physics.vel.copy(), geo=self.geo.copy(),
+            t=t, frame=self.frame, pos=self.physics.pos.copy(), vel=self.physics.vel.copy(),
             commands=[None if v.sp_velocity is None else v.sp_velocity.tolist() for v in self.vehicles],
             armed=[v.armed for v in self.vehicles], modes=[v.mode_name for v in self.vehicles], events=events,
             stats=self.stats() if self.frame % max(1, int(round(1.0 / self.dt))) == 0 else None)
@@ -323,13 +313,6 @@ class Simulator:
             "modes": f.modes,
         }))
         self._record_metrics(t, ns, f.pos)
-        if f.frame % max(1, int(round(0.1 / self.dt))) == 0:  # the 3-D view at 10 Hz
-            positions = f.pos.tolist()
-            rec.write("/truth/poses", ns, foxglove.poses(ns, positions))
-            rec.write("/truth/graph", ns, foxglove.graph_lines(ns, positions, self.scenario.edges))
-            topics = self.location_topics
-            for i, geo in enumerate(f.geo.tolist()):
-                rec.write(topics[i % len(topics)], ns, foxglove.location(ns, *geo, f"vehicle_{i + 1}"))
         if f.stats is not None:
             rec.write("/sim/stats", ns, f.stats)
 

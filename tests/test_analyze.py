@@ -13,7 +13,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 from conftest import bpe_mav, free_port_block
-from mcap.reader import make_reader
 
 from bpe_mav.analysis import load_truth
 from bpe_mav.config import load_scenario
@@ -36,11 +35,7 @@ def run_dir(tmp_path_factory, configs):
 
 
 @ON_RUN_DIR
-def test_recordings_open_in_foxglove_and_describe_themselves(run_dir):
-    with open(run_dir / "sim.mcap", "rb") as f:
-        summary = make_reader(f).get_summary()
-    schemas = {s.name for s in summary.schemas.values()}
-    assert {"foxglove.PosesInFrame", "foxglove.SceneUpdate", "foxglove.LocationFix"} <= schemas
+def test_recordings_describe_themselves(run_dir):
     metrics = [m.data for m in read_messages(run_dir / "sim.mcap", ["/truth/metrics"])]
     summary_js = json.loads((run_dir / "summary.json").read_text())
     assert len(metrics) == 1501 and metrics[-1]["delta_norm"] == pytest.approx(summary_js["final_delta_norm"], rel=1e-6)
@@ -49,10 +44,6 @@ def test_recordings_open_in_foxglove_and_describe_themselves(run_dir):
     assert {t.split("/")[2] for t in topics} == {"in", "out"}
     step_in = next(read_messages(run_dir / "controller_2.mcap", ["/mavlink/in/GLOBAL_POSITION_INT"])).data
     assert step_in["sysid"] == 2 and step_in["compid"] == 1 and "time_boot_ms" in step_in["fields"]
-    poses = next(read_messages(run_dir / "sim.mcap", ["/truth/poses"])).data
-    assert poses["frame_id"] == "enu" and len(poses["poses"]) == 4 and set(poses["poses"][0]["position"]) == {"x", "y", "z"}
-    graph = next(read_messages(run_dir / "sim.mcap", ["/truth/graph"])).data
-    assert len(graph["entities"][0]["lines"][0]["points"]) == 2 * 3  # three edges
     for f in run_dir.glob("*.mcap"):
         assert is_complete(f)
 

@@ -25,7 +25,8 @@ def test_load_check_simulate_and_fly_a_shipped_scenario(tmp_path):
     assert rep["final_delta_norm"] == pytest.approx(flown.summary.delta_norm[-1]) and rep["controller_processes"] == 0
     assert [v["commands_sent"] for v in rep["vehicles"]] == [1001] * 4 and rep["lockstep_timeouts"] == 0
     kept = sorted(p.name for p in (tmp_path / "flight").iterdir())
-    assert kept == ["controller_1.mcap", "controller_2.mcap", "controller_3.mcap", "controller_4.mcap", "plan.json", "sim.mcap", "swarm.log"]
+    assert kept == ["controller_1.mcap", "controller_2.mcap", "controller_3.mcap", "controller_4.mcap", "plan.json", "scene.mcap", "sim.mcap",
+                    "swarm.log"]
     steps = list(read_messages(tmp_path / "flight" / "controller_2.mcap", ["/controller/step"]))
     assert len(steps) == 1001
 

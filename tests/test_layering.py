@@ -1,5 +1,6 @@
 """The numpy cores do no I/O: the paper's mathematics (bpe_mav/formation/), the vehicle
-models (bpe_mav/vehicle/) and the scenario's validation (bpe_mav/scenario.py) import no
+models (bpe_mav/vehicle/), the scenario's validation (bpe_mav/scenario.py) and the scene
+made of a run's records (bpe_mav/scene.py, bpe_mav/wire.py) import no
 clock, socket, file system, MAVLink, MCAP or process, and read or write no file."""
 
 import ast
@@ -35,7 +36,8 @@ def _io_in(f: Path) -> list[str]:
 
 
 def test_the_numpy_cores_do_no_io():
-    files = sorted((PACKAGE / "formation").glob("*.py")) + sorted((PACKAGE / "vehicle").glob("*.py")) + [PACKAGE / "scenario.py"]
+    files = sorted((PACKAGE / "formation").glob("*.py")) + sorted((PACKAGE / "vehicle").glob("*.py")) + [PACKAGE / "scenario.py",
+                                                                                                         PACKAGE / "scene.py", PACKAGE / "wire.py"]
     assert len(files) >= 15
     assert [x for f in files for x in _io_in(f)] == []
 

@@ -89,6 +89,11 @@ def cmd_analyze(args: argparse.Namespace) -> int:
     if args.csv:
         files = write_csv(args.paths, args.csv)
         print(f"  {len(files)} CSV files in {args.csv}")
+    if args.scene:
+        from bpe_mav.replay import write_scene
+
+        path, count = write_scene(args.paths)
+        print(f"  the scene: {count} frames in {path} (open it in Foxglove with the layout of bpe-mav layout)")
     return 0
 
 
@@ -101,6 +106,8 @@ def add(sub) -> None:
     p.add_argument("--json", type=Path, metavar="PATH", help="write the report as JSON")
     p.add_argument("--plots", type=Path, metavar="DIR", help="write the figures (formation, errors, excitation, link, response) here")
     p.add_argument("--csv", type=Path, metavar="DIR", help="one CSV per channel")
+    p.add_argument("--scene", action="store_true", help="write the run's Foxglove scene, scene.mcap, beside its recordings "
+                   "(every run writes it; this makes it for older runs and converted telemetry logs)")
     p.add_argument("--min-separation", type=non_negative, metavar="M", help="report every pair closer than M metres (default: the scenario's [safety])")
     p.set_defaults(func=cmd_analyze)
 

@@ -21,6 +21,17 @@ def positive(text: str) -> float:
     return x
 
 
+def live_address(text: str) -> str:
+    """``[HOST:]PORT`` of a live view (bpe_mav/live.py)."""
+    from bpe_mav.live import parse_address
+
+    try:
+        parse_address(text)
+    except ConfigError:
+        raise argparse.ArgumentTypeError(f"give [HOST:]PORT with a port in 0-65535, got {text!r}") from None
+    return text
+
+
 LATEST_UNIX_S = 4102444800  # 2100-01-01: a Unix time is taken from 1970 up to then
 
 

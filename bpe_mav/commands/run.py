@@ -8,7 +8,7 @@ import sys
 from pathlib import Path
 
 from bpe_mav.commands.args import (MAX_SYSID, add_impairment_flags, add_vehicle_flags, base_port, gcs_port, impairment_given, link_spec,
-                                   non_negative, offsets, pack, port, port_block, positive, write_json)
+                                   live_address, non_negative, offsets, pack, port, port_block, positive, write_json)
 from bpe_mav.commands.simulate import print_summary, warn_if_unstable, warn_rejected
 from bpe_mav.resources import require_offline_memory
 from bpe_mav.config import load_scenario
@@ -18,7 +18,7 @@ from bpe_mav.launcher import busy_port, run_ports
 from bpe_mav.plan import PACK_AUTO_FROM, PACK_AUTO_PROCESSES
 
 
-PLAN_FLAGS_ALLOWED = {"plan", "out", "overwrite", "command", "func"}  # what run --plan may be given besides the plan
+PLAN_FLAGS_ALLOWED = {"plan", "out", "overwrite", "live", "command", "func"}  # what run --plan may be given besides the plan
 
 
 def _sitl_spec(args: argparse.Namespace):
@@ -78,7 +78,7 @@ def run_plan(args: argparse.Namespace):
         hosting="in-process" if args.in_process else "processes", pack=pack_size(args.pack, scenario.n),
         base_port=base, swarm_base_port=swarm_base,
         gcs_port=None if args.in_process else gcs_port(args.gcs_port, range(base, base + scenario.n), range(swarm_base, swarm_base + scenario.n)),
-        sign=args.sign, restart=args.restart, sitl=sitl)
+        sign=args.sign, restart=args.restart, sitl=sitl, live=args.live)
     plan.check_ports(scenario.n)
     return plan
 
@@ -96,9 +96,9 @@ def _replayed_plan(args: argparse.Namespace):
     defaults = vars(build_parser().parse_args(["run", "--plan", str(args.plan)]))
     given = sorted(k for k, v in vars(args).items() if k not in PLAN_FLAGS_ALLOWED and defaults.get(k) != v)
     if given:
-        raise ConfigError(f"--plan {args.plan}: the plan holds every setting of the run; give only --out and --overwrite "
+        raise ConfigError(f"--plan {args.plan}: the plan holds every setting of the run; give only --out, --overwrite and --live "
                           f"(got --{given[0].replace('_', '-')})")
-    plan = RunPlan.read(args.plan)
+    plan = replace(RunPlan.read(args.plan), live=args.live)  # a live view is this run's, not the plan's
     if plan.hosting == "in-process" or plan.sitl is not None:
         return plan
     n = plan.scenario().n
@@ -193,6 +193,9 @@ def add(sub) -> None:
     p.add_argument("--in-process", action="store_true",
                    help="fly the simulator and every controller in this one process over in-memory links "
                         "(the same MAVLink bytes and recordings; no ground-station stream)")
+    p.add_argument("--live", type=live_address, metavar="[HOST:]PORT",
+                   help="serve the run to Foxglove as it flies: a Foxglove WebSocket on 127.0.0.1 unless a host is given "
+                        "(port 0: a free one); the address is printed. The layout: bpe-mav layout")
     p.add_argument("--clock-offsets", type=offsets, metavar="S1,S2,...", help="the simulated vehicles' GPS clocks this far apart (see sim --clock-offsets)")
     g = p.add_argument_group("real firmware in software-in-the-loop instead of the built-in simulator")
     g.add_argument("--sitl", choices=("ardupilot", "px4"), help="start one instance of this firmware per vehicle (homes below the initial positions, "

@@ -6,7 +6,7 @@ import argparse
 import logging
 from pathlib import Path
 
-from bpe_mav.commands.args import (add_impairment_flags, base_port, gcs_port, link_spec, non_negative, offsets, plan_only, port, port_block, unix_us,
+from bpe_mav.commands.args import (add_impairment_flags, base_port, gcs_port, link_spec, live_address, non_negative, offsets, plan_only, port, port_block, unix_us,
                                    positive, response_model, write_json)
 from bpe_mav.config import load_scenario
 from bpe_mav.errors import ConfigError
@@ -25,7 +25,7 @@ def cmd_sim(args: argparse.Namespace) -> int:
     epoch = args.epoch_us if args.epoch_us is not None else int(time.time()) * 1_000_000
     key = load_key(args.key_file) if args.key_file else None
     if args.plan is not None:
-        plan = plan_only(args, "sim", {"epoch_us", "mission_start_us", "record", "key_file", "stats"})
+        plan = plan_only(args, "sim", {"epoch_us", "mission_start_us", "record", "key_file", "stats", "live"})
         scenario = plan.scenario()
         cfg = plan.sim_config(scenario, epoch_unix_us=epoch, signing_key=key,
                               mission_start_unix_us=args.mission_start_us if args.mission_start_us is not None else epoch)
@@ -59,15 +59,28 @@ def cmd_sim(args: argparse.Namespace) -> int:
 
 
 def _simulate(scenario: Scenario, cfg, args: argparse.Namespace) -> int:
+    from dataclasses import replace
+
+    from bpe_mav.launcher import start_live, stop_live
+    from bpe_mav.live import FLUSH_S
     from bpe_mav.sim.server import Simulator, install_signal_handlers
 
-    sim = Simulator(scenario, cfg, record=args.record)
-    install_signal_handlers(sim)
-    mode = "lockstep" if cfg.lockstep else f"real time x{cfg.speedup:g}"
-    log.info("sim: %d %s vehicles (%s start), %s, frames at %g Hz, streaming to %s:%d+i, GCS %s",
-             scenario.n, cfg.flavour, cfg.start, mode, 1.0 / sim.dt, cfg.controller_host, cfg.base_port,
-             f"{cfg.gcs_host}:{cfg.gcs_port}" if cfg.gcs_port else "off")
-    frames = sim.run()
+    live = None
+    if args.live is not None:
+        if args.record is None:
+            raise ConfigError(f"--live {args.live}: give --record PATH too (the live view follows the recording)")
+        live = start_live([args.record], args.live, scenario.n, progress=lambda line: print(line, flush=True))
+        cfg = replace(cfg, record_flush_s=FLUSH_S["sim"])
+    try:
+        sim = Simulator(scenario, cfg, record=args.record)
+        install_signal_handlers(sim)
+        mode = "lockstep" if cfg.lockstep else f"real time x{cfg.speedup:g}"
+        log.info("sim: %d %s vehicles (%s start), %s, frames at %g Hz, streaming to %s:%d+i, GCS %s",
+                 scenario.n, cfg.flavour, cfg.start, mode, 1.0 / sim.dt, cfg.controller_host, cfg.base_port,
+                 f"{cfg.gcs_host}:{cfg.gcs_port}" if cfg.gcs_port else "off")
+        frames = sim.run()
+    finally:
+        stop_live(live)
     log.info("sim: stopped after %d frames (%.2f s simulated)", frames, frames * sim.dt)
     if args.stats:
         write_json(args.stats, sim.stats())
@@ -101,6 +114,8 @@ def add(sub) -> None:
     p.add_argument("--response", type=response_model, metavar="MODEL", help="how the vehicles follow targets: ideal, arducopter, px4-sih or an 'identify --model' .json (default: the scenario's [vehicle] response; 'autopilot' there: the flavour's)")
     p.add_argument("--clock-offsets", type=offsets, metavar="S1,S2,...", help="seconds added to each vehicle's GPS clock (SYSTEM_TIME), one per vehicle: SITL instances started one after another disagree by up to 0.7 s")
     p.add_argument("--record", type=Path, metavar="PATH", help="write ground truth to this MCAP file")
+    p.add_argument("--live", type=live_address, metavar="[HOST:]PORT", help="with --record: serve the vehicles to Foxglove as they fly "
+                   "(a Foxglove WebSocket on 127.0.0.1 unless a host is given; port 0: a free one)")
     p.add_argument("--progress", type=non_negative, default=10.0, metavar="S", help="print a progress line every S simulated seconds (default 10; 0: none)")
     p.add_argument("--key-file", type=Path, metavar="PATH", help="MAVLink 2 signing key (64 hex digits): sign everything, accept only signed input")
     p.add_argument("--stats", type=Path, metavar="PATH", help="write the final counters and timing as JSON")

@@ -158,6 +158,7 @@ class ControllerConfig:
     takeoff: bool = True
     signing_key: bytes | None = None
     telemetry_rate_hz: float | None = None  # position streams asked for (default: the control rate)
+    record_flush_s: float = 1.0  # the recording's chunk interval (bpe_mav/live.py: FLUSH_S)
     stamp_bearings: bool = True  # p*_ij at each bearing's measurement time; False: at the command's time (naive)
     response: str | None = None  # the vehicle's response model (default: see resolve_response_name)
     command: str | None = None  # "position" or "velocity" (default: the scenario's [vehicle] command)

@@ -35,7 +35,7 @@ MAX_WAIT_S = 0.2  # the longest the loop waits for input without a tick
 def open_recording(path: Path, scenario: Scenario, config: ControllerConfig) -> Recorder:
     """A controller's MCAP recording and its channels (MAVLink: a channel per message type on
     /mavlink/{in,out,neighbours}/, made as they come)."""
-    rec = Recorder(path, flush_phase=(config.vehicle * 0.6180339887) % 1.0, metadata={
+    rec = Recorder(path, flush_interval_s=config.record_flush_s, flush_phase=(config.vehicle * 0.6180339887) % 1.0, metadata={
         "scenario": {"json": json.dumps(scenario.to_dict()), "toml": scenario.text, "source": scenario.source},
         "run": {"process": "controller", "vehicle": config.vehicle + 1, "link": config.link,
                 "mission_start_unix_us": config.mission_start_unix_us, "lockstep": config.lockstep},

@@ -60,7 +60,6 @@ class Tail:
         self.metadata: dict[str, dict[str, str]] = {}
         self.ended = False  # the writer closed the file (data end or footer seen)
         self.damaged = 0  # chunks skipped
-        self._at = 0
         self._started = False  # the magic read
         self._pending = b""
         self._schemas: dict[int, Schema] = {}
@@ -69,18 +68,23 @@ class Tail:
         self._wanted: set[int] = set()  # the channels of the topics asked for
         self.skipped = 0  # chunks left unpacked: none of their channels asked for
         self._unpack = zstandard.ZstdDecompressor()
+        self._file: Any = None
+
+    def close(self) -> None:
+        if self._file is not None:
+            self._file.close()
+            self._file = None
 
     def poll(self) -> list[RecordedMessage]:
         """The messages of the asked-for topics completed since the last poll, in file order."""
         if self.ended:
             return []
-        try:
-            with open(self.path, "rb") as f:
-                f.seek(self._at)
-                data = f.read(READ_AT_MOST)
-        except FileNotFoundError:
-            return []
-        self._at += len(data)
+        if self._file is None:
+            try:
+                self._file = open(self.path, "rb", buffering=0)  # (kept open: it goes on where it stopped)
+            except FileNotFoundError:
+                return []
+        data = self._file.read(READ_AT_MOST) or b""
         buf = self._pending + data
         at = 0
         if not self._started:
@@ -89,6 +93,7 @@ class Tail:
                 return []
             if not buf.startswith(MAGIC):
                 self.ended = True  # not an MCAP file
+                self.close()
                 return []
             self._started, at = True, len(MAGIC)
         out: list[RecordedMessage] = []
@@ -101,10 +106,11 @@ class Tail:
                 at = end
                 continue
             if op == OP_CHUNK:
-                channels, after, followed = _indexed_channels(buf, end)
-                if channels is None or (not followed and not channels & self._wanted):
+                seen = _indexed(buf, end, self._wanted)
+                if seen is None or (not seen[3] and not seen[1]):
                     break  # its message indexes not all written yet, and none so far of a topic asked for
-                if not channels or channels & self._wanted:
+                count, hits, after, _ = seen
+                if hits or not count:
                     self._chunk(buf[at + 9:end], out)
                 else:
                     self.skipped += 1
@@ -115,6 +121,8 @@ class Tail:
             if self.ended:
                 break
         self._pending = buf[at:]
+        if self.ended:
+            self.close()
         return out
 
     def _record(self, op: int, body: bytes, out: list[RecordedMessage]) -> None:
@@ -172,18 +180,19 @@ class Tail:
             at += 9 + length
 
 
-def _indexed_channels(buf: bytes, at: int) -> tuple[set[int] | None, int, bool]:
-    """The channels of the MessageIndex records from ``at`` on (those after a chunk: which
-    channels it holds), where they end, and whether another record follows them; None
-    while one of them is only partly written."""
-    out: set[int] = set()
-    end, head, cid_of = len(buf), _HEAD.unpack_from, _CID.unpack_from
+def _indexed(buf: bytes, at: int, wanted: set[int]) -> tuple[int, int, int, bool] | None:
+    """The MessageIndex records from ``at`` on (those after a chunk: which channels it
+    holds): how many, how many of them of the ``wanted`` channels, where they end, and
+    whether another record follows them; None while one of them is only partly written."""
+    end, head = len(buf), _HEAD.unpack_from
+    count = hits = 0
     while at + 9 <= end:
         op, length = head(buf, at)
         if op != OP_MESSAGE_INDEX:
-            return out, at, True
+            return count, hits, at, True
         if at + 9 + length > end:
-            return None, at, False
-        out.add(cid_of(buf, at + 9)[0])
+            return None
+        count += 1
+        hits += (buf[at + 9] | buf[at + 10] << 8) in wanted
         at += 9 + length
-    return out, at, False
+    return count, hits, at, False

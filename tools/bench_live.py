@@ -1,0 +1,204 @@
+"""Benchmark: what the live view (bpe_mav/live.py) costs, and that a stalled viewer costs the flight nothing.
+
+    python tools/bench_live.py cost [--count 50] [--seconds 20]
+    python tools/bench_live.py stalled [--seconds 40] [--repeat 3]
+
+cost: N vehicles on a grid in real time (as ``tools/bench_run.py swarm``: PX4 flavour,
+telemetry at 50 Hz, controllers at 20 Hz, packed as ``run`` packs them), flown three ways:
+without a live view; with one and a Foxglove client reading everything; with one and a
+client that subscribed to everything and then stopped reading. Prints the share of frames
+in which each vehicle held a setpoint at most 0.1 s old (worst, mean), how fast the
+simulator kept up, the live view's CPU (its CPU time over the seconds flown, and over
+the wall time), its peak memory, and how many scenes a second of flight the reading
+client received.
+
+stalled: the paper's 2-D run in lockstep in one process (``run --in-process``), timed
+without a live view, with one and a reading client, and with one and a stalled client,
+each ``--repeat`` times, interleaved: the median of each.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import socket
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "tests"))
+
+import numpy as np  # noqa: E402
+import websockets.sync.client  # noqa: E402
+
+from foxglove_client import SUBPROTOCOL, collect  # noqa: E402  (tests/foxglove_client.py: a real client)
+from bpe_mav.config import load_scenario  # noqa: E402
+from bpe_mav.launcher import PLAN_FILE, launch, start_live, stop_live  # noqa: E402
+from bpe_mav.plan import RunPlan, pack_size  # noqa: E402
+from bpe_mav.record.reader import read_last  # noqa: E402
+from bpe_mav.scenario import grid_scenario_toml  # noqa: E402
+from bpe_mav.scene import topics  # noqa: E402
+
+TICKS = os.sysconf("SC_CLK_TCK")
+
+
+def cpu_s(pid: int) -> float:
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / TICKS  # utime, stime
+
+
+def rss_kb(pid: int) -> int:
+    return int(next(x for x in Path(f"/proc/{pid}/status").read_text().splitlines() if x.startswith("VmHWM")).split()[1])
+
+
+def stall(address: str, n: int):
+    """A client that subscribes to every channel, then never reads again (4 kB receive buffer)."""
+    host, port = address.rsplit(":", 1)
+    sock = socket.create_connection((host, int(port)))
+    sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)
+    ws = websockets.sync.client.connect(f"ws://{address}", sock=sock, subprotocols=[SUBPROTOCOL], max_queue=1, max_size=None, legacy=True)
+    channels: list = []
+    while len(channels) < len(topics(n)):
+        msg = json.loads(ws.recv(timeout=60))
+        if msg["op"] == "advertise":
+            channels += msg["channels"]
+    ws.send(json.dumps({"op": "subscribe", "subscriptions": [{"id": i, "channelId": c["id"]} for i, c in enumerate(channels)]}))
+    return ws
+
+
+class Viewer:
+    """The live view of a run directory, with a reading or a stalled client; its CPU and memory sampled."""
+
+    def __init__(self, out: Path, n: int, client: str) -> None:
+        said: list[str] = []
+        self.proc = start_live([out], "0", n, progress=said.append)
+        self.address = said[0].split("ws://", 1)[1].split()[0]
+        self.n, self.client = n, client
+        self.got = None
+        self.stalled = None
+        self.samples: list[tuple[float, float, int]] = []
+        self._reader = None
+        if client == "reading":
+            self._reader = threading.Thread(target=lambda: setattr(self, "got", collect(f"ws://{self.address}", 600)), daemon=True)
+            self._reader.start()
+        elif client == "stalled":
+            self.stalled = stall(self.address, n)
+        self._sampling = True
+        self._sampler = threading.Thread(target=self._sample, daemon=True)
+        self._sampler.start()
+
+    def _sample(self) -> None:
+        while self._sampling:
+            try:
+                self.samples.append((time.monotonic(), cpu_s(self.proc.pid), rss_kb(self.proc.pid)))
+            except OSError:
+                return
+            time.sleep(0.2)
+
+    def stop(self) -> dict:
+        self._sampling = False
+        self._sampler.join(2)
+        stop_live(self.proc)
+        if self._reader is not None:
+            self._reader.join(30)
+        if self.stalled is not None:
+            self.stalled.close_socket()
+        (t0, c0, _), (t1, c1, _) = self.samples[0], self.samples[-1]
+        out = {"cpu_s": c1 - c0, "wall_s": t1 - t0, "rss_mb": max(s[2] for s in self.samples) / 1024}
+        if self.got is not None:
+            tfs = [ns for t, ns, _ in self.got.messages if t == "/scene/tf"]
+            span = (tfs[-1] - tfs[0]) / 1e9 if len(tfs) > 1 else 0.0
+            out["scenes_s"] = (len(tfs) - 1) / span if span else 0.0  # a second of flight
+        return out
+
+
+def cost(n: int, seconds: float, base: int) -> None:
+    tmp = Path(tempfile.mkdtemp())
+    cfg = tmp / f"grid_{n}.toml"
+    cfg.write_text(grid_scenario_toml(n, rate_hz=20.0))
+    for how in ("none", "reading", "stalled"):
+        out = tmp / how
+        out.mkdir()
+        plan = RunPlan(scenario_toml=load_scenario(cfg).to_toml(), scenario_source=str(cfg), duration_s=seconds, lockstep=False,
+                       base_port=base, swarm_base_port=base + 2000, gcs_port=None, frame_rate_hz=50.0, telemetry_rate_hz=50.0,
+                       pack=pack_size("auto", n), live=None if how == "none" else "0")
+        plan.write(out / PLAN_FILE)
+        viewer = Viewer(out, n, how) if how != "none" else None
+        launch(n, plan, out, epoch_unix_us=int(time.time()) * 1_000_000, progress=lambda _: None)
+        seen = viewer.stop() if viewer else None
+        st = read_last(out / "sim.mcap", "/sim/stats").data
+        fresh = np.array([v["frames_fresh"] / max(1, v["frames_offboard"]) for v in st["vehicles"]])
+        pace = st["timing"]["frames"] / 50.0 / st["timing"]["wall_s"]
+        line = (f"{n} vehicles, {seconds:g} s real time, live view {'off' if how == 'none' else 'on, a ' + how + ' client'}: "
+                f"setpoint on time worst {100 * fresh.min():5.1f}% mean {100 * fresh.mean():5.1f}% of frames, sim at {pace:.2f}x")
+        if seen is not None:  # (a simulator slower than real time gives the view more wall time for the same flight)
+            flown = st["timing"]["frames"] / 50.0
+            line += (f"; the view {100 * seen['cpu_s'] / flown:.1f}% of a core a second of flight "
+                     f"({100 * seen['cpu_s'] / seen['wall_s']:.1f}% of wall time), peak RSS {seen['rss_mb']:.0f} MiB")
+            if "scenes_s" in seen:
+                line += f", {seen['scenes_s']:.1f} scenes a second to the client"
+        print(line, flush=True)
+
+
+def stalled(seconds: float, repeat: int) -> None:
+    import re
+    import statistics
+    import subprocess
+
+    tmp = Path(tempfile.mkdtemp())
+    speeds: dict[str, list[float]] = {"none": [], "reading": [], "stalled": []}
+    for k in range(repeat):  # (interleaved, so that the machine's drift falls on all three alike)
+        for how in speeds:
+            out = tmp / f"{how}_{k}"
+            argv = [sys.executable, "-m", "bpe_mav.cli", "run", "paper_2d_square", "--in-process", "--duration", str(seconds),
+                    "--out", str(out)]
+            if how != "none":
+                argv += ["--live", "0"]
+            proc = subprocess.Popen(argv, stdout=subprocess.PIPE, text=True)
+            client = None
+            for line in proc.stdout:
+                if line.startswith("live view: "):
+                    address = line.split("ws://", 1)[1].split()[0]
+                    if how == "reading":
+                        client = threading.Thread(target=collect, args=(f"ws://{address}", 600), daemon=True)
+                        client.start()
+                    else:
+                        client = stall(address, 4)
+                got = re.search(r"([0-9.]+)x real time", line) if line.startswith("MAVLink run (") else None
+                if got:
+                    speeds[how].append(float(got.group(1)))
+            proc.wait()
+            if hasattr(client, "close_socket"):
+                client.close_socket()
+    base = statistics.median(speeds["none"])
+    for how, got in speeds.items():
+        med = statistics.median(got)
+        print(f"paper 2-D run, {seconds:g} s in lockstep in one process, live view "
+              f"{'off' if how == 'none' else 'on, a ' + how + ' client'}: median {med:.2f}x real time of {repeat} "
+              f"({', '.join(f'{x:.2f}' for x in got)}), {100 * (med / base - 1):+.1f}% against no view", flush=True)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("what", choices=("cost", "stalled"))
+    ap.add_argument("--count", type=int, default=50)
+    ap.add_argument("--seconds", type=float)
+    ap.add_argument("--base-port", type=int, default=41000)
+    ap.add_argument("--repeat", type=int, default=3, help="stalled: runs of each kind (the median is given)")
+    args = ap.parse_args()
+    if args.what == "cost":
+        cost(args.count, args.seconds or 20.0, args.base_port)
+    else:
+        stalled(args.seconds or 40.0, args.repeat)
+
+
+if __name__ == "__main__":
+    from figures import figures  # --figures: what it prints also goes to docs/figures/ (tools/figures.py)
+
+    with figures("bench_live"):
+        main()
