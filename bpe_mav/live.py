@@ -3,11 +3,12 @@
     bpe-mav live RUN_DIR_OR_FILES... --listen [HOST:]PORT
 
 ``run --live``, ``sim --live`` and ``fly(live=...)`` start it as a process of its own beside
-the run, so that a viewer never takes a cycle from the simulator or the controllers: it
+the run, so that the simulator's and the controllers' loops never wait for a viewer: it
 follows the run's recordings as they are written (record/tail.py; with a live view they
-flush a chunk every ``FLUSH_S``), feeds them to the scene in time order, and
-publishes the newest scene at most ``RATE_HZ`` times a second on a Foxglove WebSocket
-server (foxglove-sdk, subprotocol ``foxglove.sdk.v1``). A client that stops reading has
+flush a chunk every ``FLUSH_S``), feeds them to the scene in time order, and publishes a
+scene at each 1/``RATE_HZ`` of flight (further apart in a run faster than real time: at
+most ``RATE_HZ`` a second of wall time) on a Foxglove WebSocket server (foxglove-sdk,
+subprotocol ``foxglove.sdk.v1``). A client that stops reading has
 its oldest messages dropped once ``BACKLOG`` are queued for it: nothing waits for it and
 its queue is bounded.
 

@@ -5,14 +5,16 @@ live.py) and in every recording (``scene.mcap``, ``write_scene``).
 the simulator's ground truth (``/truth/swarm``) or, on real firmware, each controller's own
 position in its steps (``/controller/step``), the bearings each step used and how old they
 were, the simulator's counters (``/sim/stats``) and the events. ``messages`` turns the
-newest state into Foxglove's well-known messages (foxglove-sdk, protobuf) and two JSON
-tables:
+newest state into Foxglove's well-known messages (protobuf bytes, from templates that
+foxglove-sdk encoded once: bpe_mav/wire.py) and two JSON tables; ``Replay`` gives a scene
+at each 1/RATE_HZ of flight:
 
 - ``/scene/tf`` (FrameTransforms): ``world`` (ENU about the site origin: x east, y north,
   z up, metres) to ``vehicle_I`` at each vehicle; the 3-D panel follows ``world``;
-- ``/scene/swarm`` (SceneUpdate): each vehicle numbered, its velocity command as an arrow
-  (1 s of it), where the formation wants it (p*_i about the vehicles' centroid, so the shape
-  is seen wherever the swarm is) with the desired shape's edges, and the sensing graph's
+- ``/scene/swarm`` (SceneUpdate): each vehicle numbered, in its own frame, which the
+  entity follows (``frame_locked``); its velocity command as an arrow (1 s of it); where
+  the formation wants it (p*_i about the vehicles' centroid, so the shape is seen
+  wherever the swarm is) with the desired shape's edges, and the sensing graph's
   edges coloured by the age of the bearing they carry (green fresh, red 1 s or more, grey
   none);
 - ``/scene/vehicle_I/fix`` (LocationFix; beyond 16 vehicles, one LocationFixes of them all
