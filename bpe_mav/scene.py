@@ -108,9 +108,11 @@ PALETTE = np.array([age_rgba(FRESH_S + (OLD_S - FRESH_S) * k / _SHADES) for k in
 def arrow_orientations(u: np.ndarray) -> np.ndarray:
     """The rotations (quaternions x, y, z, w, one row each) taking +x (a Foxglove arrow's
     direction) onto each unit vector row of ``u``: half way between +x and u, about x cross u."""
-    q = np.column_stack([np.zeros(len(u)), -u[:, 2], u[:, 1], 1.0 + u[:, 0]])
+    q = np.zeros((len(u), 4))
+    q[:, 1], q[:, 2], q[:, 3] = -u[:, 2], u[:, 1], 1.0 + u[:, 0]
     q[q[:, 3] < 1e-9] = (0.0, 0.0, 1.0, 0.0)  # u = -x: half a turn about z
-    return q / np.linalg.norm(q, axis=1)[:, None]
+    q /= np.sqrt(np.einsum("ij,ij->i", q, q))[:, None]
+    return q
 
 
 class SceneState:
@@ -331,14 +333,17 @@ class SceneState:
         """/scene/swarm's doubles: each vehicle's command as an arrow from it (1 s of it; none:
         of no length), where the formation wants it, the desired shape's edges, the sensing
         edges and their colours (each edge the age of its freshest bearing, in ``_SHADES`` steps)."""
-        speed = np.linalg.norm(self.cmd, axis=1)
+        speed = np.sqrt(np.einsum("ij,ij->i", self.cmd, self.cmd))
         moving = np.isfinite(speed) & (speed >= 1e-6)
         arrows = np.zeros((self.n, 11))
         arrows[:, :3] = pos
         arrows[:, 6] = 1.0
-        v = speed[moving]
-        arrows[moving, 3:7] = arrow_orientations(self.cmd[moving] / v[:, None])
-        arrows[moving, 7:11] = np.column_stack([np.maximum(0.0, v - 0.15), np.full(len(v), 0.05), np.minimum(0.15, v), np.full(len(v), 0.15)])
+        if moving.any():
+            v = speed[moving]
+            a = arrows[moving]
+            a[:, 3:7] = arrow_orientations(self.cmd[moving] / v[:, None])
+            a[:, 7], a[:, 8], a[:, 9], a[:, 10] = np.maximum(0.0, v - 0.15), 0.05, np.minimum(0.15, v), 0.15
+            arrows[moving] = a
         ends = self._edges.ravel()
         age = self.edge_ages(ns)
         shades = np.where(np.isfinite(age), np.clip(np.ceil((age - FRESH_S) / (OLD_S - FRESH_S) * _SHADES), 0, _SHADES), _SHADES + 1)
