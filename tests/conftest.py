@@ -35,11 +35,13 @@ _WORKER = int(os.environ.get("PYTEST_XDIST_WORKER", "gw0")[2:] or 0)  # the suit
 
 def free_port_block(size: int = 40) -> int:
     """A base port with ``size`` consecutive free UDP ports (tests never share ports): each
-    xdist worker (up to four) draws from its own range of 5,500, so two never probe the same
-    block, and all of them below Linux's ephemeral ports (32768-60999): a socket bound to
-    port 0 anywhere on the machine may take a port there after the probe found it free."""
+    xdist worker (up to four) draws from its own range of 3,300, so two never probe the same
+    block, and all of them below the ports the project picks by itself (14540-15640 by
+    default, free blocks from 20000 up when a run is given no --base-port) and below Linux's
+    ephemeral ports (32768-60999): a process that takes a port there after the probe found
+    it free would make the run refuse it."""
     for _ in range(200):
-        base = 10000 + (_WORKER % 4) * 5500 + ((os.getpid() * 7 + next(_next_block) * 97) % 50) * 100
+        base = 1100 + (_WORKER % 4) * 3300 + ((os.getpid() * 7 + next(_next_block) * 97) % 33) * 100
         socks = []
         try:
             for p in range(base, base + size):
