@@ -10,11 +10,13 @@ Layers (each knows only those below it):
 - ``bpe_mav.swarm``: the simulator and every controller in one process.
 - ``bpe_mav.cli``: the ``bpe-mav`` command line.
 
-For scripts: ``load``, ``check``, ``simulate`` and ``fly`` (bpe_mav/api.py).
+For scripts: ``load``, ``check``, ``simulate`` and ``fly`` (bpe_mav/api.py), and ``sweep``:
+a study of many points on Dask (bpe_mav/study.py, bpe_mav/sweeps.py).
 """
 
 from bpe_mav.api import Flight, VehicleFlight, check, fly, load, simulate, vehicle_flight
 from bpe_mav.errors import BpeMavError, ConfigError
+from bpe_mav.sweeps import sweep
 
 __version__ = "0.1.0"
-__all__ = ["BpeMavError", "ConfigError", "Flight", "VehicleFlight", "check", "fly", "load", "simulate", "vehicle_flight"]
+__all__ = ["BpeMavError", "ConfigError", "Flight", "VehicleFlight", "check", "fly", "load", "simulate", "sweep", "vehicle_flight"]

@@ -10,12 +10,12 @@ import sys
 from typing import Sequence
 
 from bpe_mav import __version__
-from bpe_mav.commands import analyze, check, controller, convert, identify, layout, live, run, scenarios, sim, simulate
+from bpe_mav.commands import analyze, check, controller, convert, identify, layout, live, run, scenarios, sim, simulate, sweep
 from bpe_mav.errors import BpeMavError
 
 log = logging.getLogger("bpe_mav")
 
-SUBCOMMANDS = (scenarios, check, simulate, sim, controller, run, analyze, identify, convert, live, layout)  # in the order --help lists them
+SUBCOMMANDS = (scenarios, check, simulate, sim, controller, run, sweep, analyze, identify, convert, live, layout)  # in the order --help lists them
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -8,6 +8,7 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 from typing import Sequence
 
@@ -211,3 +212,71 @@ def plot_response(path: Path, vehicles: dict, *, title: str, t0_s: float = 0.0) 
     axes[-1, 0].set_xlabel("vehicle time (s)")
     fig.suptitle(title, fontsize=10)
     return _save(fig, path)
+
+
+# A study's metrics drawn against each axis (bpe_mav/sweeps.py): label and log scale.
+STUDY_METRICS = {"final_delta_m": ("final |delta| (m)", True), "decay_rate_per_s": ("decay rate of |delta| (1/s)", False)}
+STUDY_LINES = 6  # lines per plot (the other axes' combinations); beyond: pooled
+
+
+def plot_study(folder: Path, study, rows: list[dict]) -> list[Path]:
+    """``METRIC-vs-AXIS.png`` for each metric and axis: the seeds' median as a line, their
+    low to high as a band, one line per combination of the other axes (pooled beyond
+    STUDY_LINES), and a flown study's offline prediction dashed; ``decay_rate-vs-mu.png``
+    when mu(T) differs between points (Theorem 1: the rate grows with the margin)."""
+    ok = [r for r in rows if r.get("status") == "ok"]
+    if not ok:
+        return []
+    folder.mkdir(parents=True, exist_ok=True)
+    made = []
+    names = study.axis_names
+    for axis in names:
+        others = [a for a in names if a != axis]
+        combos = sorted({tuple(json.dumps(r.get(a)) for a in others) for r in ok})
+        pooled = len(combos) > STUDY_LINES
+        values = sorted({json.dumps(r.get(axis)) for r in ok}, key=lambda v: (isinstance(json.loads(v), str), json.loads(v)))
+        numeric = all(isinstance(json.loads(v), (int, float)) and not isinstance(json.loads(v), bool) for v in values)
+        xs = [json.loads(v) for v in values]
+        for metric, (label, log) in STUDY_METRICS.items():
+            plt = _pyplot()
+            fig, ax = plt.subplots(figsize=(6.4, 4.2))
+            for combo in ([None] if pooled else combos):
+                mine = ok if combo is None else [r for r in ok if tuple(json.dumps(r.get(a)) for a in others) == combo]
+                name = "all settings pooled" if combo is None else (", ".join(f"{a} = {json.loads(c)}" for a, c in zip(others, combo)) or metric)
+                for series, style in ((metric, "-"), ("predicted_final_delta_m", "--")):
+                    if series == "predicted_final_delta_m" and (metric != "final_delta_m" or study.runs == "simulate"):
+                        continue
+                    stats = []
+                    for v in values:
+                        ys = [r[series] for r in mine if json.dumps(r.get(axis)) == v and r.get(series) is not None]
+                        stats.append((np.median(ys), min(ys), max(ys)) if ys else (np.nan, np.nan, np.nan))
+                    med, lo, hi = (np.array(c, dtype=float) for c in zip(*stats))
+                    x = np.array(xs, dtype=float) if numeric else np.arange(len(xs))
+                    line, = ax.plot(x, med, style, marker="o", ms=3, label=name if style == "-" else f"{name} (offline law)")
+                    if style == "-" and len(study.seeds) > 1:
+                        ax.fill_between(x, lo, hi, color=line.get_color(), alpha=0.2, lw=0)
+            if not numeric:
+                ax.set_xticks(np.arange(len(xs)), [str(x) for x in xs])
+            if log:
+                ax.set_yscale("log")
+            ax.set_xlabel(axis)
+            ax.set_ylabel(label)
+            ax.set_title(f"{study.name}: median over {len(study.seeds)} seed(s), band low-high", fontsize=9)
+            ax.grid(True, alpha=0.3)
+            ax.legend(fontsize=7)
+            made.append(_save(fig, folder / f"{metric}-vs-{axis.replace('.', '_')}.png"))
+    mus = [r for r in ok if r.get("mu") is not None]
+    if len({r["mu"] for r in mus}) > 1:
+        plt = _pyplot()
+        fig, ax = plt.subplots(figsize=(6.4, 4.2))
+        fitted = [r for r in mus if r.get("decay_rate_per_s") is not None]
+        ax.plot([r["mu"] for r in fitted], [r["decay_rate_per_s"] for r in fitted], "o", ms=4,
+                label=("flown" if study.runs != "simulate" else "offline law") + ", fitted to |delta|")
+        ax.plot([r["mu"] for r in mus], [r["linearised_rate_per_s"] for r in mus], "x", ms=4, label="linearised about p*")
+        ax.set_xlabel("mu(T) (s), T = 10 s (Definition 3)")
+        ax.set_ylabel("decay rate of |delta| (1/s)")
+        ax.set_title(f"{study.name}: convergence rate against the BPE margin", fontsize=9)
+        ax.grid(True, alpha=0.3)
+        ax.legend(fontsize=7)
+        made.append(_save(fig, folder / "decay_rate-vs-mu.png"))
+    return made

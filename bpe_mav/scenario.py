@@ -250,15 +250,22 @@ class Scenario:
         scenario changed in Python (``dataclasses.replace``) flies as it is."""
         data = self.to_dict()
         data.pop("source")
-        if self.dimension == 2:
-            data["desired"].pop("rotation_axis")
-        lines = []
-        for key in ("name", "description", "dimension", "duration_s"):
-            lines.append(f"{key} = {_toml_value(data.pop(key))}")
-        for table, values in data.items():
-            lines.append(f"\n[{table}]")
-            lines += [f"{k} = {_toml_value(v)}" for k, v in values.items() if v is not None]
-        return "\n".join(lines) + "\n"
+        return scenario_toml(data)
+
+
+def scenario_toml(data: dict[str, Any]) -> str:
+    """A scenario file from plain data shaped as ``Scenario.to_dict`` gives it (without its
+    source); keys whose value is None are left out, and a 2-D scenario's rotation axis."""
+    data = {k: dict(v) if isinstance(v, dict) else v for k, v in data.items()}
+    if data.get("dimension") == 2:
+        data.get("desired", {}).pop("rotation_axis", None)
+    lines = []
+    for key in ("name", "description", "dimension", "duration_s"):
+        lines.append(f"{key} = {_toml_value(data.pop(key))}")
+    for table, values in data.items():
+        lines.append(f"\n[{table}]")
+        lines += [f"{k} = {_toml_value(v)}" for k, v in values.items() if v is not None]
+    return "\n".join(lines) + "\n"
 
 
 class _Table:

@@ -21,6 +21,16 @@ def positive(text: str) -> float:
     return x
 
 
+def positive_int(text: str) -> int:
+    try:
+        k = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a whole number: {text!r}") from None
+    if k < 1:
+        raise argparse.ArgumentTypeError(f"must be 1 or more, got {text!r}")
+    return k
+
+
 def live_address(text: str) -> str:
     """``[HOST:]PORT`` of a live view (bpe_mav/live.py)."""
     from bpe_mav.live import parse_address
