@@ -273,7 +273,7 @@ def plot_study(folder: Path, study, rows: list[dict]) -> list[Path]:
         ax.plot([r["mu"] for r in fitted], [r["decay_rate_per_s"] for r in fitted], "o", ms=4,
                 label=("flown" if study.runs != "simulate" else "offline law") + ", fitted to |delta|")
         ax.plot([r["mu"] for r in mus], [r["linearised_rate_per_s"] for r in mus], "x", ms=4, label="linearised about p*")
-        ax.set_xlabel("mu(T) (s), T = 10 s (Definition 3)")
+        ax.set_xlabel(f"mu(T) (s), T = {study.mu_window_s:g} s (Definition 3)")
         ax.set_ylabel("decay rate of |delta| (1/s)")
         ax.set_title(f"{study.name}: convergence rate against the BPE margin", fontsize=9)
         ax.grid(True, alpha=0.3)

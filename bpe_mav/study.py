@@ -8,6 +8,7 @@ A study file (TOML)::
     seeds = 5                           # seeds 0..4, or a list of them
     initial_spread_m = 0.0              # each seed moves every initial position by up to this, per axis
     draw_seed = 0                       # seeds the axes' random draws
+    mu_window_s = 10.0                  # the PE window T of the table's mu(T) (Definition 3)
 
     [set]                               # settings every point shares
     duration_s = 30.0
@@ -15,7 +16,7 @@ A study file (TOML)::
     [axes]                              # every combination of these, times every seed
     "link.latency_s" = [0.0, 0.05, 0.1]
     stamp_bearings = [true, false]
-    "control.kp" = {start = 0.5, stop = 2.0, num = 4}    # evenly spaced, ends included; log = true: geometric
+    "control.kp" = {start = 0.5, stop = 2.0, num = 4}    # evenly spaced, ends included (12 digits); log = true: geometric
     "link.loss" = {uniform = [0.0, 0.3], draws = 4}       # random draws (draw_seed)
 
 A setting is any scenario key as ``table.key`` (``control.kp``, ``control.rate_hz``,
@@ -46,7 +47,7 @@ from bpe_mav.scenario import grid_scenario_toml, parse_scenario, scenario_toml
 RUNS = ("simulate", "fly", "run")
 FLOWN_ONLY = ("stamp_bearings", "flavour", "start")  # run settings of a flight through MAVLink
 RUN_SETTINGS = ("duration_s", "agents") + FLOWN_ONLY
-TOP_KEYS = {"name", "scenario", "runs", "seeds", "initial_spread_m", "draw_seed", "set", "axes"}
+TOP_KEYS = {"name", "scenario", "runs", "seeds", "initial_spread_m", "draw_seed", "mu_window_s", "set", "axes"}
 MAX_POINTS = 1_000_000
 GRID = "grid"
 
@@ -72,11 +73,13 @@ class Point:
     stamp_bearings: bool = True
     flavour: str = "px4"
     start: str = "paper"
+    mu_window_s: float = 10.0
 
     @property
     def key(self) -> str:
         """16 hex digits of SHA-256 over everything that decides the point's result."""
-        what = [self.runs, self.scenario_toml, self.duration_s, self.stamp_bearings, self.flavour, self.start, self.seed]
+        what = [self.runs, self.scenario_toml, self.duration_s, self.stamp_bearings, self.flavour, self.start, self.seed,
+                self.mu_window_s]
         return hashlib.sha256(json.dumps(what).encode()).hexdigest()[:16]
 
     def describe(self) -> str:
@@ -96,6 +99,7 @@ class Study:
     base_toml: str | None  # the base scenario's file text (None: the grid generator)
     seeds: tuple[int, ...]
     initial_spread_m: float
+    mu_window_s: float
     fixed: tuple[tuple[str, Any], ...]
     axes: tuple[Axis, ...]
 
@@ -158,12 +162,25 @@ class _Bases:
         sc = parse_scenario(text, where)  # ConfigError names the point and the key
         return Point(runs=s.runs, settings=settings, seed=seed, scenario_toml=sc.to_toml(), duration_s=sc.duration_s,
                      stamp_bearings=values.get("stamp_bearings", True), flavour=values.get("flavour", "px4"),
-                     start=values.get("start", "paper"))
+                     start=values.get("start", "paper"), mu_window_s=s.mu_window_s)
+
+
+def shipped_studies() -> dict[str, Path]:
+    """Name -> file of every study shipped with the package (configs/studies/)."""
+    from bpe_mav.config import shipped_scenarios
+
+    scenarios = shipped_scenarios()
+    if not scenarios:
+        return {}
+    return {f.stem: f for f in sorted((next(iter(scenarios.values())).parent / "studies").glob("*.toml"))}
 
 
 def load_study(path: str | Path) -> Study:
-    """Read and check a study file: ConfigError in one line naming the file and the key."""
+    """Read and check a study file, or a shipped study by name (``rate_vs_mu``, ``delay``):
+    ConfigError in one line naming the file and the key."""
     path = Path(path)
+    if not path.exists() and path.suffix == "" and path.name == str(path) and path.name in shipped_studies():
+        path = shipped_studies()[path.name]
     try:
         text = path.read_text()
     except (OSError, UnicodeDecodeError) as exc:
@@ -214,6 +231,9 @@ def parse_study(text: str, source: str = "<study>", folder: Path = Path(".")) ->
     spread = raw.get("initial_spread_m", 0.0)
     if isinstance(spread, bool) or not isinstance(spread, (int, float)) or not 0 <= spread < 1e6:
         raise fail("initial_spread_m", f"metres, 0 or more, got {spread!r}")
+    window = raw.get("mu_window_s", 10.0)
+    if isinstance(window, bool) or not isinstance(window, (int, float)) or not 0 < window < 1e6:
+        raise fail("mu_window_s", f"seconds above 0, got {window!r}")
     draw_seed = raw.get("draw_seed", 0)
     if isinstance(draw_seed, bool) or not isinstance(draw_seed, int) or draw_seed < 0:
         raise fail("draw_seed", f"an integer, 0 or more, got {draw_seed!r}")
@@ -255,7 +275,7 @@ def parse_study(text: str, source: str = "<study>", folder: Path = Path(".")) ->
     if base_toml is None and "agents" not in fixed and "agents" not in {a.name for a in axes}:
         raise fail("scenario", "\"grid\" needs agents, in set or axes")
     study = Study(name=name, source=source, text=text, runs=runs, scenario=scenario, base_toml=base_toml, seeds=seed_list,
-                  initial_spread_m=float(spread), fixed=tuple(fixed.items()), axes=tuple(axes))
+                  initial_spread_m=float(spread), mu_window_s=float(window), fixed=tuple(fixed.items()), axes=tuple(axes))
     if study.size() > MAX_POINTS:
         raise fail("axes", f"{study.size():,} points; a study has at most {MAX_POINTS:,}")
     return study
@@ -302,7 +322,7 @@ def _axis_values(where: str, spec: Any, rng: np.random.Generator, fail) -> tuple
         if log and (a <= 0 or b <= 0):
             raise fail(where, "log = true needs start and stop above 0")
         grid = np.geomspace(a, b, n) if log else np.linspace(a, b, n)
-        return tuple(float(x) for x in grid)
+        return tuple(float(f"{x:.12g}") for x in grid)  # -0.4, not -0.3999999999999999
     if isinstance(spec, dict) and set(spec) in ({"uniform", "draws"}, {"log_uniform", "draws"}):
         kind = "uniform" if "uniform" in spec else "log_uniform"
         bounds, n = spec[kind], spec["draws"]

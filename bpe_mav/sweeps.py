@@ -47,7 +47,6 @@ from bpe_mav.study import Point, Study, load_study
 METRICS = ("final_delta_m", "final_p_tilde_m", "shape_error_m", "time_to_1e-2_s", "decay_rate_per_s", "min_distance_m",
            "rejected_setpoints", "predicted_final_delta_m", "mu", "linearised_rate_per_s")
 ROW_TAIL = ("status", "error", *METRICS, "wall_s", "host", "worker")
-MU_WINDOW_S = 10.0  # the PE window T of mu(T) in the table (bpe-mav check's default)
 TABLE_EVERY_S = 2.0  # the table and the progress line at most this often while points come in
 CONNECT_TIMEOUT_S = 8.0  # an unreachable scheduler is reported within this
 
@@ -79,8 +78,8 @@ def run_point(point: Point, keep: str | None = None) -> dict[str, Any]:
             row.update(_figures(report, report["offline_final_delta_norm"]))
             rejected = sum(v.get("sim_setpoints_rejected", 0) for v in report["vehicles"])
         row["rejected_setpoints"] = rejected
-        if point.duration_s > MU_WINDOW_S:
-            row["mu"] = check(sc, window_s=MU_WINDOW_S).mu
+        if point.duration_s > point.mu_window_s:
+            row["mu"] = check(sc, window_s=point.mu_window_s).mu
         row["linearised_rate_per_s"] = linearised_rate(sc.graph(), sc.motion(), sc.control.kp)
         row.update(status="ok", error="")
     except BpeMavError as exc:
@@ -127,8 +126,9 @@ def _run(point: Point, keep: str | None) -> dict:
 
 @dataclass(frozen=True, slots=True)
 class StudyResult:
-    """What ``sweep`` did: the folder, the table and its rows, and how many points it
-    computed now, found computed before, and saw fail."""
+    """What ``sweep`` did: the folder, the table and its rows, how many points it computed
+    now, found computed before, and saw fail; its wall time, and of that the time from
+    the first point submitted to the last one back."""
 
     out: Path
     table: Path
@@ -137,6 +137,7 @@ class StudyResult:
     reused: int
     failed: int
     wall_s: float
+    compute_wall_s: float
 
 
 def default_out(study: Study) -> Path:
@@ -176,7 +177,8 @@ def sweep(study: Study | str | Path, *, client: Any = None, out: str | Path | No
     done = _stored(out, points)
     todo = [p for p in points if p.key not in done]
     say = progress or (lambda line: None)
-    computed = failed = 0
+    computed = 0
+    compute_wall_s = 0.0
     if todo:
         own = client is None
         cluster = None
@@ -192,7 +194,9 @@ def sweep(study: Study | str | Path, *, client: Any = None, out: str | Path | No
             say(f"sweep {study.name}: {len(todo)} of {len(points)} points to compute ({len(done)} done before), "
                 f"{_n_workers(client)} workers" + (f", dashboard {dashboard}" if dashboard else ""))
             keep_dir = str((out / "flights").resolve()) if keep and study.runs != "simulate" else None
-            computed, failed = _compute(client, todo, keep_dir, out, points, done, say)
+            t_compute = time.perf_counter()
+            computed = _compute(client, todo, keep_dir, out, points, done, say)
+            compute_wall_s = time.perf_counter() - t_compute
         finally:
             if cluster is not None:
                 client.close()
@@ -203,27 +207,49 @@ def sweep(study: Study | str | Path, *, client: Any = None, out: str | Path | No
 
     plot_study(out / "plots", study, rows)
     return StudyResult(out=out, table=table, rows=rows, computed=computed, reused=len(points) - len(todo),
-                       failed=sum(r["status"] != "ok" for r in rows), wall_s=time.perf_counter() - t0)
+                       failed=sum(r["status"] != "ok" for r in rows), wall_s=time.perf_counter() - t0,
+                       compute_wall_s=compute_wall_s)
 
 
-def _compute(client: Any, todo: list[Point], keep: str | None, out: Path, points: list[Point], done: dict, say) -> tuple[int, int]:
+def run_points(points: list[Point], keep: str | None = None) -> list[dict[str, Any]]:
+    """Several points' rows, one after the other (a task of short points)."""
+    return [run_point(p, keep) for p in points]
+
+
+def _tasks(todo: list[Point], workers: int) -> list[list[Point]]:
+    """The points in tasks: one a task when flown; short offline points in runs of up to
+    OFFLINE_PER_TASK, at least TASKS_PER_WORKER tasks a worker (so that Dask's cost a task,
+    a millisecond or more, is paid once for many points of tens of milliseconds)."""
+    if not todo or todo[0].runs != "simulate":
+        return [[p] for p in todo]
+    size = max(1, min(OFFLINE_PER_TASK, len(todo) // (TASKS_PER_WORKER * max(1, workers))))
+    return [todo[k:k + size] for k in range(0, len(todo), size)]
+
+
+OFFLINE_PER_TASK, TASKS_PER_WORKER = 25, 8
+
+
+def _compute(client: Any, todo: list[Point], keep: str | None, out: Path, points: list[Point], done: dict, say) -> int:
+    """The points to do computed on the cluster, each row stored as it comes: how many."""
     from distributed import KilledWorker, as_completed
 
-    futures = client.map(run_point, todo, keep=keep, key=[f"bpe-mav-point-{p.key}" for p in todo], pure=False)
-    by_key = {f.key: p for f, p in zip(futures, todo)}
+    tasks = _tasks(todo, _n_workers(client))
+    futures = client.map(run_points, tasks, keep=keep, key=[f"bpe-mav-points-{t[0].key}-{len(t)}" for t in tasks], pure=False)
+    by_key = {f.key: t for f, t in zip(futures, tasks)}
     t_start = last = time.monotonic()
     computed = failed = 0
     for fut in as_completed(futures):
-        point = by_key[fut.key]
+        task = by_key[fut.key]
         try:
-            row = fut.result()
+            rows = fut.result()
         except KilledWorker:
-            row = {"key": point.key, **dict(point.settings), "seed": point.seed, **{m: None for m in METRICS},
-                   "status": "failed", "error": "its worker died every time it ran it", "wall_s": None, "host": "", "worker": ""}
-        _store(out, row)
-        done[point.key] = row
-        computed += 1
-        failed += row["status"] != "ok"
+            rows = [{"key": p.key, **dict(p.settings), "seed": p.seed, **{m: None for m in METRICS}, "status": "failed",
+                     "error": "its worker died every time it ran it", "wall_s": None, "host": "", "worker": ""} for p in task]
+        for point, row in zip(task, rows):
+            _store(out, row)
+            done[point.key] = row
+            computed += 1
+            failed += row["status"] != "ok"
         now = time.monotonic()
         if now - last >= TABLE_EVERY_S or computed == len(todo):
             last = now
@@ -231,7 +257,7 @@ def _compute(client: Any, todo: list[Point], keep: str | None, out: Path, points
             left = (len(todo) - computed) / rate
             say(f"sweep: {computed}/{len(todo)} points, {failed} failed, {rate:.3g} points/s, about {left:.0f} s left")
             write_tables(out, None, [done[p.key] for p in points if p.key in done])
-    return computed, failed
+    return computed
 
 
 def _dashboard(client: Any) -> str | None:

@@ -1,5 +1,6 @@
 """The wheel as a user gets it: built from the checkout, installed into a fresh virtualenv,
-flying a shipped scenario by name from an empty directory (no checkout on the path).
+flying a shipped scenario by name from an empty directory (no checkout on the path), its
+shipped studies found by name.
 
 Needs the package registry for the dependencies, so it runs on demand and in CI
 (``python -m pytest -m packaging``), not in the default suite."""
@@ -37,6 +38,9 @@ def test_a_wheel_in_a_fresh_virtualenv_flies_a_shipped_scenario_from_an_empty_di
     summary = json.loads((empty / "runs" / "paper_2d_square" / "summary.json").read_text())
     assert summary["scenario"] == "paper_2d_square" and summary["t_s"][-1] == pytest.approx(10.0)
     assert summary["final_delta_norm"] == pytest.approx(summary["offline_final_delta_norm"], abs=2e-3)
+    studies = subprocess.run([str(python), "-c", "from bpe_mav.study import load_study as s; print(s('rate_vs_mu').size(), s('delay').size())"],
+                             cwd=empty, env=clean, capture_output=True, text=True, timeout=60)
+    assert studies.stdout.split() == ["50", "40"], studies.stderr  # the shipped studies, by name
     where = subprocess.run([str(python), "-c", "import bpe_mav, bpe_mav.sim; print(bpe_mav.__file__, bpe_mav.sim.__file__)"], cwd=empty,
                            env=clean, capture_output=True, text=True, timeout=60).stdout
     # the simulator is installed under the package's name only: no top-level sim to shadow a user's

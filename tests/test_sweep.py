@@ -76,12 +76,15 @@ duration_s = 15.0
     ("scenario = 'paper_2d_square'\n[set]\n'control.kp' = 1.0\n[axes]\n'control.kp' = [2.0]\n", "axes.control.kp: also fixed by set.control.kp"),
     ("scenario = 'paper_2d_square'\n[axes\n", "not valid TOML"),
 ])
-def test_a_bad_study_is_one_line_naming_the_key_and_nothing_runs(tmp_path, text, message):
+def test_a_bad_study_is_one_line_naming_the_key_and_nothing_runs(tmp_path, monkeypatch, capsys, text, message):
+    from bpe_mav.cli import main
+
     f = study_file(tmp_path, text)
-    proc = cli(str(f), cwd=tmp_path, timeout=60)
-    assert proc.returncode == 2, proc.stderr
-    lines = proc.stderr.strip().splitlines()
-    assert len(lines) == 1 and lines[0].startswith(f"bpe-mav sweep: error: {f}: ") and message in lines[0], proc.stderr
+    monkeypatch.chdir(tmp_path)
+    assert main(["sweep", str(f)]) == 2
+    err = capsys.readouterr().err
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith(f"bpe-mav sweep: error: {f}: ") and message in lines[0], err
     assert not (tmp_path / "studies").exists()
 
 
@@ -109,6 +112,10 @@ def test_points_are_every_combination_times_every_seed_keyed_by_what_decides_the
         assert s.control.kp == 0.5 and s.desired.rotation_rate_rad_s == -0.6 and s.duration_s == 15.0
     grid = parse_study("scenario = 'grid'\nruns = 'fly'\n[axes]\nagents = [3, 6]\n").points()
     assert [parse_scenario(p.scenario_toml).n for p in grid] == [3, 6]
+    from bpe_mav.study import load_study, shipped_studies
+
+    assert sorted(shipped_studies()) == ["delay", "rate_vs_mu"]  # by name, as `bpe-mav sweep rate_vs_mu`
+    assert (load_study("rate_vs_mu").size(), load_study("delay").size()) == (50, 40)
     geo = parse_study("scenario = 'paper_2d_square'\n[axes]\n'control.kp' = {start = 0.1, stop = 10.0, num = 3, log = true}\n")
     assert np.allclose(geo.axes[0].values, [0.1, 1.0, 10.0])
 

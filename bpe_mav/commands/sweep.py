@@ -57,7 +57,7 @@ def add(sub) -> None:
                                    "results.csv (a row per point), summary.csv (per setting, over the seeds) and plots/ to the "
                                    "study's folder; started again there, it computes only the points missing. "
                                    "Exit status: 0 when every point is ok, 1 when some failed, 2 for a bad study or flag.")
-    p.add_argument("study", type=Path, help="the study file (TOML)")
+    p.add_argument("study", type=Path, help="the study file (TOML), or a shipped study's name (rate_vs_mu, delay)")
     p.add_argument("--out", type=Path, metavar="DIR", help="the study's folder (default studies/NAME)")
     p.add_argument("--scheduler", type=_scheduler, metavar="ADDRESS",
                    help="an existing Dask cluster's scheduler (tcp://HOST:PORT: dask scheduler / dask worker, dask-jobqueue, ...)")
