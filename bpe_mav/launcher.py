@@ -588,12 +588,20 @@ class Flown:
     commands_sent: tuple[int, ...]
 
 
-def _fly(plan: RunPlan, scenario, out: Path, progress, held) -> tuple[dict, Path, Any]:
-    """The flight itself, in the plan's hosting: its facts, its ground truth and the firmware flown (None: the simulator)."""
+def _fly(plan: RunPlan, scenario, out: Path, progress, held, client) -> tuple[dict, Path, Any]:
+    """The flight itself, in the plan's hosting (on the workers of ``client``'s cluster when
+    given): its facts, its ground truth and the firmware flown (None: the simulator)."""
     from bpe_mav.analysis import convert_tlog
 
     firmware = None
-    if plan.hosting == "in-process":
+    if client is not None:
+        from bpe_mav.cluster import launch_on_cluster
+
+        held()  # (the ports are the workers' machines')
+        facts = launch_on_cluster(scenario.n, plan, out, client, epoch_unix_us=int(time.time()) * 1_000_000,
+                                  progress=progress or (lambda _: None))
+        truth_path = out / "sim.mcap"
+    elif plan.hosting == "in-process":
         held()  # in memory: no ports
         facts = fly_in_process(plan, scenario, out, progress=progress)
         truth_path = out / "sim.mcap"
@@ -620,12 +628,13 @@ def _fly(plan: RunPlan, scenario, out: Path, progress, held) -> tuple[dict, Path
     return facts, truth_path, firmware
 
 
-def fly_plan(plan: RunPlan, out: Path, *, progress=print, ports_held=None) -> Flown:
+def fly_plan(plan: RunPlan, out: Path, *, progress=print, ports_held=None, client=None) -> Flown:
     """Fly ``plan`` into the directory ``out`` (written there first as plan.json): in this
     process, a process each on the built-in simulator, or on real firmware; then read
     the run back from its recordings (bpe_mav/report.py). ``ports_held`` is called once the
     run's processes hold their ports (at the latest when it ends). RunError when a process
-    of it failed, ConfigError when the recordings say it was cut short."""
+    of it failed, ConfigError when the recordings say it was cut short. ``client``: a Dask
+    client whose cluster's workers host the processes (bpe_mav/cluster.py)."""
     from bpe_mav.replay import write_scene
     from bpe_mav.report import report_run
 
@@ -635,13 +644,15 @@ def fly_plan(plan: RunPlan, out: Path, *, progress=print, ports_held=None) -> Fl
     held = ports_held or (lambda: None)
     live = start_live([out], plan.live, scenario.n, progress=progress or print) if plan.live else None
     try:
-        facts, truth_path, firmware = _fly(plan, scenario, out, progress, held)
+        facts, truth_path, firmware = _fly(plan, scenario, out, progress, held, client)
     finally:
         stop_live(live)
     write_scene([out])  # the same scene as the live view's, in every run (scene.mcap)
     extra = {"flavour": plan.flavour, "start": plan.start, "wall_s": facts["wall_s"],
              "controller_restarts": facts["controller_restarts"], "deaths": facts["deaths"],
              "controller_processes": facts.get("controller_processes")}
+    if "placement" in facts:
+        extra["placement"] = facts["placement"]
     if firmware is not None:
         extra["sitl"] = {"autopilot": plan.flavour, "binary": str(firmware.binary), "data": str(firmware.data),
                          "mission_start_unix_us": facts["mission_start_unix_us"], "telemetry_frames": facts["telemetry_frames"]}

@@ -262,13 +262,15 @@ class RunPlan:
                          clock_offsets_s=self.clock_offsets_s, impairment=self.impairment, signing_key=signing_key,
                          progress_every_s=10.0, record_flush_s=self.flush_s("sim"))
 
-    def controller_config(self, vehicle: int, *, link: str, mission_start_unix_us: int, signing_key: bytes | None = None):
-        """Vehicle ``vehicle``'s (0-based) controller for this run (controller/core.py: ControllerConfig)."""
+    def controller_config(self, vehicle: int, *, link: str, mission_start_unix_us: int, signing_key: bytes | None = None,
+                          swarm_hosts: tuple[str, ...] = ()):
+        """Vehicle ``vehicle``'s (0-based) controller for this run (controller/core.py: ControllerConfig);
+        ``swarm_hosts``: each vehicle's controller's host, when they are not all this one."""
         from bpe_mav.controller.core import ControllerConfig
 
         return ControllerConfig(response_files=response_files(self.response, self.scenario().vehicle.response),vehicle=vehicle, link=link, mission_start_unix_us=mission_start_unix_us, lockstep=self.lockstep,
-                                swarm_base_port=self.swarm_base_port, signing_key=signing_key, stamp_bearings=self.stamp_bearings,
-                                telemetry_rate_hz=self.telemetry_rate_hz,
+                                swarm_base_port=self.swarm_base_port, swarm_hosts=swarm_hosts, signing_key=signing_key,
+                                stamp_bearings=self.stamp_bearings, telemetry_rate_hz=self.telemetry_rate_hz,
                                 response=self.response, command=self.command, lead_s=self.lead_s, record_flush_s=self.flush_s("controller"))
 
     def swarm_options(self):

@@ -48,7 +48,6 @@ METRICS = ("final_delta_m", "final_p_tilde_m", "shape_error_m", "time_to_1e-2_s"
            "rejected_setpoints", "predicted_final_delta_m", "mu", "linearised_rate_per_s")
 ROW_TAIL = ("status", "error", *METRICS, "wall_s", "host", "worker")
 TABLE_EVERY_S = 2.0  # the table and the progress line at most this often while points come in
-CONNECT_TIMEOUT_S = 8.0  # an unreachable scheduler is reported within this
 
 
 def run_point(point: Point, keep: str | None = None) -> dict[str, Any]:
@@ -270,19 +269,6 @@ def _dashboard(client: Any) -> str | None:
 
 def _n_workers(client: Any) -> int:
     return len(client.scheduler_info().get("workers", {}))
-
-
-def connect(address: str) -> Any:
-    """A client of the Dask scheduler at ``address`` (tcp://HOST:PORT); ConfigError in one
-    line when none answers within CONNECT_TIMEOUT_S."""
-    from distributed import Client
-
-    try:
-        return Client(address, timeout=f"{CONNECT_TIMEOUT_S}s")
-    except (OSError, TimeoutError) as exc:
-        raise ConfigError(f"--scheduler {address}: no scheduler answered within {CONNECT_TIMEOUT_S:g} s ({exc.__class__.__name__})") from None
-    except (Exception, MemoryError) as exc:  # something answered that does not speak Dask's protocol
-        raise ConfigError(f"--scheduler {address}: what answered there is not a Dask scheduler ({exc.__class__.__name__})") from None
 
 
 def _claim(out: Path, study: Study) -> None:

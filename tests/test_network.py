@@ -9,6 +9,7 @@ Needs root (CI runs as root) and iproute2.
 """
 
 import os
+from pathlib import Path
 import shutil
 import subprocess
 import sys
@@ -50,7 +51,18 @@ class Hosts:
             _ip("-n", ns, "addr", "add", f"{addr}/24", "dev", f"v{tag}{h}")
             _ip("-n", ns, "link", "set", f"v{tag}{h}", "up")
             _ip("-n", ns, "link", "set", "lo", "up")
-        self.tag = tag
+        self.tag, self.k = tag, k
+
+    def join_root(self) -> str:
+        """This (the root) namespace on the bridge too, at 10.88.<k>.254: its address."""
+        tag, sw = self.tag, self.names["sw"]
+        _ip("link", "add", f"r{tag}", "type", "veth", "peer", "name", f"q{tag}")
+        _ip("link", "set", f"q{tag}", "netns", sw)
+        _ip("-n", sw, "link", "set", f"q{tag}", "master", "br0")
+        _ip("-n", sw, "link", "set", f"q{tag}", "up")
+        _ip("addr", "add", f"10.88.{self.k}.254/24", "dev", f"r{tag}")
+        _ip("link", "set", f"r{tag}", "up")
+        return f"10.88.{self.k}.254"
 
     def shape(self, host: str, rate: str, latency_ms: int) -> None:
         ns = self.names[host]
@@ -145,3 +157,52 @@ def truth_summary_of(run) -> np.ndarray:
     from bpe_mav.formation.metrics import delta_series, norms
 
     return norms(delta_series(run.positions_m, run.desired_m))
+
+
+def test_run_on_a_dask_cluster_spreads_the_swarm_over_the_workers_hosts(configs, tmp_path, hosts):
+    """run --scheduler: a Dask scheduler here, a worker in each of three namespaces (one
+    named "simulator"); the simulator goes to that one, the two controller processes (--pack
+    2) to the others, MAVLink between them over the bridge, and the run flies as on one
+    machine (the offline law within 2e-3 at every second)."""
+    from distributed import Client
+
+    root = hosts.join_root()
+    file = tmp_path / "scheduler.json"
+    dask = str(Path(sys.executable).parent / "dask")
+    procs = [subprocess.Popen([dask, "scheduler", "--host", root, "--port", "0", "--no-dashboard", "--scheduler-file", str(file)],
+                              stdout=subprocess.DEVNULL, stderr=open(tmp_path / "scheduler.log", "w"))]
+    try:
+        deadline = time.monotonic() + 60
+        while not file.exists():
+            assert time.monotonic() < deadline and procs[0].poll() is None, (tmp_path / "scheduler.log").read_text()
+            time.sleep(0.05)
+        for h, name in (("a", "a"), ("sim", "simulator"), ("b", "b")):
+            procs.append(hosts.popen(h, [dask, "worker", "--scheduler-file", str(file), "--host", hosts.addr[h], "--nthreads", "1",
+                                         "--name", name, "--no-dashboard"], open(tmp_path / f"worker_{name}.log", "w")))
+        with Client(scheduler_file=str(file), timeout="30s") as client:
+            client.wait_for_workers(3, timeout=60)
+            address = client.scheduler.address
+        out = tmp_path / "run"
+        cfg = configs / "paper_2d_square.toml"
+        run = subprocess.run([sys.executable, "-m", "bpe_mav.cli", "run", str(cfg), "--duration", "20", "--pack", "2",
+                              "--scheduler", address, "--out", str(out)], capture_output=True, text=True, timeout=240)
+        assert run.returncode == 0, run.stdout + run.stderr
+    finally:
+        for p in procs:
+            p.terminate()
+        for p in procs:
+            try:
+                p.wait(20)
+            except subprocess.TimeoutExpired:
+                p.kill()
+    import json
+
+    placed = json.loads((out / "summary.json").read_text())["placement"]
+    a, b, s = hosts.addr["a"], hosts.addr["b"], hosts.addr["sim"]
+    assert placed["simulator"] == s and placed["controllers"] == [a, b] and placed["vehicles"] == [a, a, b, b]
+    assert sorted(p.name for p in out.glob("*.mcap")) == ["controller_1.mcap", "controller_2.mcap", "controller_3.mcap",
+                                                          "controller_4.mcap", "scene.mcap", "sim.mcap"]
+    sc = load_scenario(cfg)
+    flown = truth_summary(load_truth(out / "sim.mcap", sc), sc).delta_norm
+    every_second = np.arange(0, 1001, 50)
+    assert np.abs(flown[every_second] - _predicted(cfg)[every_second]).max() < 2e-3

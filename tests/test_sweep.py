@@ -88,6 +88,19 @@ def test_a_bad_study_is_one_line_naming_the_key_and_nothing_runs(tmp_path, monke
     assert not (tmp_path / "studies").exists()
 
 
+def test_flags_that_do_not_apply_are_one_line(tmp_path, monkeypatch, capsys):
+    from bpe_mav.cli import main
+
+    f = study_file(tmp_path, OFFLINE)
+    monkeypatch.chdir(tmp_path)
+    assert main(["sweep", str(f), "--keep"]) == 2
+    assert capsys.readouterr().err.strip() == (f"bpe-mav sweep: error: --keep: {f} runs the offline law, which records nothing "
+                                               "(runs = \"fly\" or \"run\" do)")
+    assert main(["sweep", str(f), "--scheduler", "tcp://127.0.0.1:1", "--workers", "2"]) == 2
+    assert capsys.readouterr().err.strip() == "bpe-mav sweep: error: --workers: only for the local cluster (an existing cluster has its own workers)"
+    assert not (tmp_path / "studies").exists()
+
+
 def test_points_are_every_combination_times_every_seed_keyed_by_what_decides_them(tmp_path):
     study = parse_study(OFFLINE + "\n'control.max_speed_m_s' = {uniform = [1.0, 3.0], draws = 3}\n", "s.toml")
     points = study.points()

@@ -21,7 +21,7 @@ def cmd_controller(args: argparse.Namespace) -> int:
     from bpe_mav.controller.host import Host, open_controller
     from bpe_mav.mavlink.codec import load_key
 
-    plan = plan_only(args, "controller", {"record", "mission_start_us", "mission_start", "key_file"}) if args.plan is not None else None
+    plan = plan_only(args, "controller", {"record", "mission_start_us", "mission_start", "key_file", "swarm_hosts"}) if args.plan is not None else None
     if plan is None and args.config is None:
         raise ConfigError("give a scenario (CONFIG), or a run's plan (--plan)")
     scenario = plan.scenario() if plan is not None else load_scenario(args.config)
@@ -46,7 +46,8 @@ def cmd_controller(args: argparse.Namespace) -> int:
         for k, v in enumerate(vehicles):
             link = args.link[k] if args.link else f"udpin:0.0.0.0:{14540 + v - 1}"
             if plan is not None:
-                cfg = plan.controller_config(v - 1, link=link, mission_start_unix_us=start, signing_key=key)
+                cfg = plan.controller_config(v - 1, link=link, mission_start_unix_us=start, signing_key=key,
+                                             swarm_hosts=tuple(args.swarm_hosts.split(",")) if args.swarm_hosts else ())
                 ctls.append(open_controller(scenario, cfg, record=args.record[k] if args.record else None))
                 continue
             cfg = ControllerConfig(response_files=response_files(args.response, scenario.vehicle.response),

@@ -18,7 +18,7 @@ from bpe_mav.launcher import busy_port, run_ports
 from bpe_mav.plan import PACK_AUTO_FROM, PACK_AUTO_PROCESSES
 
 
-PLAN_FLAGS_ALLOWED = {"plan", "out", "overwrite", "live", "command", "func"}  # what run --plan may be given besides the plan
+PLAN_FLAGS_ALLOWED = {"plan", "out", "overwrite", "live", "scheduler", "command", "func"}  # what run --plan may be given besides the plan
 
 
 def _sitl_spec(args: argparse.Namespace):
@@ -117,6 +117,11 @@ def cmd_run(args: argparse.Namespace) -> int:
         raise ConfigError("give a scenario (CONFIG) or a run's plan (--plan runs/NAME/plan.json)")
     # the ports are chosen under a lock held until this run's processes hold them, so that two
     # runs started at once never choose the same free ports
+    if args.scheduler is not None:
+        clash = [flag for flag, on in (("--in-process", args.in_process), ("--sitl", args.sitl), ("--sign", args.sign),
+                                       ("--restart", args.restart), ("--live", args.live)) if on]
+        if clash:
+            raise ConfigError(f"--scheduler: not with {', '.join(clash)} (the run's processes go to the cluster's workers)")
     release_ports = port_lock()
     plan = _replayed_plan(args) if args.plan is not None else run_plan(args)
     scenario = plan.scenario()
@@ -130,11 +135,19 @@ def cmd_run(args: argparse.Namespace) -> int:
         raise Terminated()
 
     signal.signal(signal.SIGTERM, terminated)  # the in-process swarm stops gracefully on it instead (launcher.fly_in_process)
+    client = None
+    if args.scheduler is not None:
+        from bpe_mav.cluster import connect
+
+        client = connect(args.scheduler)
     try:
-        flown = fly_plan(plan, out, progress=lambda line: print(line, flush=True), ports_held=release_ports)
+        flown = fly_plan(plan, out, progress=lambda line: print(line, flush=True), ports_held=release_ports, client=client)
     except Terminated:
         print(f"bpe-mav run: stopped by SIGTERM: its processes stopped, the recordings so far kept in {out}/", file=sys.stderr)
         return 128 + signal.SIGTERM
+    finally:
+        if client is not None:
+            client.close()
     truth, summary, predicted, delay, data = flown.truth, flown.summary, flown.predicted, flown.delay_s, flown.data
     speed = truth.t_s[-1] - truth.t_s[0]
     wall = data["wall_s"]
@@ -193,6 +206,9 @@ def add(sub) -> None:
     p.add_argument("--in-process", action="store_true",
                    help="fly the simulator and every controller in this one process over in-memory links "
                         "(the same MAVLink bytes and recordings; no ground-station stream)")
+    p.add_argument("--scheduler", metavar="ADDRESS",
+                   help="place the simulator and the controller processes on the workers of the Dask cluster at ADDRESS (tcp://HOST:PORT): "
+                        "the simulator on the first worker, the controllers (--pack K a process) on the others, MAVLink over UDP between them")
     p.add_argument("--live", type=live_address, metavar="[HOST:]PORT",
                    help="serve the run to Foxglove as it flies: a Foxglove WebSocket on 127.0.0.1 unless a host is given "
                         "(port 0: a free one); the address is printed. The layout: bpe-mav layout")

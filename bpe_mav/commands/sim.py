@@ -25,10 +25,14 @@ def cmd_sim(args: argparse.Namespace) -> int:
     epoch = args.epoch_us if args.epoch_us is not None else int(time.time()) * 1_000_000
     key = load_key(args.key_file) if args.key_file else None
     if args.plan is not None:
-        plan = plan_only(args, "sim", {"epoch_us", "mission_start_us", "record", "key_file", "stats", "live"})
+        plan = plan_only(args, "sim", {"epoch_us", "mission_start_us", "record", "key_file", "stats", "live", "controller_host"})
         scenario = plan.scenario()
         cfg = plan.sim_config(scenario, epoch_unix_us=epoch, signing_key=key,
                               mission_start_unix_us=args.mission_start_us if args.mission_start_us is not None else epoch)
+        if args.controller_host != "127.0.0.1":  # the run's controllers on other hosts (run --scheduler)
+            from dataclasses import replace
+
+            cfg = replace(cfg, controller_host=args.controller_host)
         return _simulate(scenario, cfg, args)
     if (args.config is None) == (args.count is None):
         raise ConfigError("give a scenario file or --count N (not both)")

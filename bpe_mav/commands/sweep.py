@@ -19,10 +19,13 @@ def _scheduler(text: str) -> str:
 
 def cmd_sweep(args: argparse.Namespace) -> int:
     from bpe_mav.study import load_study
-    from bpe_mav.sweeps import connect, sweep
+    from bpe_mav.cluster import connect
+    from bpe_mav.sweeps import sweep
 
     study = load_study(args.study)
     points = study.points()  # every point checked before a cluster is started or reached
+    if args.keep and study.runs == "simulate":
+        raise ConfigError(f"--keep: {args.study} runs the offline law, which records nothing (runs = \"fly\" or \"run\" do)")
     if args.scheduler and args.workers:
         raise ConfigError("--workers: only for the local cluster (an existing cluster has its own workers)")
     if not args.verbose:  # Dask's own lines (workers, comms, a comm closed at shutdown) only with -v
