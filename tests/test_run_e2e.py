@@ -197,4 +197,4 @@ def test_a_bad_plan_is_one_line(tmp_path):
         proc = bpe_mav("run", "--plan", str(bad), "--out", str(tmp_path / key), check=False)
         assert proc.returncode == 2 and says in proc.stderr and len(proc.stderr.strip().splitlines()) == 1, proc.stderr
     both = bpe_mav("run", "--plan", str(good / "plan.json"), "--duration", "5", check=False)
-    assert both.returncode == 2 and "give only --out, --overwrite and --live (got --duration)" in both.stderr
+    assert both.returncode == 2 and "give only --out, --overwrite, --live and --scheduler (got --duration)" in both.stderr

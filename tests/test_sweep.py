@@ -319,3 +319,18 @@ def test_a_point_run_by_bpe_mav_run_flies_as_the_swarm_in_one_process(cluster, t
     for k in ("final_delta_m", "shape_error_m", "min_distance_m", "predicted_final_delta_m"):
         assert row[k] == pytest.approx(flown[k], abs=1e-9), k
     assert row["rejected_setpoints"] == 0
+
+
+def test_run_on_a_scheduler_refuses_what_cannot_go_there_in_one_line(tmp_path, monkeypatch, capsys):
+    from bpe_mav.cli import main
+
+    monkeypatch.chdir(tmp_path)
+    assert main(["run", "paper_2d_square", "--scheduler", "tcp://127.0.0.1:1", "--in-process", "--live", "0"]) == 2
+    assert capsys.readouterr().err.strip() == ("bpe-mav run: error: --scheduler: not with --in-process, --live "
+                                               "(the run's processes go to the cluster's workers)")
+    t0 = time.monotonic()
+    assert main(["run", "paper_2d_square", "--scheduler", "tcp://127.0.0.1:1", "--duration", "2"]) == 2
+    assert time.monotonic() - t0 < 10
+    assert capsys.readouterr().err.strip().splitlines()[-1] == ("bpe-mav run: error: --scheduler tcp://127.0.0.1:1: no scheduler "
+                                                                "answered within 8 s (OSError)")
+    assert not (tmp_path / "runs").exists()  # nothing written

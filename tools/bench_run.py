@@ -81,7 +81,7 @@ def lockstep(base: int) -> None:
               f"p50 {timing['answer_latency_p50_ms']:.2f} ms, p99 {timing['answer_latency_p99_ms']:.2f} ms", flush=True)
 
 
-def swarm(n: int, seconds: float, base: int, pack: int) -> None:
+def swarm(n: int, seconds: float, base: int, pack: int, client=None) -> None:
     tmp = Path(tempfile.mkdtemp())
     cfg = tmp / f"grid_{n}.toml"
     cfg.write_text(grid_scenario_toml(n, rate_hz=20.0))
@@ -91,7 +91,12 @@ def swarm(n: int, seconds: float, base: int, pack: int) -> None:
                    base_port=base, swarm_base_port=base + 2000, gcs_port=None, frame_rate_hz=50.0, telemetry_rate_hz=50.0, pack=pack)
     out.mkdir()
     plan.write(out / PLAN_FILE)
-    launch(n, plan, out, epoch_unix_us=int(time.time()) * 1_000_000, progress=lambda _: None)
+    if client is None:
+        launch(n, plan, out, epoch_unix_us=int(time.time()) * 1_000_000, progress=lambda _: None)
+    else:  # on a Dask cluster's workers (bpe_mav/cluster.py; tools/bench_cluster.py makes one over namespaces)
+        from bpe_mav.cluster import launch_on_cluster
+
+        launch_on_cluster(n, plan, out, client, epoch_unix_us=int(time.time()) * 1_000_000, progress=lambda _: None)
     st = last_stats(out / "sim.mcap")
     fresh = np.array([v["frames_fresh"] / max(1, v["frames_offboard"]) for v in st["vehicles"]])
     ctl = controller_stats(out, n)[::pack]  # cpu_s and max_rss_kb are of the process: its first vehicle's file says

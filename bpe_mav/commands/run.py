@@ -96,7 +96,7 @@ def _replayed_plan(args: argparse.Namespace):
     defaults = vars(build_parser().parse_args(["run", "--plan", str(args.plan)]))
     given = sorted(k for k, v in vars(args).items() if k not in PLAN_FLAGS_ALLOWED and defaults.get(k) != v)
     if given:
-        raise ConfigError(f"--plan {args.plan}: the plan holds every setting of the run; give only --out, --overwrite and --live "
+        raise ConfigError(f"--plan {args.plan}: the plan holds every setting of the run; give only --out, --overwrite, --live and --scheduler "
                           f"(got --{given[0].replace('_', '-')})")
     plan = replace(RunPlan.read(args.plan), live=args.live)  # a live view is this run's, not the plan's
     if plan.hosting == "in-process" or plan.sitl is not None:
@@ -122,6 +122,11 @@ def cmd_run(args: argparse.Namespace) -> int:
                                        ("--restart", args.restart), ("--live", args.live)) if on]
         if clash:
             raise ConfigError(f"--scheduler: not with {', '.join(clash)} (the run's processes go to the cluster's workers)")
+    client = None
+    if args.scheduler is not None:  # before anything is written
+        from bpe_mav.cluster import connect
+
+        client = connect(args.scheduler)
     release_ports = port_lock()
     plan = _replayed_plan(args) if args.plan is not None else run_plan(args)
     scenario = plan.scenario()
@@ -135,11 +140,6 @@ def cmd_run(args: argparse.Namespace) -> int:
         raise Terminated()
 
     signal.signal(signal.SIGTERM, terminated)  # the in-process swarm stops gracefully on it instead (launcher.fly_in_process)
-    client = None
-    if args.scheduler is not None:
-        from bpe_mav.cluster import connect
-
-        client = connect(args.scheduler)
     try:
         flown = fly_plan(plan, out, progress=lambda line: print(line, flush=True), ports_held=release_ports, client=client)
     except Terminated:
