@@ -13,6 +13,7 @@ nav:
   - Autopilots: autopilots.md
   - Ground stations and SDKs: clients.md
   - Watching in Foxglove: live.md
+  - Studies: studies.md
   - Design: design.md
   - Benchmarks: benchmarks.md
   - Testing: testing.md

@@ -243,6 +243,7 @@ def plot_study(folder: Path, study, rows: list[dict]) -> list[Path]:
             for combo in ([None] if pooled else combos):
                 mine = ok if combo is None else [r for r in ok if tuple(json.dumps(r.get(a)) for a in others) == combo]
                 name = "all settings pooled" if combo is None else (", ".join(f"{a} = {json.loads(c)}" for a, c in zip(others, combo)) or metric)
+                colour = None
                 for series, style in ((metric, "-"), ("predicted_final_delta_m", "--")):
                     if series == "predicted_final_delta_m" and (metric != "final_delta_m" or study.runs == "simulate"):
                         continue
@@ -252,7 +253,9 @@ def plot_study(folder: Path, study, rows: list[dict]) -> list[Path]:
                         stats.append((np.median(ys), min(ys), max(ys)) if ys else (np.nan, np.nan, np.nan))
                     med, lo, hi = (np.array(c, dtype=float) for c in zip(*stats))
                     x = np.array(xs, dtype=float) if numeric else np.arange(len(xs))
-                    line, = ax.plot(x, med, style, marker="o", ms=3, label=name if style == "-" else f"{name} (offline law)")
+                    line, = ax.plot(x, med, style, marker="o", ms=3, color=colour,
+                                    label=name if style == "-" else f"{name} (offline law)")
+                    colour = line.get_color()
                     if style == "-" and len(study.seeds) > 1:
                         ax.fill_between(x, lo, hi, color=line.get_color(), alpha=0.2, lw=0)
             if not numeric:

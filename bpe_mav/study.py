@@ -160,7 +160,7 @@ class _Bases:
             data["duration_s"] = values["duration_s"]
         text = scenario_toml(data)
         sc = parse_scenario(text, where)  # ConfigError names the point and the key
-        return Point(runs=s.runs, settings=settings, seed=seed, scenario_toml=sc.to_toml(), duration_s=sc.duration_s,
+        return Point(runs=s.runs, settings=settings, seed=seed, scenario_toml=text, duration_s=sc.duration_s,
                      stamp_bearings=values.get("stamp_bearings", True), flavour=values.get("flavour", "px4"),
                      start=values.get("start", "paper"), mu_window_s=s.mu_window_s)
 

@@ -2,7 +2,7 @@
 
 ``sweep(study)`` starts a local cluster on the machine's cores (a worker process per core,
 one thread and one BLAS thread each: Dask's nanny sets OMP/MKL/OPENBLAS_NUM_THREADS=1 in
-every worker it starts), or uses the cluster of the ``client`` it is given, and submits
+every worker it starts; Dask's profiler off), or uses the cluster of the ``client`` it is given, and submits
 every point of the study not already computed. Each point is a pure function of itself
 (``run_point``): the offline sampled law (``simulate``), the swarm in one process over
 in-memory MAVLink in lockstep (``fly``), or a real ``bpe-mav run`` in lockstep (processes
@@ -158,7 +158,10 @@ def sweep(study: Study | str | Path, *, client: Any = None, out: str | Path | No
         The study's folder (default ``studies/NAME``); a study started again there
         computes only what is missing.
     keep
-        Keep each flown point's recordings under ``out/flights/KEY``.
+        Keep each flown point's recordings under ``out/flights/KEY`` (written there by the
+        workers: on machines of their own, ``out`` on a file system they share).
+    workers
+        The local cluster's worker processes.
     progress
         Called with a line now and then (points done, failed, rate, time left).
 
@@ -179,14 +182,15 @@ def sweep(study: Study | str | Path, *, client: Any = None, out: str | Path | No
     computed = 0
     compute_wall_s = 0.0
     if todo:
-        own = client is None
         cluster = None
-        if own:
+        if client is None:
+            import dask
             from distributed import Client, LocalCluster
 
             quiet = logging.getLogger("distributed").getEffectiveLevel() >= logging.ERROR
-            cluster = LocalCluster(n_workers=workers or os.cpu_count() or 1, threads_per_worker=1, processes=True,
-                                   dashboard_address=":0", silence_logs=logging.ERROR if quiet else logging.INFO)
+            with dask.config.set({"distributed.worker.profile.enabled": False}):  # its sampling of the stack, 4-5% of a point
+                cluster = LocalCluster(n_workers=workers or os.cpu_count() or 1, threads_per_worker=1, processes=True,
+                                       dashboard_address=":0", silence_logs=logging.ERROR if quiet else logging.INFO)
             client = Client(cluster)
         try:
             dashboard = _dashboard(client)

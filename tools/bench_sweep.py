@@ -5,9 +5,12 @@
 
 offline: a study of ``--points`` points of the offline sampled law (the paper's square,
 10 s each, a seeded initial spread), computed by a plain loop over ``run_point`` in this
-process, then by ``bpe_mav.sweep`` on a local cluster of ``--workers`` processes (started
-before the clock starts, as a study on a running cluster sees it); the loop's half before
-the sweep and half after. Prints points a second of each, the ratio, and the scheduling
+process, then by ``bpe_mav.sweep`` on a local cluster of ``--workers`` processes made as
+``sweep`` makes its own (Dask's profiler off), started before the clock starts, as a study
+on a running cluster sees it; the loop's half before
+the sweep and half after; and, for the machine's own ceiling, the points split between
+``--workers`` plain processes (multiprocessing, no Dask). Prints points a second of
+each, the ratios, and the scheduling
 overhead a point: the workers' time from the first point submitted to the last one back,
 beyond the points' own compute time, per point.
 
@@ -31,6 +34,14 @@ from bpe_mav.study import parse_study  # noqa: E402
 from bpe_mav.sweeps import run_point, sweep  # noqa: E402
 
 
+def loop(part: list) -> float:
+    """The points one after the other in this process: seconds a point."""
+    t0 = time.perf_counter()
+    for p in part:
+        run_point(p)
+    return (time.perf_counter() - t0) / len(part)
+
+
 def offline(points: int, workers: int) -> None:
     from distributed import Client, LocalCluster
 
@@ -49,15 +60,17 @@ duration_s = 10.0
     study = parse_study(text)
     pts = study.points()
 
-    def loop(part: list) -> float:
-        t0 = time.perf_counter()
-        for p in part:
-            run_point(p)
-        return (time.perf_counter() - t0) / len(part)
-
     before = loop(pts[: len(pts) // 2])  # the loop before and after the sweep: this machine's speed drifts
-    with tempfile.TemporaryDirectory() as tmp, LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                                                            dashboard_address=None) as cluster, Client(cluster) as client:
+    import multiprocessing
+
+    with multiprocessing.get_context("spawn").Pool(workers) as pool:  # the machine's own ceiling: plain processes, no Dask
+        t0 = time.perf_counter()
+        pool.map(loop, [pts[k::workers] for k in range(workers)])
+        plain_s = time.perf_counter() - t0
+    import dask
+
+    with tempfile.TemporaryDirectory() as tmp, dask.config.set({"distributed.worker.profile.enabled": False}), \
+            LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None) as cluster, Client(cluster) as client:
         client.wait_for_workers(workers)
         result = sweep(study, client=client, out=Path(tmp) / "study")
     after = loop(pts[len(pts) // 2:])
@@ -66,6 +79,8 @@ duration_s = 10.0
     n = len(pts)
     print(f"{n} offline points (the paper's square, 10 s each): a loop {1 / per_point:.1f} points/s ({per_point * 1e3:.1f} ms a point: "
           f"{before * 1e3:.1f} before the sweep, {after * 1e3:.1f} after)")
+    print(f"{workers} plain processes (multiprocessing, the points split between them, no Dask): {n / plain_s:.1f} points/s "
+          f"({plain_s:.1f} s, start-up included): {per_point * n / plain_s:.2f}x the loop")
     print(f"sweep on {workers} workers: {n / result.compute_wall_s:.1f} points/s from the first point submitted to the last back "
           f"({result.compute_wall_s:.1f} s): {per_point * n / result.compute_wall_s:.2f}x the loop; {n / result.wall_s:.1f} points/s "
           f"({result.wall_s:.1f} s) with the points checked, the tables and the plots")
