@@ -220,7 +220,7 @@ duration_s = 60.0
     t = threading.Thread(target=lambda: result.update(r=sweep(f, client=cluster, out=tmp_path / "out")))
     t.start()
     deadline = time.monotonic() + 60
-    while not cluster.processing().get(victim_addr):
+    while not (held := cluster.processing().get(victim_addr)):
         assert time.monotonic() < deadline and t.is_alive(), "the victim never took a point"
         time.sleep(0.01)
     os.killpg(victim.pid, signal.SIGKILL)
@@ -230,7 +230,8 @@ duration_s = 60.0
     done = result["r"]
     assert (done.computed, done.failed) == (9, 0)
     rows = read_table(done.table)
-    assert victim_addr not in {r["worker"] for r in rows}  # its point was computed by another worker
+    lost = {k.split("-")[3] for k in held}  # (tasks of one point each: bpe-mav-points-KEY-1)
+    assert lost and all(r["worker"] != victim_addr for r in rows if r["key"] in lost)  # its points computed by other workers
     for row, p in zip(rows, parse_study(text, str(f)).points()):
         same(row, run_point(p))
 
