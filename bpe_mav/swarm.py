@@ -96,12 +96,12 @@ class Swarm:
         moved = True
         while moved:
             moved = False
-            for h, link, swarm in self._ends:  # the vehicle's link first, as a lockstep host reads it
-                if link.inbox:
-                    h.on_vehicle()
-                    moved = True
+            for h, link, swarm in self._ends:  # the neighbours first, as a host reads them (controller/host.py)
                 if swarm.inbox:
                     h.on_swarm()
+                    moved = True
+                if link.inbox:
+                    h.on_vehicle()
                     moved = True
         complete(self.hosted)
         now = time.monotonic()

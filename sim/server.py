@@ -517,7 +517,9 @@ class Simulator:
         for k, data in enumerate(chunks):
             gpi = gpi_ms if k == last else None
             if self.down is not None and not self.starting:
-                self.down[v.index].push((data, gpi), self.now_s)
+                # keyed by the frame's time, the chunk's place and its first message (sim/impairment.py)
+                self.down[v.index].push((data, gpi), self.now_s, k << 24 | data[7] | data[8] << 8 | data[9] << 16,
+                                        round(self.now_s * 1000))
             else:
                 self._deliver(v.index, data, gpi)
 
@@ -569,7 +571,9 @@ class Simulator:
                             self.answered_ms[v.index] = echo
                             self.answer_latency.add(time.monotonic() - self.published_wall[echo])
                     if self.up is not None and not self.starting:
-                        self.up[v.index].push(msg, t, 1 + msg.get_msgId())  # a stream per message id (sim/impairment.py)
+                        # keyed by what it is and the instant it answers, else when it came (sim/impairment.py)
+                        mid = msg.get_msgId()
+                        self.up[v.index].push(msg, t, mid, msg.time_boot_ms if mid == SET_POSITION_TARGET_LOCAL_NED else round(t * 1000))
                     else:
                         self._send(v, OFFBOARD_LINK, v.handle(msg, t, OFFBOARD_LINK))
         self._apply_uplink(t)

@@ -58,7 +58,8 @@ def test_a_bad_scenario_is_one_error_naming_it(tmp_path):
 def test_an_impaired_flight_in_lockstep_is_repeatable():
     """Latency, jitter, duplicates and reordering on every link, seeded: two flights give the
     same |delta| to the bit. (Each controller's 1 Hz HEARTBEAT goes out on its wall clock;
-    drawn from the setpoints' generator it made them differ: 2.1214 against 2.1233 m at 40 s.)"""
+    drawing in turn with the setpoints it made them differ, 2.1214 against 2.1233 m at 40 s:
+    each packet's fate is now drawn from its own key, sim/impairment.py.)"""
     from bpe_mav.scenario import LinkImpairment
 
     link = LinkImpairment(latency_s=0.1, jitter_s=0.02, duplicate=0.05, reorder=0.05, seed=3)

@@ -204,6 +204,7 @@ class Controller:
         self.clock = MissionClock(config.mission_start_unix_us)
         self.table = NeighbourTable(self.neighbours, self.clock)
         self.positions: dict[int, np.ndarray] = {}  # neighbour index -> scenario coordinates
+        self.previous_positions: dict[int, np.ndarray] = {}  # ... of the fix before (table.previous)
         self.fused = {j: SharedPosition() for j in range(scenario.n)}
         key = config.signing_key
         self.codec = Codec(self.sysid, MAV_COMP_ID_ONBOARD_COMPUTER, signing_key=key)
@@ -501,6 +502,8 @@ class Controller:
                 if not self.cfg.lockstep:
                     self._heard_for_instant(src, fix)
                 self._clock_sample(src, fix)
+                if src in self.positions:
+                    self.previous_positions[src] = self.positions[src]
                 self.positions[src] = self.scenario.from_enu(fix.enu_m)
                 if self.recording:
                     self._record("/controller/neighbour_fix", {
@@ -565,7 +568,11 @@ class Controller:
             # latest position there is, stamped with its time, is used.
             if self.cfg.lockstep:
                 for j in self.neighbours:
-                    ok = ms_prev in self.arrived[j]  # its position of that instant came (a newer one does not say so)
+                    # its position of that instant came (a newer one does not say so). It is
+                    # here if it ever comes: relayed before its controller answered, so before
+                    # the simulator published our instant, and a host reads its neighbours
+                    # before its vehicle (controller/host.py)
+                    ok = ms_prev in self.arrived[j]
                     self.pace.add(j, ok)
                     if self.pace.waited_in_lockstep(j, ok):
                         expected.add(j)
@@ -656,9 +663,9 @@ class Controller:
     def _finish_step(self) -> None:
         self._settle()
         assert self.pending is not None
-        boot_ms, _, received_wall, _ = self.pending
+        boot_ms, _, received_wall, expected = self.pending
         self.pending = None
-        plan = self._plan()
+        plan = self._plan(self._held(boot_ms, expected) if self.cfg.lockstep else None)
         if isinstance(plan, StepPlan):
             self.awaiting = (boot_ms, received_wall, plan)  # the law is evaluated by complete_steps
         elif plan is not None:
@@ -692,8 +699,25 @@ class Controller:
         if not self.cfg.lockstep and self.phase == Phase.FLY:
             self.sleep.stepped(boot_ms, received_wall, self.step_cadence.next_ms)
 
-    def _plan(self) -> "Target | StepPlan | None":
-        """What to send for the latest own position: a Target, a StepPlan for the law, or None to send nothing."""
+    def _held(self, boot_ms: int, expected: set[int]) -> dict[int, tuple[PositionFix, np.ndarray] | None]:
+        """Lockstep: the neighbours not waited for whose position of our instant (or later) is
+        here, each with the fix before it (None: none). Whether such a position came before
+        the step ends depends on how the processes' reads fell, so it is not used: the step
+        takes the one before, which surely came if it ever does (``_start_step``), and an
+        impaired run is as repeatable as a clean one."""
+        held: dict[int, tuple[PositionFix, np.ndarray] | None] = {}
+        latest, previous = self.table.latest, self.table.previous
+        for j in self.neighbours:
+            fix = latest.get(j)
+            if j in expected or fix is None or fix.time_boot_ms < boot_ms:
+                continue
+            old = previous.get(j)
+            held[j] = (old, self.previous_positions[j]) if old is not None and old.time_boot_ms < boot_ms else None
+        return held
+
+    def _plan(self, held: dict[int, tuple[PositionFix, np.ndarray] | None] | None = None) -> "Target | StepPlan | None":
+        """What to send for the latest own position: a Target, a StepPlan for the law, or None
+        to send nothing; ``held``: neighbours' bearings made from an older fix (``_held``)."""
         fix, t = self.own_fix, self.own_time_s
         if self.phase == Phase.CONNECT and not self.cfg.lockstep and fix is not None and self.armed and self.profile is not None \
                 and self.custom_mode is not None and self.profile.is_offboard(self.custom_mode):
@@ -713,7 +737,7 @@ class Controller:
             return self.formation.hold(fix, before_start=t < 0.0 and self.phase == Phase.FLY)  # before the mission starts, or after a breach
         step = self.formation
         step.remember(t, p_i)
-        bearings, stale = self.table.bearings(step.own_at, t, self.positions, self.cfg.neighbour_timeout_s)
+        bearings, stale = self.table.bearings(step.own_at, t, self.positions, self.cfg.neighbour_timeout_s, held)
         fresh = {b.index for b in bearings}
         for j in stale:
             if j not in self.stale_reported:

@@ -247,20 +247,15 @@ class Host:
                 except InterruptedError:
                     continue
                 for h in hosted:
-                    # lockstep: own first, as the pace of each neighbour is judged by whether
-                    # its position was here before our next one; real time: neighbours first, so
-                    # a position of theirs that waited with ours (controller/sleep.py) is used now
-                    own, swarm = h.link.fileno(), h.swarm.fileno()
-                    if h.core.cfg.lockstep:
-                        if own in ready:
-                            h.on_vehicle()
-                        if swarm in ready or self._relayed(h):
-                            h.on_swarm()
-                    else:
-                        if swarm in ready or self._relayed(h):
-                            h.on_swarm()
-                        if own in ready:
-                            h.on_vehicle()
+                    # neighbours first: in lockstep, a neighbour's relay of our previous instant,
+                    # sent before its answer and so before our next position, is then always read
+                    # before that position (the step does not depend on how reads fall:
+                    # Controller._held); in real time, a position of theirs that waited with ours
+                    # (controller/sleep.py) is used now
+                    if h.swarm.fileno() in ready or self._relayed(h):
+                        h.on_swarm()
+                    if h.link.fileno() in ready:
+                        h.on_vehicle()
                 moved = bool(self.local)
                 while moved:  # what the controllers relayed to each other meanwhile
                     moved = False

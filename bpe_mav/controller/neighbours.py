@@ -45,6 +45,7 @@ class NeighbourTable:
         self.neighbours = neighbours
         self.clock = clock
         self.latest: dict[int, PositionFix] = {}
+        self.previous: dict[int, PositionFix] = {}  # the fix ``latest`` replaced
         self.fixes_in = 0
         self.clock_offset_s: dict[int, float] = {}  # how far a neighbour's clock runs ahead of ours (re-timed by it)
 
@@ -53,20 +54,24 @@ class NeighbourTable:
         old = self.latest.get(index)
         if old is not None and fix.time_boot_ms <= old.time_boot_ms and fix.time_boot_ms + REBOOT_STEP_MS > old.time_boot_ms:
             return False  # older or duplicate (a large step back means the vehicle rebooted)
+        if old is not None:
+            self.previous[index] = old
         self.latest[index] = fix
         self.fixes_in += 1
         return True
 
-    def mission_time_s(self, index: int) -> float | None:
-        """The latest fix's time on our own mission clock (its own clock less the offset measured)."""
-        fix = self.latest.get(index)
+    def mission_time_s(self, index: int, fix: PositionFix | None = None) -> float | None:
+        """The latest fix's (or ``fix``'s) time on our own mission clock (its own clock less
+        the offset measured)."""
+        fix = fix or self.latest.get(index)
         if fix is None:
             return None
         t = self.clock.mission_time_s(fix.sysid, fix.time_boot_ms)
         return None if t is None else t - self.clock_offset_s.get(index, 0.0)
 
     def bearings(
-        self, own_at: Callable[[float], np.ndarray], t_own_s: float, positions_of: dict[int, np.ndarray], timeout_s: float
+        self, own_at: Callable[[float], np.ndarray], t_own_s: float, positions_of: dict[int, np.ndarray], timeout_s: float,
+        held: dict[int, tuple[PositionFix, np.ndarray] | None] | None = None,
     ) -> tuple[list[Bearing], list[int]]:
         """Bearings to every neighbour fresher than ``timeout_s``; returns (bearings, stale indices).
 
@@ -74,16 +79,26 @@ class NeighbourTable:
         t_j: own_at(t_j) gives our own position then (the caller keeps its recent track),
         so both ends of the bearing belong to one instant, as a synchronised sensor would
         see it, however late the neighbour's position came. positions_of: neighbour
-        index -> its position in scenario coordinates (d,).
+        index -> its position in scenario coordinates (d,). ``held``: neighbours whose
+        bearing is made from another (fix, position) than the latest, None for none at all.
         """
         out, stale = [], []
+        held = held or {}
         for j in self.neighbours:
-            t_j = self.mission_time_s(j)
-            if t_j is None or j not in positions_of or t_own_s - t_j > timeout_s:
+            if j in held:
+                pair = held[j]
+                if pair is None:
+                    stale.append(j)
+                    continue
+                fix, p_j = pair
+            else:
+                fix, p_j = self.latest.get(j), positions_of.get(j)
+            t_j = None if fix is None else self.mission_time_s(j, fix)
+            if t_j is None or p_j is None or t_own_s - t_j > timeout_s:
                 stale.append(j)
                 continue
             t_self = min(t_j, t_own_s)  # a fix newer than our own is paired with our latest
-            rel = positions_of[j] - own_at(t_self)
+            rel = p_j - own_at(t_self)
             dist = float(np.sqrt(rel @ rel))
             if dist < 1e-6:
                 stale.append(j)

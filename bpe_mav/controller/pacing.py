@@ -1,11 +1,12 @@
 """Which neighbours a step waits for: each one's pace over the last steps.
 
 A neighbour is in pace at a step when its position of our previous instant came at all
-(lockstep: it is late only when lost) or its position of our current instant came within
-the wait (real time). Waiting for one that
-is not in pace would only stall the swarm: over a lossy or jittery link, or from a SITL
-instance whose boot times say nothing about ours, the latest position there is, stamped
-with its time, is used instead.
+(lockstep: it is late only when lost; if it came, it has been read, see
+Controller._start_step) or its position of our current instant came within the wait (real
+time). Waiting for one that is not in pace would only stall the swarm: over a lossy or
+jittery link, or from a SITL instance whose boot times say nothing about ours, the latest
+position there is, stamped with its time, is used instead (lockstep: the latest older than
+our instant, Controller._held).
 """
 
 from __future__ import annotations
