@@ -85,12 +85,11 @@ class NeighbourTable:
         out, stale = [], []
         held = held or {}
         for j in self.neighbours:
+            fix: PositionFix | None
+            p_j: np.ndarray | None
             if j in held:
                 pair = held[j]
-                if pair is None:
-                    stale.append(j)
-                    continue
-                fix, p_j = pair
+                fix, p_j = pair if pair is not None else (None, None)
             else:
                 fix, p_j = self.latest.get(j), positions_of.get(j)
             t_j = None if fix is None else self.mission_time_s(j, fix)
