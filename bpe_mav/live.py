@@ -35,7 +35,9 @@ EVERY_NS = int(1e9 / RATE_HZ)  # of flight between scenes, in real time
 # which carries the ground truth the scene shows, once a scene; the controllers' (their steps:
 # the bearings' and commands' ages) four times a second
 FLUSH_S = {"sim": 1.0 / RATE_HZ, "controller": 0.25}
-POLL_EVERY = {"controller": 2}  # a recording is read every this many scenes (1 unless given)
+# a recording is read every this many scenes (1 unless given): a controller's as often as it
+# flushes, the files taken in turn (a fifth of them at each scene)
+POLL_EVERY = {"controller": round(FLUSH_S["controller"] * RATE_HZ)}
 READ_LAG_S = FLUSH_S["controller"] + POLL_EVERY["controller"] / RATE_HZ  # how late a controller's step may be read
 
 
@@ -92,15 +94,26 @@ class Server:
         self.server.stop()
 
 
+class _Followed:
+    """One recording followed: its Tail, what wrote it (from its metadata, once read) and its
+    turn among the files read every few scenes."""
+
+    __slots__ = ("tail", "process", "vehicle", "turn")
+
+    def __init__(self, tail: Tail, turn: int) -> None:
+        self.tail, self.turn = tail, turn
+        self.process: str | None = None
+        self.vehicle: int | None = None
+
+
 class Follower:
     """A run's recordings followed as they grow (files, or the run files a directory comes to hold)."""
 
     def __init__(self, where: list[Path]) -> None:
         self.where = where
-        self.tails: dict[Path, Tail] = {}
-        self.vehicle: dict[Path, int | None] = {}
-        self.process: dict[Path, str] = {}  # what wrote each file: "sim", "controller", ...
+        self.followed: dict[Path, _Followed] = {}
         self.polls = 0
+        self.simulated = False  # a simulator's recording is among them (the scene waits for its ground truth)
         self.state: Any = None  # bpe_mav/scene.py: SceneState, once a recording names the scenario
         self.replay: Any = None  # bpe_mav/scene.py: Replay, of the state
         self._pace: list[tuple[float, int]] = []  # (wall s, flight ns) of the last polls
@@ -115,35 +128,45 @@ class Follower:
     def poll(self, everything: bool = False) -> list[tuple[str, int, dict[str, Any], int | None]]:
         """The records written since the last poll, of every file due (``everything``: of
         every file, new ones looked for), in time order."""
-        from bpe_mav.scene import LAZY, TOPICS, SceneState
+        from bpe_mav.scene import LAZY, TOPICS
 
         self.polls += 1
         if everything or self.polls % int(RATE_HZ) == 1 or self.state is None:  # (new files looked for once a second)
             for f in self._files():
-                if f not in self.tails and f.exists():
-                    self.tails[f] = Tail(f, TOPICS, LAZY)
+                if f not in self.followed and f.exists():
+                    self.followed[f] = _Followed(Tail(f, TOPICS, LAZY), len(self.followed))
         new = []
-        for f, tail in self.tails.items():
-            if not everything and self.polls % POLL_EVERY.get(self.process.get(f, "sim"), 1):
-                continue  # (a controller's recording flushes every other scene: read it as often)
+        polls = self.polls
+        for fw in self.followed.values():
+            every = POLL_EVERY.get(fw.process, 1) if fw.process is not None else 1
+            if every > 1 and not everything and (polls + fw.turn) % every:
+                continue  # (a controller's recording flushes every few scenes: read it as often)
+            tail = fw.tail
             got = tail.poll()
-            if f not in self.process and "run" in tail.metadata:
-                self.process[f] = tail.metadata["run"].get("process", "")
-            if f not in self.vehicle and "run" in tail.metadata:
-                who = tail.metadata["run"].get("vehicle")
-                self.vehicle[f] = int(who) if who is not None and who.isdigit() else None
-            if self.state is None and "scenario" in tail.metadata and "run" in tail.metadata:
-                meta = tail.metadata
-                start = meta["run"].get("mission_start_unix_us", meta["run"].get("epoch_unix_us", "0"))
-                self.state = SceneState(parse_scenario(meta["scenario"]["toml"], meta["scenario"].get("source", str(f))),
-                                        int(start) * 1000)
-                self.state.lag_s = READ_LAG_S
-            if self.state is not None and tail.metadata.get("run", {}).get("process") == "sim":
-                self.state.truth_coming = True  # (its file is opened before any controller's)
-            vehicle = self.vehicle.get(f)
-            new += [(m.topic, m.log_time_ns, m.data, vehicle) for m in got]
+            if fw.process is None and "run" in tail.metadata:
+                self._identify(fw)
+            if got:
+                vehicle = fw.vehicle
+                new += [(m.topic, m.log_time_ns, m.data, vehicle) for m in got]
         new.sort(key=lambda r: r[1])
         return new
+
+    def _identify(self, fw: _Followed) -> None:
+        """What wrote a recording, from its metadata; the scene made from the first that names the scenario."""
+        from bpe_mav.scene import SceneState
+
+        meta = fw.tail.metadata
+        fw.process = meta["run"].get("process", "")
+        who = meta["run"].get("vehicle")
+        fw.vehicle = int(who) if who is not None and who.isdigit() else None
+        if self.state is None and "scenario" in meta:
+            start = meta["run"].get("mission_start_unix_us", meta["run"].get("epoch_unix_us", "0"))
+            self.state = SceneState(parse_scenario(meta["scenario"]["toml"], meta["scenario"].get("source", str(fw.tail.path))),
+                                    int(start) * 1000)
+            self.state.lag_s = READ_LAG_S
+        self.simulated = self.simulated or fw.process == "sim"
+        if self.state is not None and self.simulated:
+            self.state.truth_coming = True  # (its file is opened before any controller's)
 
     def step(self, sink: Server, wall_s: float) -> int:
         """Read what is new and give ``sink`` its scenes, at most RATE_HZ a second of

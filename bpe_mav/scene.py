@@ -149,6 +149,7 @@ class SceneState:
         self._own_slots = [[slot for (a, _), slot in self._slots.items() if a == i] for i in range(self.n)]
         self._templates: Any = None  # (tf, swarm, fixes): bpe_mav/wire.py, made on the first scene
         self._steps: list[Any] = [None] * self.n  # each controller's newest step not yet read
+        self._fix_topics = [f"/scene/vehicle_{i + 1}/fix" for i in range(self.n)] if self.n <= PER_VEHICLE_TOPICS else ["/scene/fixes"]
 
     # ------------------------------------------------------------ records in
 
@@ -271,8 +272,7 @@ class SceneState:
         out.append(("/scene/tf", tf.fill(pos, ns)[0]))
         out.append(("/scene/swarm", swarm.fill(self._swarm_values(ns, pos, desired_enu), ns)[0]))
         lat, lon, alt = enu_to_geodetic(pos, self.origin)
-        fix_topics = [f"/scene/vehicle_{i + 1}/fix" for i in range(self.n)] if self.n <= PER_VEHICLE_TOPICS else ["/scene/fixes"]
-        out += zip(fix_topics, fixes.fill(np.column_stack([lat, lon, alt]), ns))
+        out += zip(self._fix_topics, fixes.fill(np.column_stack([lat, lon, alt]), ns))
         diff = pos[:, None, :] - pos[None, :, :]
         dist = np.sqrt(np.einsum("ijk,ijk->ij", diff, diff))
         np.fill_diagonal(dist, np.inf)
@@ -281,10 +281,13 @@ class SceneState:
             "delta_norm": float(np.linalg.norm(p_tilde - (self.centroid0 if self.centroid0 is not None else p_tilde.mean(axis=0)))),
             "shape_error_m": float(np.linalg.norm(p_tilde - p_tilde.mean(axis=0))),
             "min_distance_m": float(dist.min()) if self.n > 1 else None}))
+        n, lag, s_ns = self.n, self.lag_s, ns / 1e9
+        modes = self.modes[:n] + [""] * (n - len(self.modes))
+        armed = self.armed[:n] + [None] * (n - len(self.armed))
+        ages = [None if step is None else max(0.0, s_ns - step / 1e9 - lag) for step in self.step_ns]
         out.append(("/scene/vehicles", {"t_s": t_m, "vehicles": [
-            {"vehicle": i + 1, "mode": self.modes[i] if i < len(self.modes) else "", "armed": self.armed[i] if i < len(self.armed) else None,
-             "command_age_s": None if step is None else max(0.0, (ns - step) / 1e9 - self.lag_s),
-             "setpoints_rejected": self.rejected[i], "link_loss": self.loss[i]} for i, step in enumerate(self.step_ns)]}))
+            {"vehicle": i, "mode": m, "armed": a, "command_age_s": age, "setpoints_rejected": r, "link_loss": loss}
+            for i, m, a, age, r, loss in zip(range(1, n + 1), modes, armed, ages, self.rejected, self.loss)]}))
         return out
 
     def _make_templates(self) -> tuple[Template, Template, Template]:

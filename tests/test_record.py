@@ -261,3 +261,59 @@ def test_a_file_followed_as_it_is_written_reads_as_the_finished_file(tmp_path):
     again = Tail(path, ["/a", "/b"])
     kept = again.poll()
     assert again.damaged == 1 and 0 < len(got) - len(kept) < len(got) and again.ended
+
+
+def test_a_file_another_writer_wrote_is_followed_record_by_record(tmp_path):
+    """A file not of this project's Recorder (mcap's own writer, which puts schemas and
+    channels inside its chunks) is read record by record, not by its message indexes: the
+    same messages as the finished file gives."""
+    import json as json_
+
+    from mcap.writer import Writer
+
+    from bpe_mav.record.tail import Tail
+
+    path = tmp_path / "other.mcap"
+    with open(path, "wb") as fh:
+        w = Writer(fh, chunk_size=2000)
+        w.start()
+        sid = w.register_schema("bpe_mav.Test", "jsonschema", b'{"type": "object"}')
+        a, b = (w.register_channel(t, "json", sid) for t in ("/a", "/b"))
+        for k in range(500):
+            w.add_message(a if k % 3 else b, log_time=k, data=json_.dumps({"k": k}).encode(), publish_time=k)
+        w.finish()
+    tail = Tail(path, ["/b"])
+    got = tail.poll()
+    assert not tail._ours and tail.ended
+    want = list(read_messages(path, ["/b"]))
+    assert [(m.topic, m.log_time_ns, m.data) for m in got] == [(m.topic, m.log_time_ns, m.data) for m in want]
+    assert len(got) == 167
+
+
+def test_a_live_recording_flushes_its_own_topics_often_and_the_mavlink_frames_once_a_second(tmp_path, monkeypatch):
+    """With a short flush interval (a live view follows the file), the project's own topics
+    go out in a chunk each interval and the MAVLink frames in one a second
+    (MAVLINK_FLUSH_S): 2 s at 20 flushes a second, about 40 own chunks and 2 or 3 of frames
+    (one a second, the rest at close); every record read back."""
+    import types
+
+    import bpe_mav.record.writer as writer
+    from bpe_mav.mavlink.codec import Codec, mavlink
+
+    clock = [100.0]
+    monkeypatch.setattr(writer, "time", types.SimpleNamespace(monotonic=lambda: clock[0], time_ns=lambda: int(clock[0] * 1e9)))
+    path = tmp_path / "live.mcap"
+    rec = Recorder(path, flush_interval_s=0.05)
+    rec.channel("/own", "bpe_mav.Test", {"type": "object"})
+    codec = Codec(1, 1)
+    for k in range(200):  # 10 ms apart
+        clock[0] += 0.01
+        rec.write("/own", 1_000_000 + k, {"k": k})
+        rec.write_mavlink("out", 1_000_000 + k, codec.encode(mavlink.MAVLink_heartbeat_message(2, 12, 0, 0, 4, 3)))
+    rec.close()
+    with open(path, "rb") as fh:
+        summary = make_reader(fh).get_summary()
+    own = {cid for cid, ch in summary.channels.items() if ch.topic == "/own"}
+    lanes = [set(c.message_index_offsets) <= own for c in summary.chunk_indexes]
+    assert 39 <= sum(lanes) <= 41 and 2 <= len(lanes) - sum(lanes) <= 3, lanes
+    assert len(list(read_messages(path))) == 400

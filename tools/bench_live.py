@@ -8,9 +8,10 @@ telemetry at 50 Hz, controllers at 20 Hz, packed as ``run`` packs them), flown t
 without a live view; with one and a Foxglove client reading everything; with one and a
 client that subscribed to everything and then stopped reading. Prints the share of frames
 in which each vehicle held a setpoint at most 0.1 s old (worst, mean), how fast the
-simulator kept up, the live view's CPU (its CPU time over the seconds flown, and over
-the wall time), its peak memory, and how many scenes a second of flight the reading
-client received.
+simulator kept up, the live view's CPU (its share of a core while the swarm flew, from
+the simulator's first ground truth to its last as written; and its CPU time from its
+start to its end over the seconds flown), its peak memory, and how many scenes a second
+of flight the reading client received.
 
 stalled: the paper's 2-D run in lockstep in one process (``run --in-process``), timed
 without a live view, with one and a reading client, and with one and a stalled client,
@@ -35,6 +36,7 @@ sys.path.insert(0, str(ROOT / "tests"))
 
 import numpy as np  # noqa: E402
 import websockets.sync.client  # noqa: E402
+from mcap.reader import make_reader  # noqa: E402
 
 from foxglove_client import SUBPROTOCOL, collect  # noqa: E402  (tests/foxglove_client.py: a real client)
 from bpe_mav.config import load_scenario  # noqa: E402
@@ -95,10 +97,15 @@ class Viewer:
     def _sample(self) -> None:
         while self._sampling:
             try:
-                self.samples.append((time.monotonic(), cpu_s(self.proc.pid), rss_kb(self.proc.pid)))
+                self.samples.append((time.time(), cpu_s(self.proc.pid), rss_kb(self.proc.pid)))
             except OSError:
                 return
             time.sleep(0.2)
+
+    def cpu_between(self, t0: float, t1: float) -> float:
+        """The view's CPU seconds between wall times t0 and t1 (from the samples, interpolated)."""
+        t, c = np.array([x[0] for x in self.samples]), np.array([x[1] for x in self.samples])
+        return float(np.interp(t1, t, c) - np.interp(t0, t, c))
 
     def stop(self) -> dict:
         self._sampling = False
@@ -132,14 +139,20 @@ def cost(n: int, seconds: float, base: int) -> None:
         launch(n, plan, out, epoch_unix_us=int(time.time()) * 1_000_000, progress=lambda _: None)
         seen = viewer.stop() if viewer else None
         st = read_last(out / "sim.mcap", "/sim/stats").data
+        if viewer is not None:  # the flight's wall span: its first and last ground truth as written
+            with open(out / "sim.mcap", "rb") as fh:
+                written = [m.publish_time for _, _, m in make_reader(fh).iter_messages(topics=["/truth/swarm"])]
+            w0, w1 = written[0] / 1e9, written[-1] / 1e9
+            seen["flight_share"] = viewer.cpu_between(w0, w1) / (w1 - w0)
         fresh = np.array([v["frames_fresh"] / max(1, v["frames_offboard"]) for v in st["vehicles"]])
         pace = st["timing"]["frames"] / 50.0 / st["timing"]["wall_s"]
         line = (f"{n} vehicles, {seconds:g} s real time, live view {'off' if how == 'none' else 'on, a ' + how + ' client'}: "
                 f"setpoint on time worst {100 * fresh.min():5.1f}% mean {100 * fresh.mean():5.1f}% of frames, sim at {pace:.2f}x")
         if seen is not None:  # (a simulator slower than real time gives the view more wall time for the same flight)
             flown = st["timing"]["frames"] / 50.0
-            line += (f"; the view {100 * seen['cpu_s'] / flown:.1f}% of a core a second of flight "
-                     f"({100 * seen['cpu_s'] / seen['wall_s']:.1f}% of wall time), peak RSS {seen['rss_mb']:.0f} MiB")
+            line += (f"; the view {100 * seen['flight_share']:.1f}% of a core while the swarm flew "
+                     f"({100 * seen['cpu_s'] / flown:.1f}% a second of flight counting its start and the bring-up), "
+                     f"peak RSS {seen['rss_mb']:.0f} MiB")
             if "scenes_s" in seen:
                 line += f", {seen['scenes_s']:.1f} scenes a second to the client"
         print(line, flush=True)

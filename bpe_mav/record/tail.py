@@ -4,10 +4,13 @@ A ``Tail`` keeps its place in the file and, at each ``poll``, reads the records 
 been completed since: schemas, channels and metadata as they come, and every chunk the
 writer has flushed (record/writer.py flushes one at least every ``flush_interval_s``).
 A record not yet whole is left for the next poll; a chunk that fails its CRC or does not
-decompress is skipped, as the other readers skip it (record/reader.py). A chunk whose
-message indexes name none of the topics asked for is not unpacked at all (the writer
-keeps the MAVLink frames, most of a run's records, in chunks of their own). Messages of
-the topics asked for are decoded the same way as ``read_messages`` decodes them.
+decompress is skipped, as the other readers skip it (record/reader.py). In a file this
+project wrote (whose chunks hold messages only), a chunk whose message indexes name none
+of the topics asked for is not unpacked at all (the writer keeps the MAVLink frames, most
+of a run's records, in chunks of their own), and in the others the messages of the topics
+asked for are found by the indexes, the rest not looked at; another writer's chunks (which
+may hold the schemas and channels they use) are read record by record. Messages of the
+topics asked for are decoded the same way as ``read_messages`` decodes them.
 
 The layout is MCAP's (https://mcap.dev/spec): magic, then records of an opcode (1 byte),
 a length (u64) and a body; a chunk's body is its time span, its uncompressed size and
@@ -16,6 +19,7 @@ CRC-32, its compression and its records.
 
 from __future__ import annotations
 
+import os
 import struct
 import zlib
 from pathlib import Path
@@ -25,12 +29,13 @@ import zstandard
 from mcap.records import Channel, Schema
 
 from bpe_mav.record.reader import RecordedMessage, _lazy_decoder
-from bpe_mav.record.writer import (MAGIC, OP_CHANNEL, OP_CHUNK, OP_DATA_END, OP_FOOTER, OP_MESSAGE, OP_MESSAGE_INDEX, OP_METADATA,
-                                   OP_SCHEMA)
+from bpe_mav.record.writer import (LIBRARY, MAGIC, OP_CHANNEL, OP_CHUNK, OP_DATA_END, OP_FOOTER, OP_HEADER, OP_MESSAGE,
+                                   OP_MESSAGE_INDEX, OP_METADATA, OP_SCHEMA)
 
 _HEAD = struct.Struct("<BQ")
 _MESSAGE = struct.Struct("<HIQQ")  # channel id, sequence, log time, publish time
 _CID = struct.Struct("<H")
+_LENGTH = struct.Struct("<Q")
 READ_AT_MOST = 16 << 20  # bytes taken in one poll (a live view catches up over several)
 
 
@@ -69,6 +74,8 @@ class Tail:
         self.skipped = 0  # chunks left unpacked: none of their channels asked for
         self._unpack = zstandard.ZstdDecompressor()
         self._file: Any = None
+        self._read = 0  # bytes read from the file so far
+        self._ours = False  # written by this project's Recorder: its chunks hold messages only
 
     def close(self) -> None:
         if self._file is not None:
@@ -84,7 +91,13 @@ class Tail:
                 self._file = open(self.path, "rb", buffering=0)  # (kept open: it goes on where it stopped)
             except FileNotFoundError:
                 return []
-        data = self._file.read(READ_AT_MOST) or b""
+            self._read = 0
+        # read what the file has grown by (a read of READ_AT_MOST would allocate that much each time)
+        grown = min(os.fstat(self._file.fileno()).st_size - self._read, READ_AT_MOST)
+        if grown <= 0:
+            return []
+        data = self._file.read(grown) or b""
+        self._read += len(data)
         buf = self._pending + data
         at = 0
         if not self._started:
@@ -110,8 +123,8 @@ class Tail:
                 if seen is None or (not seen[3] and not seen[1]):
                     break  # its message indexes not all written yet, and none so far of a topic asked for
                 count, hits, after, _ = seen
-                if hits or not count:
-                    self._chunk(buf[at + 9:end], out)
+                if hits or not count or not self._ours:  # (another writer's chunk may hold the channels it uses)
+                    self._chunk(buf[at + 9:end], out, _offsets(buf, end, after, self._wanted) if self._ours and count else None)
                 else:
                     self.skipped += 1
                 at = after
@@ -155,11 +168,16 @@ class Tail:
         elif op == OP_METADATA:
             name, at = _str(body, 0)
             self.metadata[name], _ = _map(body, at)
+        elif op == OP_HEADER:
+            _, at = _str(body, 0)
+            self._ours = _str(body, at)[0] == LIBRARY
         elif op in (OP_DATA_END, OP_FOOTER):
             self.ended = True
 
-    def _chunk(self, body: bytes, out: list[RecordedMessage]) -> None:
-        """The messages of one chunk (its records of other channels stepped over, not copied)."""
+    def _chunk(self, body: bytes, out: list[RecordedMessage], offsets: list[int] | None = None) -> None:
+        """The messages of one chunk (its records of other channels stepped over, not copied);
+        ``offsets``: where in it the messages asked for start (from its message indexes), in
+        file order, the only records then read."""
         _, _, size, crc = struct.unpack_from("<QQQI", body)
         compression, at = _str(body, 28)
         (n,) = struct.unpack_from("<Q", body, at)
@@ -173,6 +191,18 @@ class Tail:
             self.damaged += 1
             return
         at, end, head, cid_of, skip = 0, len(raw), _HEAD.unpack_from, _CID.unpack_from, self._skip
+        if offsets is not None:  # (messages of wanted channels only: decoded here, in one step each)
+            channels, message = self._channels, _MESSAGE.unpack_from
+            for at in offsets:
+                if at + 9 + _MESSAGE.size <= end and raw[at] == OP_MESSAGE:
+                    (length,) = _LENGTH.unpack_from(raw, at + 1)
+                    cid, _, log_time, _ = message(raw, at + 9)
+                    ch = channels.get(cid)
+                    if ch is not None:
+                        value = ch[1](raw[at + 9 + _MESSAGE.size:at + 9 + length])
+                        if value is not None:
+                            out.append(RecordedMessage(ch[0], log_time, value))
+            return
         while at + 9 <= end:
             op, length = head(raw, at)
             if op != OP_MESSAGE or cid_of(raw, at + 9)[0] not in skip:
@@ -196,3 +226,22 @@ def _indexed(buf: bytes, at: int, wanted: set[int]) -> tuple[int, int, int, bool
         hits += (buf[at + 9] | buf[at + 10] << 8) in wanted
         at += 9 + length
     return count, hits, at, False
+
+
+_PAIR = struct.Struct("<QQ")
+
+
+def _offsets(buf: bytes, at: int, end: int, wanted: set[int]) -> list[int]:
+    """Where in the chunk the messages of the ``wanted`` channels start, in file order: from
+    its MessageIndex records between ``at`` and ``end`` (each a channel id, then a u32
+    length and that many bytes of (log time, offset) pairs)."""
+    out: list[int] = []
+    head = _HEAD.unpack_from
+    while at < end:
+        _, length = head(buf, at)
+        if (buf[at + 9] | buf[at + 10] << 8) in wanted:
+            (n,) = struct.unpack_from("<I", buf, at + 11)
+            out += struct.unpack_from(f"<{n // 8}Q", buf, at + 15)[1::2]
+        at += 9 + length
+    out.sort()
+    return out

@@ -4,9 +4,11 @@ ros2msg schema (MAVLink, record/mavlink.py).
 Timestamps are integer nanoseconds: ``log_time`` is autopilot (GPS or simulation)
 Unix time, shared by every process of a run, so files merge by time; mission time is
 ``log_time - mission_start`` (mission_start is in the ``run`` metadata).
-``publish_time`` is the wall clock of the writing process. The writer flushes a
-chunk at least every ``flush_interval_s`` of wall time, so a process killed with
-SIGKILL loses at most that much.
+``publish_time`` is the wall clock of the writing process. The writer flushes the
+project's own topics at least every ``flush_interval_s`` of wall time and the MAVLink
+frames at least every MAVLINK_FLUSH_S (or ``flush_interval_s`` if longer), so a process
+killed with SIGKILL loses at most that much; a live view, which reads only the own
+topics, has them flushed often (bpe_mav/live.py) without the frames' chunks made as small.
 
 The file layout is MCAP's (https://mcap.dev/spec): magic, header, then schemas,
 channels and metadata in the data section, messages in zstd chunks each followed by
@@ -44,6 +46,7 @@ CHUNK_SIZE = 4 << 20  # bytes before a chunk is closed (the flush interval usual
 # this project's recordings it compresses in half the time (controller 1.85 against 3.6 ms
 # per MB, simulator 1.54 against 2.61) and smaller (5.7x against 4.9x, 7.1x against 6.5x)
 ZSTD_LEVEL = 1
+MAVLINK_FLUSH_S = 1.0  # the MAVLink frames' chunk interval at the shortest
 
 _MESSAGE = struct.Struct("<BQHIQQ")  # opcode, record length, channel id, sequence, log time, publish time
 _MESSAGE_HEAD = 22  # channel id .. publish time
@@ -135,7 +138,9 @@ class Recorder:
         self._lanes = (_Lane(), _Lane())  # the chunks being filled: the own topics', the MAVLink frames'
         self._start = self._end = None  # log times spanned by the file
         self._flush_interval = flush_interval_s
+        self._intervals = (flush_interval_s, max(flush_interval_s, MAVLINK_FLUSH_S))  # the lanes'
         self._last_flush = time.monotonic() - (flush_phase % 1.0) * flush_interval_s
+        self._last_flushes = [self._last_flush, self._last_flush]
         self.messages = 0
         self.closed = False
         self._emit(MAGIC + _record(OP_HEADER, _string(profile) + _string(LIBRARY)))
@@ -217,11 +222,25 @@ class Recorder:
             chunk += data
             self.messages += 1
         if len(chunk) >= CHUNK_SIZE or time.monotonic() - self._last_flush >= self._flush_interval:
-            self.flush()
+            self._flush_due()
+
+    def _flush_due(self) -> None:
+        """Close the chunks that are full or due (the own topics' every flush interval, the
+        MAVLink frames' every MAVLink interval) and push them to the OS."""
+        now = self._last_flush = time.monotonic()
+        for k, lane in enumerate(self._lanes):
+            if len(lane.chunk) >= CHUNK_SIZE or now - self._last_flushes[k] >= self._intervals[k] - 1e-3:
+                self._last_flushes[k] = now
+                self._close_chunk(lane)
+        try:
+            self._file.flush()
+        except OSError as exc:
+            raise RecordingError(f"{self.path}: cannot write: {exc.strerror or exc}") from None
 
     def flush(self) -> None:
         """Close the current chunks and push them to the OS (what a SIGKILL cannot take back)."""
         self._last_flush = time.monotonic()
+        self._last_flushes = [self._last_flush, self._last_flush]
         for lane in self._lanes:
             self._close_chunk(lane)
         try:
