@@ -2,6 +2,7 @@
 
     python tools/bench_live.py cost [--count 50] [--seconds 20]
     python tools/bench_live.py stalled [--seconds 40] [--repeat 3]
+    python tools/bench_live.py replay [--count 50] [--seconds 20] [--run DIR]
 
 cost: N vehicles on a grid in real time (as ``tools/bench_run.py swarm``: PX4 flavour,
 telemetry at 50 Hz, controllers at 20 Hz, packed as ``run`` packs them), flown three ways:
@@ -12,6 +13,14 @@ simulator kept up, the live view's CPU (its share of a core while the swarm flew
 the simulator's first ground truth to its last as written; and its CPU time from its
 start to its end over the seconds flown), its peak memory, and how many scenes a second
 of flight the reading client received.
+
+replay: the live view's own work, apart from the machine's load: a run flown as ``cost``
+flies it (its recordings flushed as for a view; or the run in ``--run``) is copied into
+a new folder growing at 20 steps a second of wall time (at each step every file grows by
+an equal share of its bytes) and followed by the live view's Follower, which makes its
+scenes and logs them to a Foxglove server with no client; prints the view's CPU time a
+step (a step is a 1/20 s cycle of the view) and the share of a core that makes at 20 a
+second.
 
 stalled: the paper's 2-D run in lockstep in one process (``run --in-process``), timed
 without a live view, with one and a reading client, and with one and a stalled client,
@@ -196,16 +205,54 @@ def stalled(seconds: float, repeat: int) -> None:
               f"({', '.join(f'{x:.2f}' for x in got)}), {100 * (med / base - 1):+.1f}% against no view", flush=True)
 
 
+def replay(n: int, seconds: float, base: int, run: Path | None) -> None:
+    from bpe_mav.live import RATE_HZ, Follower, Server
+
+    if run is None:
+        tmp = Path(tempfile.mkdtemp())
+        cfg = tmp / f"grid_{n}.toml"
+        cfg.write_text(grid_scenario_toml(n, rate_hz=20.0))
+        run = tmp / "run"
+        run.mkdir()
+        plan = RunPlan(scenario_toml=load_scenario(cfg).to_toml(), scenario_source=str(cfg), duration_s=seconds, lockstep=False,
+                       base_port=base, swarm_base_port=base + 2000, gcs_port=None, frame_rate_hz=50.0, telemetry_rate_hz=50.0,
+                       pack=pack_size("auto", n), live="0")
+        plan.write(run / PLAN_FILE)
+        launch(n, plan, run, epoch_unix_us=int(time.time()) * 1_000_000, progress=lambda _: None)
+    data = {f.name: f.read_bytes() for f in sorted(run.glob("*.mcap")) if f.name != "scene.mcap"}
+    grown = Path(tempfile.mkdtemp()) / "run"
+    grown.mkdir()
+    files = {name: open(grown / name, "wb") for name in data}
+    steps = int(seconds * RATE_HZ * 1.25)  # the flight and its bring-up
+    follower, server = Follower([grown]), Server("127.0.0.1", 0, n)
+    cpu = 0.0
+    for k in range(1, steps + 1):
+        for name, b in data.items():
+            files[name].write(b[len(b) * (k - 1) // steps:len(b) * k // steps])
+            files[name].flush()
+        t = time.process_time()
+        follower.step(server, k / RATE_HZ)
+        cpu += time.process_time() - t
+    server.close()
+    scenes = follower.replay.count if follower.replay is not None else 0
+    print(f"{n} vehicles, the live view replaying a {seconds:g} s run's recordings in {steps} steps of 1/{RATE_HZ:g} s: "
+          f"{1e3 * cpu / steps:.2f} ms of CPU a step, {100 * cpu / steps * RATE_HZ:.1f}% of a core at {RATE_HZ:g} a second; "
+          f"{scenes} scenes", flush=True)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("what", choices=("cost", "stalled"))
+    ap.add_argument("what", choices=("cost", "stalled", "replay"))
     ap.add_argument("--count", type=int, default=50)
     ap.add_argument("--seconds", type=float)
     ap.add_argument("--base-port", type=int, default=41000)
     ap.add_argument("--repeat", type=int, default=3, help="stalled: runs of each kind (the median is given)")
+    ap.add_argument("--run", type=Path, help="replay: a run's folder to replay (default: fly one)")
     args = ap.parse_args()
     if args.what == "cost":
         cost(args.count, args.seconds or 20.0, args.base_port)
+    elif args.what == "replay":
+        replay(args.count, args.seconds or 20.0, args.base_port, args.run)
     else:
         stalled(args.seconds or 40.0, args.repeat)
 
