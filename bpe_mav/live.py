@@ -143,8 +143,8 @@ class Follower:
                 continue  # (a controller's recording flushes every few scenes: read it as often)
             tail = fw.tail
             got = tail.poll()
-            if fw.process is None and "run" in tail.metadata:
-                self._identify(fw)
+            if (fw.process is None or self.state is None) and "run" in tail.metadata:
+                self._identify(fw)  # (until the scene is known: a file's scenario may come a poll after its run)
             if got:
                 vehicle = fw.vehicle
                 new += [(m.topic, m.log_time_ns, m.data, vehicle) for m in got]

@@ -232,10 +232,7 @@ class Recorder:
             if len(lane.chunk) >= CHUNK_SIZE or now - self._last_flushes[k] >= self._intervals[k] - 1e-3:
                 self._last_flushes[k] = now
                 self._close_chunk(lane)
-        try:
-            self._file.flush()
-        except OSError as exc:
-            raise RecordingError(f"{self.path}: cannot write: {exc.strerror or exc}") from None
+        self._push()
 
     def flush(self) -> None:
         """Close the current chunks and push them to the OS (what a SIGKILL cannot take back)."""
@@ -243,6 +240,9 @@ class Recorder:
         self._last_flushes = [self._last_flush, self._last_flush]
         for lane in self._lanes:
             self._close_chunk(lane)
+        self._push()
+
+    def _push(self) -> None:
         try:
             self._file.flush()
         except OSError as exc:
