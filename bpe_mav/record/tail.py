@@ -228,9 +228,6 @@ def _indexed(buf: bytes, at: int, wanted: set[int]) -> tuple[int, int, int, bool
     return count, hits, at, False
 
 
-_PAIR = struct.Struct("<QQ")
-
-
 def _offsets(buf: bytes, at: int, end: int, wanted: set[int]) -> list[int]:
     """Where in the chunk the messages of the ``wanted`` channels start, in file order: from
     its MessageIndex records between ``at`` and ``end`` (each a channel id, then a u32
