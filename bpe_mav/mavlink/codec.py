@@ -28,9 +28,21 @@ _CRC = struct.Struct("<H")
 _FAST = {i: (dialect.mavlink_map[i].unpacker, tuple(dialect.mavlink_map[i].ordered_fieldnames), dialect.mavlink_map[i].crc_extra)
          for i in FAST_IDS}
 _FAST_CRC_EXTRA = {i: bytes((dialect.mavlink_map[i].crc_extra,)) for i in FAST_IDS}
-# decoding: class, payload unpacker, wire index of each constructor argument, CRC_EXTRA
-_FAST_IN = {i: (dialect.mavlink_map[i], dialect.mavlink_map[i].unpacker, tuple(dialect.mavlink_map[i].orders), _FAST_CRC_EXTRA[i])
-            for i in FAST_IDS}
+_ZEROS = [bytes(k) for k in range(256)]  # the zeros MAVLink 2 trimmed, by count
+_PER_FRAME = ("_header", "_msgbuf", "_payload", "_crc")
+
+
+def _fast_in(msg_id: int) -> tuple:
+    """Decoding: class, payload unpacker, field names in wire order, CRC_EXTRA and the
+    attributes every message of the class starts with (taken from one pymavlink makes, so
+    that a message built from them is the one its constructor gives, in any version)."""
+    cls = dialect.mavlink_map[msg_id]
+    made = cls(*[0] * len(cls.fieldnames)).__dict__
+    start = {k: v for k, v in made.items() if k not in cls.fieldnames and k not in _PER_FRAME}
+    return cls, cls.unpacker, tuple(cls.ordered_fieldnames), _FAST_CRC_EXTRA[msg_id], start
+
+
+_FAST_IN = {i: _fast_in(i) for i in FAST_IDS}
 
 MAV_COMP_ID_AUTOPILOT1 = dialect.MAV_COMP_ID_AUTOPILOT1  # 1
 MAV_COMP_ID_ONBOARD_COMPUTER = dialect.MAV_COMP_ID_ONBOARD_COMPUTER  # 191
@@ -197,25 +209,27 @@ class Codec:
         datagram, decoded with struct (the same messages pymavlink's parser gives, at a
         quarter of the cost); stops at the first other frame, bad CRC or cut-off frame and
         returns where, for pymavlink to parse (and count) the rest."""
-        k, n = 0, len(data)
+        k, n, new, zero, header = 0, len(data), object.__new__, _ZEROS, dialect.MAVLink_header
         while k + 12 <= n and data[k] == 0xFD and data[k + 2] == 0:
             length = data[k + 1]
             end = k + 12 + length
             fast = _FAST_IN.get(data[k + 7] | data[k + 8] << 8 | data[k + 9] << 16)
             if fast is None or end > n:
                 break
-            cls, unpacker, orders, extra = fast
-            if _crc16(data[k + 1:end - 2] + extra) != data[end - 2] | data[end - 1] << 8:
+            cls, unpacker, names, extra, start = fast
+            crc = data[end - 2] | data[end - 1] << 8
+            if _crc16(data[k + 1:end - 2] + extra) != crc:
                 break
             payload = data[k + 10:end - 2]
-            if length < unpacker.size:
-                payload += bytes(unpacker.size - length)
-            values = unpacker.unpack(payload[:unpacker.size])
-            msg = cls(*[values[o] for o in orders])
-            msg._msgbuf = bytearray(data[k:end])
-            msg._payload = msg._msgbuf[6:-2]
-            msg._crc = data[end - 2] | data[end - 1] << 8
-            msg._header = dialect.MAVLink_header(msg.id, 0, 0, length, data[k + 4], data[k + 5], data[k + 6])
+            size = unpacker.size
+            msg = new(cls)  # what cls(*fields) makes, without its constructor's steps
+            d = msg.__dict__
+            d.update(start)
+            d.update(zip(names, unpacker.unpack(payload + zero[size - length] if length < size else payload[:size])))
+            d["_msgbuf"] = data[k:end]
+            d["_payload"] = payload
+            d["_crc"] = crc
+            d["_header"] = header(cls.id, 0, 0, length, data[k + 4], data[k + 5], data[k + 6])
             out.append(msg)
             k = end
         return k

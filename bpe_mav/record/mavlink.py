@@ -202,8 +202,29 @@ def frames_of(data: bytes) -> list[bytes]:
 
 
 def records_of(data: bytes) -> list[tuple[Layout, bytes]]:
-    """Every frame of a datagram as (layout, CDR record); ids outside the dialect left out."""
-    return [r for r in map(record, frames_of(data)) if r is not None]
+    """Every frame of a datagram as (layout, CDR record); ids outside the dialect left out.
+
+    The usual frame (MAVLink 2, unsigned, an aligned message seen before) is cut and made
+    into its record here in one pass; any other goes through ``record``."""
+    out, k, n, hot_of, zero, join = [], 0, len(data), _HOT.get, _ZERO, b"".join
+    while k + 12 <= n and data[k] == 0xFD and not data[k + 2] & 1:
+        length = data[k + 1]
+        end = k + 12 + length
+        if end > n:
+            return out
+        hot = hot_of(data[k + 7] | data[k + 8] << 8 | data[k + 9] << 16)
+        if hot is not None and length <= hot[1]:
+            lay, size, tail = hot
+            out.append((lay, join((CDR_HEADER, data[k + 10:k + 10 + length], zero[size - length],
+                                   bytes((0xFD, data[k + 5], data[k + 6], data[k + 4], data[k + 2], data[k + 3], length)), tail))))
+        else:
+            r = record(data[k:end])
+            if r is not None:
+                out.append(r)
+        k = end
+    if k < n:
+        out += [r for r in map(record, frames_of(data[k:])) if r is not None]
+    return out
 
 
 # ------------------------------------------------------------------ reading

@@ -128,7 +128,7 @@ class Recorder:
         self._offset = 0
         self._compressor = zstandard.ZstdCompressor(level=ZSTD_LEVEL)
         self._channels: dict[str, int] = {}
-        self._mavlink_channels: dict[tuple[str, int], int] = {}  # (direction, msgid) -> its channel
+        self._mavlink_channels: dict[str, dict[int, int]] = {}  # direction -> msgid -> its channel
         self._schemas: dict[str, int] = {}
         self._schema_records: list[bytes] = []
         self._channel_records: list[bytes] = []
@@ -191,12 +191,14 @@ class Recorder:
     def write_mavlink(self, direction: str, log_time_ns: int, data: bytes) -> None:
         """Every MAVLink frame of a datagram, each on ``/mavlink/<direction>/<NAME>`` as a
         CDR record (record/mavlink.py); ids outside the dialect are left out."""
-        ids = self._mavlink_channels
+        ids = self._mavlink_channels.get(direction)
+        if ids is None:
+            ids = self._mavlink_channels[direction] = {}
         out = []
         for lay, rec in records_of(data):
-            cid = ids.get((direction, lay.msgid))
+            cid = ids.get(lay.msgid)
             if cid is None:
-                cid = ids[(direction, lay.msgid)] = self.channel(f"/mavlink/{direction}/{lay.name}", lay.schema_name, lay.schema)
+                cid = ids[lay.msgid] = self.channel(f"/mavlink/{direction}/{lay.name}", lay.schema_name, lay.schema)
             out.append((cid, rec))
         if out:
             self._append(self._lanes[1], int(log_time_ns), out)
@@ -212,15 +214,16 @@ class Recorder:
                 lane.end = t
         else:
             lane.start = lane.end = t
+        pack = _MESSAGE.pack
         for cid, data in messages:
             seq = seqs[cid] = seqs[cid] + 1
             entries = index.get(cid)
             if entries is None:
                 entries = index[cid] = []
             entries += (t, len(chunk))
-            chunk += _MESSAGE.pack(OP_MESSAGE, _MESSAGE_HEAD + len(data), cid, seq & 0xFFFFFFFF, t, now)
+            chunk += pack(OP_MESSAGE, _MESSAGE_HEAD + len(data), cid, seq & 0xFFFFFFFF, t, now)
             chunk += data
-            self.messages += 1
+        self.messages += len(messages)
         if len(chunk) >= CHUNK_SIZE or time.monotonic() - self._last_flush >= self._flush_interval:
             self._flush_due()
 
