@@ -134,7 +134,8 @@ class Follower:
         if everything or self.polls % int(RATE_HZ) == 1 or self.state is None:  # (new files looked for once a second)
             for f in self._files():
                 if f not in self.followed and f.exists():
-                    self.followed[f] = _Followed(Tail(f, TOPICS, LAZY), len(self.followed))
+                    # (of a controller's steps, a scene shows the newest: a chunk's others are not read)
+                    self.followed[f] = _Followed(Tail(f, TOPICS, LAZY, newest=("/controller/step",)), len(self.followed))
         new = []
         polls = self.polls
         for fw in self.followed.values():

@@ -229,7 +229,8 @@ def test_a_file_followed_as_it_is_written_reads_as_the_finished_file(tmp_path):
 
     path = tmp_path / "live.mcap"
     tail = Tail(path, ["/a", "/b"])
-    got = []
+    newest = Tail(path, ["/a", "/b"], newest=["/b"])  # of /b, a chunk's newest message only (a live view's steps)
+    got, got_newest = [], []
     rec = Recorder(path, metadata={"run": {"process": "test", "vehicle": 3}}, flush_interval_s=1e9)
     rec.channel("/a", "bpe_mav.Test", {"type": "object"})
     assert tail.poll() == [] and tail.metadata == {}  # nothing on disk yet
@@ -245,12 +246,20 @@ def test_a_file_followed_as_it_is_written_reads_as_the_finished_file(tmp_path):
         if rng.random() < 0.02:
             rec.flush()
         got += tail.poll()
+        got_newest += newest.poll()
     rec.close()
     got += tail.poll()
+    got_newest += newest.poll()
     assert tail.ended
     want = list(read_messages(path, ["/a", "/b"]))
     assert [(m.topic, m.log_time_ns, m.data) for m in got] == [(m.topic, m.log_time_ns, m.data) for m in want]
     assert len(got) == 3000 + 2000
+    with open(path, "rb") as fh:
+        spans = [(c.message_start_time, c.message_end_time) for c in make_reader(fh).get_summary().chunk_indexes]
+    b_times = [m.log_time_ns for m in want if m.topic == "/b"]
+    last_b = sorted({max(t for t in b_times if lo <= t <= hi) for lo, hi in spans if any(lo <= t <= hi for t in b_times)})
+    assert [m for m in got_newest if m.topic == "/a"] == [m for m in got if m.topic == "/a"]
+    assert [m.log_time_ns for m in got_newest if m.topic == "/b"] == last_b and 20 < len(last_b) < 2000
     # a byte flipped in a chunk's compressed records: that chunk skipped, the rest read
     with open(path, "rb") as fh:
         chunks = sorted(make_reader(fh).get_summary().chunk_indexes, key=lambda c: c.chunk_start_offset)

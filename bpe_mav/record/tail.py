@@ -56,9 +56,12 @@ def _map(body: bytes, at: int) -> tuple[dict[str, str], int]:
 class Tail:
     """Follows one MCAP file as it grows; ``topics`` None: every topic."""
 
-    def __init__(self, path: str | Path, topics: Iterable[str] | None = None, lazy: Iterable[str] = ()) -> None:
+    def __init__(self, path: str | Path, topics: Iterable[str] | None = None, lazy: Iterable[str] = (),
+                 newest: Iterable[str] = ()) -> None:
         """``lazy``: topics whose records are left unread, their data a function that reads
-        them (record/reader.py: read_lazily)."""
+        them (record/reader.py: read_lazily). ``newest``: topics of which only the newest
+        message of each chunk is given, in this project's files (a live view shows a
+        controller's latest step, not the five a chunk holds)."""
         self.path = Path(path)
         self._decoder_for = _lazy_decoder(set(lazy))
         self.topics = None if topics is None else set(topics)
@@ -71,6 +74,8 @@ class Tail:
         self._channels: dict[int, tuple[str, Any]] = {}  # id -> (topic, decoder), or None when not asked for
         self._skip: set[int] = set()
         self._wanted: set[int] = set()  # the channels of the topics asked for
+        self._newest_topics = set(newest)
+        self._newest: set[int] = set()  # the channels of which a chunk's newest message only
         self.skipped = 0  # chunks left unpacked: none of their channels asked for
         self._unpack = zstandard.ZstdDecompressor()
         self._file: Any = None
@@ -124,7 +129,7 @@ class Tail:
                     break  # its message indexes not all written yet, and none so far of a topic asked for
                 count, hits, after, _ = seen
                 if hits or not count or not self._ours:  # (another writer's chunk may hold the channels it uses)
-                    self._chunk(buf[at + 9:end], out, _offsets(buf, end, after, self._wanted) if self._ours and count else None)
+                    self._chunk(buf[at + 9:end], out, _offsets(buf, end, after, self._wanted, self._newest) if self._ours and count else None)
                 else:
                     self.skipped += 1
                 at = after
@@ -163,6 +168,8 @@ class Tail:
                 self._skip.add(cid)
                 return
             self._wanted.add(cid)
+            if topic in self._newest_topics:
+                self._newest.add(cid)
             channel = Channel(id=cid, schema_id=sid, topic=topic, message_encoding=encoding, metadata=meta)
             self._channels[cid] = (topic, self._decoder_for(channel, self._schemas.get(sid)))
         elif op == OP_METADATA:
@@ -228,17 +235,23 @@ def _indexed(buf: bytes, at: int, wanted: set[int]) -> tuple[int, int, int, bool
     return count, hits, at, False
 
 
-def _offsets(buf: bytes, at: int, end: int, wanted: set[int]) -> list[int]:
-    """Where in the chunk the messages of the ``wanted`` channels start, in file order: from
-    its MessageIndex records between ``at`` and ``end`` (each a channel id, then a u32
-    length and that many bytes of (log time, offset) pairs)."""
+def _offsets(buf: bytes, at: int, end: int, wanted: set[int], newest: set[int]) -> list[int]:
+    """Where in the chunk the messages of the ``wanted`` channels start, in file order (of a
+    ``newest`` channel, its message of the latest log time only): from its MessageIndex
+    records between ``at`` and ``end`` (each a channel id, then a u32 length and that many
+    bytes of (log time, offset) pairs)."""
     out: list[int] = []
     head = _HEAD.unpack_from
     while at < end:
         _, length = head(buf, at)
-        if (buf[at + 9] | buf[at + 10] << 8) in wanted:
+        cid = buf[at + 9] | buf[at + 10] << 8
+        if cid in wanted:
             (n,) = struct.unpack_from("<I", buf, at + 11)
-            out += struct.unpack_from(f"<{n // 8}Q", buf, at + 15)[1::2]
+            pairs = struct.unpack_from(f"<{n // 8}Q", buf, at + 15)
+            if cid in newest and pairs:
+                out.append(max(zip(pairs[::2], pairs[1::2]))[1])
+            else:
+                out += pairs[1::2]
         at += 9 + length
     out.sort()
     return out
