@@ -495,7 +495,8 @@ class Controller:
                 if t_src is not None:
                     self.others[src] = (t_src, self.scenario.from_enu(fix.enu_m))
                 return
-            if not self._plausible(src, fix):
+            p_src = self.scenario.from_enu(fix.enu_m)
+            if not self._plausible(src, fix, p_src):
                 return
             if self.table.update(src, fix):
                 self.fix_wall[src] = self.clock_s()
@@ -504,23 +505,24 @@ class Controller:
                 self._clock_sample(src, fix)
                 if src in self.positions:
                     self.previous_positions[src] = self.positions[src]
-                self.positions[src] = self.scenario.from_enu(fix.enu_m)
+                self.positions[src] = p_src
                 if self.recording:
                     self._record("/controller/neighbour_fix", {
                         "vehicle": src + 1, "time_boot_ms": fix.time_boot_ms,
                         "t_s": self.table.mission_time_s(src), "position_m": self.positions[src].tolist()})
 
-    def _plausible(self, j: int, fix) -> bool:
-        """A neighbour's position that can be true: timed within MAX_CLOCK_OFFSET_S of our own
-        time, and reached from its previous one at under MAX_SPEED_M_S. Anything else (a
-        stranger's messages under its sysid, or its clock mistaken) is dropped and counted."""
+    def _plausible(self, j: int, fix, p_j: np.ndarray) -> bool:
+        """A neighbour's position (``p_j``: ``fix`` in scenario coordinates) that can be true:
+        timed within MAX_CLOCK_OFFSET_S of our own time, and reached from its previous one at
+        under MAX_SPEED_M_S. Anything else (a stranger's messages under its sysid, or its
+        clock mistaken) is dropped and counted."""
         t_j = self.clock.mission_time_s(fix.sysid, fix.time_boot_ms)
         if t_j is not None and self.own_time_s is not None and abs(t_j - self.own_time_s) > MAX_CLOCK_OFFSET_S:
             return self._implausible(j, f"timed {t_j - self.own_time_s:+.3g} s from our clock")
         prev, last = self.positions.get(j), self.table.latest.get(j)
         t_prev = None if last is None else self.clock.mission_time_s(last.sysid, last.time_boot_ms)  # on the same (its own) clock
         if prev is not None and t_prev is not None and t_j is not None and t_j > t_prev:
-            speed = float(np.linalg.norm(self.scenario.from_enu(fix.enu_m) - prev)) / (t_j - t_prev)
+            speed = math.dist(p_j.tolist(), prev.tolist()) / (t_j - t_prev)
             if speed > MAX_SPEED_M_S:
                 return self._implausible(j, f"{speed:.3g} m/s from its last")
         return True
@@ -869,8 +871,10 @@ class Controller:
         """Neighbours' messages, relayed by their controllers."""
         self._settle()
         for datagram, addr in datagrams:
-            for msg in self.swarm_codec.decode(datagram):
-                self._log_mavlink("neighbours", msg)
+            msgs = self.swarm_codec.decode(datagram)
+            if msgs and self.recording:  # (what came whole, in one record entry: the neighbours' messages do not move our log time)
+                self.mavlink_records.append(("neighbours", self._log_ns(), b"".join(m.get_msgbuf() for m in msgs)))
+            for msg in msgs:
                 self._on_swarm(msg, addr)
 
     def on_vehicle(self, datagrams: list[tuple[bytes, Address | None]]) -> None:
