@@ -70,6 +70,9 @@ class Command:
     params: tuple[float, ...]
 
 
+_UNDER_WAY = frozenset((Phase.CONNECT, Phase.ENGAGE, Phase.TAKEOFF, Phase.CLIMB))  # the phases BringUp.step acts in
+
+
 class BringUp:
     """The phase and its timers; ``altitude_m``: the formation's altitude (shared frame);
     ``profile``: the autopilot's, set once its HEARTBEAT said which (None until then)."""
@@ -80,6 +83,11 @@ class BringUp:
         self.since = 0.0  # autopilot seconds when the phase began
         self.last_request = -1e9  # autopilot seconds of the last request
         self.settled_since: float | None = None
+
+    @property
+    def under_way(self) -> bool:
+        """Whether ``step`` has anything to do: in any other phase it gives no command and no new phase."""
+        return self.phase in _UNDER_WAY
 
     def entered(self, phase: Phase, now: float) -> None:
         """The controller entered ``phase`` at ``now`` (this machine's choice, or its own:

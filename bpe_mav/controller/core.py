@@ -339,9 +339,14 @@ class Controller:
             self.mavlink_records.append(("out", self._log_ns(), data))
 
     def _log_mavlink(self, direction: str, msg) -> None:
-        """Every MAVLink message in, as the bytes it came in (record/mavlink.py)."""
+        """Every MAVLink message in, as the bytes it came in (record/mavlink.py); messages one
+        after another of one direction and log time go out in one entry (the same records)."""
         if self.recording:
-            self.mavlink_records.append((direction, self._log_ns(), msg.get_msgbuf()))
+            ns, recs = self._log_ns(), self.mavlink_records
+            if recs and recs[-1][1] == ns and recs[-1][0] == direction:
+                recs[-1] = (direction, ns, recs[-1][2] + msg.get_msgbuf())
+            else:
+                recs.append((direction, ns, msg.get_msgbuf()))
 
     def _heartbeat(self, now: float) -> None:
         if now - self.last_heartbeat_sent >= 1.0:
@@ -814,7 +819,7 @@ class Controller:
                         self._identified(FIRMWARE, f"no AUTOPILOT_VERSION after {VERSION_TRIES} requests")
             return
         fix = self.own_fix
-        if fix is None:
+        if fix is None or not self.bringup.under_way:
             return
         was = self.phase
         state = VehicleState(self.custom_mode, self.armed, self.relative_alt_m, float(fix.enu_m[2]), float(fix.velocity_enu_m_s[2]))
