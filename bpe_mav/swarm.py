@@ -103,6 +103,8 @@ class Swarm:
                 if link.inbox:
                     h.on_vehicle()
                     moved = True
+        for h in self.hosted:
+            h.finish_ready()  # (the steps whose neighbours came, with those already due: one evaluation)
         complete(self.hosted)
         now = time.monotonic()
         wait = MAX_IDLE_WAIT_S

@@ -658,6 +658,14 @@ class Controller:
                 self.wait_timeouts += 1
         self._finish_step()
 
+    def finish_ready(self) -> None:
+        """The pending step finished now if its neighbours have caught up, as ``tick`` would
+        finish it, its law left to the host's ``complete_steps``: a host that calls this for
+        each controller after its reads evaluates every step of the pass at once (the square
+        in one process: one evaluation a frame instead of two)."""
+        if self.awaiting is None:
+            self._maybe_finish()
+
     def end_wait(self) -> None:
         """End a step's wait for neighbours now, as its deadline would: for a host that knows
         nothing more can arrive before it (the in-process swarm in lockstep, once every

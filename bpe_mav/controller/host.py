@@ -103,6 +103,10 @@ class Hosted:
         self.core.end_wait()
         self.flush()
 
+    def finish_ready(self) -> None:
+        self.core.finish_ready()
+        self.flush()
+
     def event(self, text: str, level: int = logging.INFO) -> None:
         self.core.event(text, level)
         self.flush()
@@ -263,6 +267,8 @@ class Host:
                         if self._relayed(h):
                             h.on_swarm()
                             moved = True
+                for h in hosted:
+                    h.finish_ready()  # (the steps whose neighbours came, with those already due: one evaluation)
                 complete(hosted)
         except BpeMavError as exc:
             for h in hosted:
