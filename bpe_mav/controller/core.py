@@ -884,10 +884,8 @@ class Controller:
         """Neighbours' messages, relayed by their controllers."""
         self._settle()
         for datagram, addr in datagrams:
-            msgs = self.swarm_codec.decode(datagram)
-            if msgs and self.recording:  # (what came whole, in one record entry: the neighbours' messages do not move our log time)
-                self.mavlink_records.append(("neighbours", self._log_ns(), b"".join(m.get_msgbuf() for m in msgs)))
-            for msg in msgs:
+            for msg in self.swarm_codec.decode(datagram):
+                self._log_mavlink("neighbours", msg)
                 self._on_swarm(msg, addr)
 
     def on_vehicle(self, datagrams: list[tuple[bytes, Address | None]]) -> None:

@@ -146,14 +146,8 @@ _HOT: dict[int, tuple[Layout, int, bytes]] = {}  # aligned msgid -> (layout, pay
 
 def record(frame: bytes) -> tuple[Layout, bytes] | None:
     """One whole MAVLink frame (v1 or v2, signed or not) as its recording layout and CDR
-    record; None for a message id outside the dialect or a payload longer than its definition."""
-    if frame[0] == 0xFD and not frame[2] & 1:  # the usual case, in as few steps as it takes
-        hot = _HOT.get(frame[7] | frame[8] << 8 | frame[9] << 16)
-        if hot is not None and frame[1] <= hot[1]:
-            lay, size, tail = hot
-            length = frame[1]
-            return lay, b"".join((CDR_HEADER, frame[10:10 + length], _ZERO[size - length],
-                                  bytes((0xFD, frame[5], frame[6], frame[4], frame[2], frame[3], length)), tail))
+    record; None for a message id outside the dialect or a payload longer than its definition
+    (the usual frame is made in fewer steps by ``records_of``, to the same bytes)."""
     magic = frame[0]
     if magic == 0xFD:
         length, incompat, compat, seq, sysid, compid = frame[1], frame[2], frame[3], frame[4], frame[5], frame[6]
